@@ -33,7 +33,7 @@ def main() -> None:
     fl = []
     for _ in range(15):
         t0 = time.perf_counter()
-        model.estimate(prep[0], prep[1])
+        model.estimate(prep[0], prep[1], 0.1)
         fl.append(time.perf_counter() - t0)
     flow_ms = 1e3 * float(np.median(fl))
     print(f"stability check: F={F}, {n} points a frame; flow network: {model.config.max_points} points a cloud "

@@ -172,9 +172,51 @@ def test_flow_network_shapes_and_proper_rotation():
     x = rng.uniform(-1, 1, (100, 3)) * [20, 10, 2] + [20, 0, 0]
     prev = m.prepare(x, rng.normal(size=100), rng.uniform(5, 30, 100))
     cur = m.prepare(x + [0.5, 0, 0], rng.normal(size=100), rng.uniform(5, 30, 100))
-    r = m.estimate(prev, cur)
+    r = m.estimate(prev, cur, 0.1)
     assert r.flow_m.shape == (64, 3) and r.moving_prob.shape == (64,)
     assert np.linalg.det(r.T_pc[:3, :3]) == pytest.approx(1.0, abs=1e-6)
+
+
+def _static_scene_pair(rng, v_radar, dt, n=300):
+    """A static scene seen from a radar moving at v_radar (radar frame): clouds and radial velocities."""
+    x = rng.uniform(-1, 1, (n, 3)) * [20, 15, 2] + [25, 0, 0.5]
+    u = x / np.linalg.norm(x, axis=1, keepdims=True)
+    vr = u @ v_radar + rng.normal(0, 0.05, n)  # positive approaching
+    x_c = x - v_radar * dt
+    u_c = x_c / np.linalg.norm(x_c, axis=1, keepdims=True)
+    return x, vr, x_c, u_c @ v_radar + rng.normal(0, 0.05, n)
+
+
+def test_flow_prior_is_the_doppler_translation_over_the_time_step():
+    pytest.importorskip("torch")
+    from mmemp.odometry.sceneflow import FlowModel
+
+    rng = np.random.default_rng(4)
+    v = np.array([9.0, -1.0, 0.0])
+    x, vr, _, _ = _static_scene_pair(rng, v, 0.1)
+    m = FlowModel()
+    prev = m.prepare(x, vr, rng.uniform(5, 30, len(x)))
+    assert np.allclose(m.prior(prev, 0.1), -v * 0.1, atol=0.01)
+    assert np.allclose(m.prior(prev, 0.2), -v * 0.2, atol=0.02)
+    with pytest.raises(ValueError, match="time step"):
+        m.prior(prev, 0.0)
+
+
+def test_shipped_flow_model_recovers_ego_motion_of_a_static_scene():
+    pytest.importorskip("torch")
+    from mmemp.odometry.sceneflow import DEFAULT_WEIGHTS, FlowModel
+
+    if not DEFAULT_WEIGHTS.exists():
+        pytest.skip("no shipped scene-flow weights")
+    rng = np.random.default_rng(5)
+    m = FlowModel.load()
+    for v, dt in (([5.0, 0.0, 0.0], 0.1), ([12.0, 0.5, 0.0], 0.1), ([8.0, 0.0, 0.0], 0.2)):
+        v = np.asarray(v)
+        x, vr, x_c, vr_c = _static_scene_pair(rng, v, dt)
+        snr = rng.uniform(5, 30, len(x))
+        r = m.estimate(m.prepare(x, vr, snr), m.prepare(x_c, vr_c, snr), dt)
+        # a static scene: T_p^c moves every point by -v dt
+        assert np.linalg.norm(r.T_pc[:3, 3] + v * dt) < 0.15, (v, dt, r.T_pc[:3, 3])
 
 
 def test_ate_with_evo():

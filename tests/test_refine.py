@@ -82,6 +82,73 @@ def test_decision_rules():
         decide(counts, Rule.EXPECTED, 0.5)
 
 
+def test_doppler_consistency_tells_bounces_and_movers_from_static_points():
+    from mmemp.refine.stability import doppler_consistency
+
+    rng = np.random.default_rng(3)
+    v = np.array([10.0, 0.0, 0.0])  # radar velocity, radar frame
+    static = rng.uniform(-1, 1, (300, 3)) * [20, 15, 1] + [25, 0, 0]
+    unit = lambda x: x / np.linalg.norm(x, axis=-1, keepdims=True)  # noqa: E731
+    vr_static = unit(static) @ v + rng.normal(0, 0.1, len(static))
+    # double bounces: leave towards A (a car ahead), come back from B (a wall point to the side); the
+    # radar sees the return from B's direction with the Doppler of the whole path, (u_A + u_B) . v / 2
+    A = rng.uniform(-1, 1, (40, 3)) * [5, 2, 0.5] + [20, 0, 0]
+    B = rng.uniform(-1, 1, (40, 3)) * [8, 0.5, 0.5] + [12, 7, 0]
+    ghost = unit(B) * ((np.linalg.norm(A, axis=1) + np.linalg.norm(A - B, axis=1) + np.linalg.norm(B, axis=1))
+                       / 2)[:, None]
+    vr_ghost = (unit(A) @ v + unit(B) @ v) / 2
+    # an oncoming car at 4 m/s: a rigid cluster whose points share one residual
+    car = rng.uniform(-1, 1, (12, 3)) * [1.0, 0.8, 0.3] + [30, 0.0, 0]
+    vr_car = unit(car) @ (v - np.array([-4.0, 0.0, 0.0]))  # approaching faster than the world: 4 m/s oncoming
+    x = np.concatenate([static, ghost, car])
+    vr = np.concatenate([vr_static, vr_ghost, vr_car])
+    ev = doppler_consistency(x, vr)
+    # the fit ignores ghosts and the car (the vertical component is weakly observed in a flat scene)
+    assert np.allclose(ev.v_radar_mps[:2], v[:2], atol=0.1) and abs(ev.v_radar_mps[2]) < 0.5
+    n_s, n_g = len(static), len(ghost)
+    assert np.mean(ev.z[:n_s] < 3) > 0.95
+    off = np.abs(vr_ghost - unit(ghost) @ v) > 2.0  # bounces whose Doppler differs by more than 2 m/s
+    assert off.sum() >= 5 and np.median(ev.z[n_s:n_s + n_g][off]) > 4
+    assert np.all(ev.support[n_s + n_g:] >= 2)  # the car's points support each other
+    marks = decide(np.zeros(len(x)), Rule.DOPPLER, 4.0, doppler=ev)
+    assert not marks[n_s + n_g:].any()  # a supported mover is kept
+    assert marks[n_s:n_s + n_g][off].mean() > 0.7
+    assert marks[:n_s].mean() < 0.05
+    both = decide(np.zeros(len(x)), Rule.COMBINED, 0.5, np.ones(len(x)), doppler=ev)
+    assert both.all()  # no neighbours where one was expected: everything marked
+    with pytest.raises(ValueError, match="Doppler"):
+        decide(np.zeros(3), Rule.DOPPLER, 4.0)
+
+
+def test_ghost_classifier_learns_threshold_out_of_fold_and_round_trips(tmp_path):
+    pytest.importorskip("sklearn")
+    from mmemp.errors import MmempError
+    from mmemp.refine.classifier import FEATURES, GhostClassifier, train_classifier
+
+    rng = np.random.default_rng(0)
+    n = 1500
+    y = rng.random(n) < 0.2
+    X = rng.normal(size=(n, len(FEATURES))).astype(np.float32)
+    X[:, 0] += 3.0 * y  # ghosts: Doppler-inconsistent
+    X[:, 4] -= 2.0 * y  # and fewer neighbours
+    groups = np.arange(n) % 3
+    clf = train_classifier(X, y, groups)
+    oof = clf.info["out_of_fold"]
+    assert oof["real_lost"] <= 0.06 and oof["recall"] > 0.8
+    Xt = rng.normal(size=(2000, len(FEATURES))).astype(np.float32)
+    yt = rng.random(2000) < 0.2
+    Xt[:, 0] += 3.0 * yt
+    Xt[:, 4] -= 2.0 * yt
+    p = clf.predict(Xt)
+    m = p > clf.threshold
+    assert (m & yt).sum() / yt.sum() > 0.8 and (m & ~yt).sum() / (~yt).sum() < 0.08
+    path = clf.save(tmp_path / "c.joblib")
+    again = GhostClassifier.load(path)
+    assert np.array_equal(again.predict(Xt), p) and again.threshold == clf.threshold
+    with pytest.raises(MmempError, match="no ghost classifier"):
+        GhostClassifier.load(tmp_path / "missing.joblib")
+
+
 def test_expected_counts_fall_with_range():
     q = np.array([[5.0, 0, 0], [40.0, 0, 0]])
     E = expected_counts([q] * 5, np.tile(np.eye(4), (5, 1, 1)), np.array([1.0, 1.0]), angle_sigma_rad=0.05,
@@ -166,6 +233,24 @@ def test_refine_command(store, capsys):
     assert "scores" in doc
     assert main(["refine", str(store), "--frames", "1"]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_refine_command_doppler_and_learned_rules(store):
+    from mmemp.pipeline import PointsDirectory
+    from mmemp.refine.cli import main
+
+    for rule in ("doppler", "combined", "learned"):
+        out = store / "points" / f"refined_{rule}"
+        assert main(["refine", str(store), "--transforms", "truth", "--rule", rule, "-o", str(out)]) == 0
+        doc = json.loads((out / "refine.json").read_text())
+        assert doc["parameters"]["rule"] == rule
+        checked = [f for f in doc["frames"] if f["checked"]]
+        for f in checked:
+            assert len(PointsDirectory.open(out / "refined").load(f["index"])[0]) == \
+                len(PointsDirectory.open(out).load(f["index"])[0]) - f["n_spurious"]
+    from mmemp.refine.classifier import GhostClassifier
+
+    assert doc["parameters"]["threshold"] == pytest.approx(GhostClassifier.load().threshold)
 
 
 def test_odometry_command(store):

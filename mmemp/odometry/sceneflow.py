@@ -17,6 +17,13 @@ Network (CPU-sized: a few hundred points, ~60 k parameters)
 * a cost volume: for each point of P, its k nearest points of C, their features and offsets;
 * a head on [own features, cost features, global max feature] -> flow (3) and a moving logit.
 
+Doppler prior. The flow is predicted as a residual on the rigid translation that the previous
+cloud's own Doppler ego velocity implies over the pair's time step: ``f_i = -v_radar dt + df_i``,
+and the cost volume looks for each point's neighbours around ``p_i - v_radar dt``. Without it the
+network has to infer a translation from geometry alone and cannot know the time step (pairs 0.1 s
+and 0.2 s apart look alike): the first model, trained that way, was off by 25-60 cm per frame at
+5-12 m/s, worse than ICP. The time step is an input of :meth:`FlowModel.estimate`.
+
 Losses (:func:`flow_losses`)
 ----------------------------
 * the paper's transformation loss ``L_trans = mean_i ||(R^T R_hat - I) p_i + t - t_hat||``
@@ -59,6 +66,7 @@ class FlowConfig:
     k: int = 8
     width: int = 32
     moving_margin_mps: float = 0.5
+    doppler_prior: bool = True
 
 
 @dataclass(frozen=True)
@@ -158,6 +166,9 @@ def _build_net(cfg: FlowConfig):
             self.edge = mlp(2 * w + 3, 2 * w, 2 * w)
             self.cost = mlp(4 * w + 3 + 1, 2 * w, 2 * w)
             self.head = nn.Sequential(mlp(8 * w, 2 * w, w), nn.Linear(w, 4))
+            # zero flow residual at the start: an untrained network reproduces the Doppler prior
+            nn.init.zeros_(self.head[-1].weight)
+            nn.init.zeros_(self.head[-1].bias)
 
         def encode(self, x, feat):
             h = self.point(feat)
@@ -166,9 +177,13 @@ def _build_net(cfg: FlowConfig):
                            gather(x, idx) - x[:, :, None]], -1)
             return self.edge(e).max(2).values
 
-        def forward(self, xp, fp, xc, fc, mp=None, mc=None):
-            """xp [B, N, 3] (m), fp [B, N, 6]; xc [B, M, 3], fc [B, M, 6]; masks [B, N], [B, M] (1 valid)."""
+        def forward(self, xp, fp, xc, fc, mp=None, mc=None, base=None):
+            """xp [B, N, 3] (m), fp [B, N, 6]; xc [B, M, 3], fc [B, M, 6]; masks [B, N], [B, M] (1 valid);
+            base [B, 3]: the prior translation added to every point's flow (m)."""
             big = 1e4
+            if base is None:
+                base = torch.zeros(xp.shape[0], 3)
+            xp = xp + base[:, None]  # neighbours are looked for where the prior puts each point
             if mc is not None:
                 xc = xc + (1 - mc)[..., None] * big
             if mp is not None:
@@ -189,7 +204,7 @@ def _build_net(cfg: FlowConfig):
             else:
                 g_glob = g.max(1).values
             out = self.head(torch.cat([g, g_glob[:, None].expand(-1, g.shape[1], -1)], -1))
-            return out[..., :3] * 2.0, out[..., 3]
+            return out[..., :3] * 2.0 + base[:, None], out[..., 3]
 
     return FlowNet()
 
@@ -202,7 +217,7 @@ def _batch(pairs: list[dict], device=None):
     M = max(len(p["xc"]) for p in pairs)
     out = {"xp": torch.zeros(B, N, 3), "fp": torch.zeros(B, N, 6), "mp": torch.zeros(B, N),
            "xc": torch.zeros(B, M, 3), "fc": torch.zeros(B, M, 6), "mc": torch.zeros(B, M),
-           "mov": torch.zeros(B, N)}
+           "mov": torch.zeros(B, N), "base": torch.zeros(B, 3)}
     for b, p in enumerate(pairs):
         n, m = len(p["xp"]), len(p["xc"])
         out["xp"][b, :n] = torch.as_tensor(p["xp"], dtype=torch.float32)
@@ -211,6 +226,8 @@ def _batch(pairs: list[dict], device=None):
         out["xc"][b, :m] = torch.as_tensor(p["xc"], dtype=torch.float32)
         out["fc"][b, :m] = torch.as_tensor(p["fc"])
         out["mc"][b, :m] = 1
+        if "base" in p:
+            out["base"][b] = torch.as_tensor(p["base"], dtype=torch.float32)
         if "mov" in p:
             out["mov"][b, :n] = torch.as_tensor(p["mov"], dtype=torch.float32)
     if "T" in pairs[0]:
@@ -222,7 +239,7 @@ def _batch(pairs: list[dict], device=None):
 def _rigid(net, b):
     import torch
 
-    flow, logit = net(b["xp"], b["fp"], b["xc"], b["fc"], b["mp"], b["mc"])
+    flow, logit = net(b["xp"], b["fp"], b["xc"], b["fc"], b["mp"], b["mc"], b["base"])
     prob = torch.sigmoid(logit)
     w = (1 - prob) * b["mp"]
     R, t = kabsch_torch(b["xp"], b["xp"] + flow, w)
@@ -257,19 +274,30 @@ class FlowModel:
 
     def prepare(self, xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, snr_db: np.ndarray,
                 rng: np.random.Generator | None = None) -> dict:
-        """One cloud's network input (subsampled): {'x' [n, 3], 'f' [n, 6], 'index' [n]}."""
+        """One cloud's network input (subsampled): {'x' [n, 3], 'f' [n, 6], 'index' [n], 'v' [3]} with
+        'v' the radar velocity fitted to the cloud's radial velocities (radar frame) [m/s]."""
         idx = _subsample(len(xyz_m), snr_db, self.config.max_points, rng)
         x = np.asarray(xyz_m, float)[idx]
-        return {"x": x, "f": _features(x, np.asarray(radial_velocity_mps)[idx], np.asarray(snr_db)[idx]),
-                "index": idx}
+        vr = np.asarray(radial_velocity_mps, float)[idx]
+        v = doppler_ego_velocity(x, vr)[0] if self.config.doppler_prior else np.zeros(3)
+        return {"x": x, "f": _features(x, vr, np.asarray(snr_db)[idx]), "index": idx, "v": v}
 
-    def estimate(self, prev: dict, cur: dict) -> FlowResult:
-        """Flow, moving probability and ``T_p^c`` for two prepared clouds (:meth:`prepare`)."""
+    def prior(self, prev: dict, dt_s: float) -> np.ndarray:
+        """[3] the prior translation of the flow: the previous cloud's Doppler velocity over dt [m]."""
+        if not dt_s > 0:
+            raise ValueError(f"the time step between the clouds must be > 0 s, got {dt_s}")
+        return -np.asarray(prev["v"], float) * float(dt_s)
+
+    def estimate(self, prev: dict, cur: dict, dt_s: float) -> FlowResult:
+        """Flow, moving probability and ``T_p^c`` for two prepared clouds (:meth:`prepare`) ``dt_s`` apart."""
         import torch
 
+        base = self.prior(prev, dt_s)
         if len(prev["x"]) < 3 or len(cur["x"]) < 3:
-            return FlowResult(np.zeros((len(prev["x"]), 3)), np.zeros(len(prev["x"])), np.eye(4), prev["index"])
-        b = _batch([{"xp": prev["x"], "fp": prev["f"], "xc": cur["x"], "fc": cur["f"]}])
+            T = np.eye(4)
+            T[:3, 3] = base
+            return FlowResult(np.tile(base, (len(prev["x"]), 1)), np.zeros(len(prev["x"])), T, prev["index"])
+        b = _batch([{"xp": prev["x"], "fp": prev["f"], "xc": cur["x"], "fc": cur["f"], "base": base}])
         self.net.eval()
         # A net this small runs fastest on one thread: intra-op threads only add synchronisation
         # (8.5 ms on one thread against 400 ms on two on a loaded 2-core machine).
@@ -314,7 +342,7 @@ def _pair_sample(model: FlowModel, prev: dict, cur: dict, T_pc: np.ndarray, dt_s
     xp, xc = a["x"] @ Rz.T, c["x"] @ Rz.T
     fp, fc = a["f"].copy(), c["f"].copy()
     fp[:, :3], fc[:, :3] = xp / 20.0, xc / 20.0
-    return {"xp": xp, "fp": fp, "xc": xc, "fc": fc, "mov": mov, "T": T}
+    return {"xp": xp, "fp": fp, "xc": xc, "fc": fc, "mov": mov, "T": T, "base": Rz @ model.prior(a, dt_s)}
 
 
 def train_flow(data: list[str | Path], *, epochs: int = 40, seed: int = 0, pseudo_gt: str = "ekf",

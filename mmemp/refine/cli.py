@@ -29,8 +29,14 @@ def _cmd_refine(args) -> int:
     except ValueError as exc:
         raise MmempError(str(exc)) from None
     rule = Rule(args.rule)
-    thr = args.threshold if args.threshold is not None else {Rule.PERCENTILE: 5.0, Rule.ABSOLUTE: 2.0,
-                                                             Rule.EXPECTED: 0.75}[rule]
+    classifier = None
+    if rule is Rule.LEARNED or args.classifier:
+        from mmemp.refine.classifier import DEFAULT_WEIGHTS, GhostClassifier
+
+        classifier = GhostClassifier.load(args.classifier or DEFAULT_WEIGHTS)
+    thr = args.threshold if args.threshold is not None else {
+        Rule.PERCENTILE: 5.0, Rule.ABSOLUTE: 2.0, Rule.EXPECTED: 0.75, Rule.DOPPLER: 4.0, Rule.COMBINED: 0.25,
+        Rule.LEARNED: classifier.threshold if classifier is not None else 0.5}[rule]
     objects = args.objects or ("recon" if (Path(args.data) / "recon" / "ground-plane").is_dir() else "none")
     cfg = RefineConfig(stability=stab, rule=rule, threshold=thr, objects=ObjectSource(objects))
     seq = load_sequence(args.data, args.points)
@@ -52,7 +58,7 @@ def _cmd_refine(args) -> int:
             marks = None
             rows.append({"index": i, "checked": False})
         else:
-            r = refine_frame(seq, seq.clouds, T_rel, k, cfg, cov)
+            r = refine_frame(seq, seq.clouds, T_rel, k, cfg, cov, classifier)
             marks = r["spurious"]
             rows.append({"index": i, "checked": True, "n_points": len(cloud), "n_spurious": int(marks.sum()),
                          "d_b_m": r["adaptive"].d_b_m, "d_j_m": {str(j): d for j, d in r["adaptive"].d_j_m.items()}})
@@ -109,6 +115,8 @@ def _cmd_odometry(args) -> int:
 
 def add_commands(subparsers) -> None:
     """Register ``refine`` and ``odometry`` on an argparse sub-parser collection."""
+    from mmemp.refine.stability import Rule
+
     p = subparsers.add_parser(
         "refine", help="mark and remove spurious (multipath) points by spatial stability (Algorithm 1)",
         description="Velocity-adaptive spatial stability check over F aligned frames. Writes OUT (the clouds "
@@ -119,12 +127,18 @@ def add_commands(subparsers) -> None:
     p.add_argument("-o", "--output", metavar="OUT", help="output points directory (default <P>_refined)")
     p.add_argument("--frames", type=int, default=5, help="F, frames superimposed (default 5)")
     p.add_argument("--d0", type=float, default=0.5, help="minimum neighbourhood radius d0 [m] (default 0.5)")
-    p.add_argument("--rule", choices=("percentile", "absolute", "expected"), default="expected",
-                   help="decision rule (default expected; the paper's is percentile)")
+    p.add_argument("--rule", choices=[r.value for r in Rule], default="expected",
+                   help="decision rule (default expected; the paper's is percentile; doppler: radial velocity "
+                        "inconsistent with a static world; combined: expected or doppler; learned: the ghost "
+                        "classifier)")
     p.add_argument("--threshold", type=float,
-                   help="rule parameter: percentile q (default 5), count n_min (default 2), alpha (default 0.75)")
-    p.add_argument("--transforms", choices=("flow", "pseudo-gt", "truth", "icp"), default="flow",
-                   help="frame alignment: radar scene-flow network (default), EKF pseudo ground truth, exact, ICP")
+                   help="rule parameter: percentile q (default 5), count n_min (default 2), alpha (expected 0.75, "
+                        "combined 0.25), Doppler z (default 4), ghost probability (default: the classifier's own)")
+    p.add_argument("--classifier", metavar="PATH",
+                   help="ghost classifier for --rule learned (default: the shipped one)")
+    p.add_argument("--transforms", choices=("flow", "pseudo-gt", "truth", "icp", "doppler"), default="flow",
+                   help="frame alignment: radar scene-flow network (default), EKF pseudo ground truth, "
+                        "exact, ICP, Doppler translation")
     p.add_argument("--objects", choices=("recon", "none", "oracle"),
                    help="per-object neighbourhoods: from the dynamic reconstruction (recon; the default when "
                         "DATA/recon/ground-plane exists, else none), none, or from the truth (oracle: an upper "
@@ -141,7 +155,8 @@ def add_commands(subparsers) -> None:
     p.add_argument("data", metavar="DATA", help="sequence store with radar and IMU")
     p.add_argument("--points", metavar="P", help="points directory (default DATA/points/ca-cfar)")
     p.add_argument("-o", "--output", metavar="DIR", help="output directory (default DATA/odometry)")
-    p.add_argument("--transforms", choices=("flow", "icp"), default="flow", help="radar ego-motion method")
+    p.add_argument("--transforms", choices=("flow", "icp", "doppler"), default="flow",
+                   help="radar ego-motion method (doppler: translation from the radial velocities, no rotation)")
     p.add_argument("--seed", type=int, default=0, help="seed of the VI drift draw")
     p.set_defaults(func=_cmd_odometry)
 

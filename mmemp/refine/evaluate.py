@@ -3,7 +3,9 @@
 Transform sources (:class:`TransformSource`) give the ``T_p^c`` between consecutive radar frames:
 ``truth`` (exact, store), ``pseudo-gt`` (the EKF of VI poses and learned inertial displacements),
 ``flow`` (the radar scene-flow network + weighted Kabsch: radar only, the paper's test-time
-pipeline) and ``icp`` (Kabsch on raw points with nearest-neighbour correspondences).
+pipeline), ``icp`` (Kabsch on raw points with nearest-neighbour correspondences) and ``doppler``
+(the translation the previous cloud's Doppler ego velocity gives over the time step, no rotation:
+the prior the flow network refines, kept as a baseline).
 
 Scores use the exact multipath labels: a point is a ghost when ``is_multipath``; *real* points are
 all the others. precision = marked ghosts / marked, recall = marked ghosts / ghosts,
@@ -20,9 +22,11 @@ import numpy as np
 from mmemp.odometry.lie import T_inv
 from mmemp.refine.sequence import SequenceData
 from mmemp.refine.stability import (
+    DopplerEvidence,
     Rule,
     StabilityConfig,
     decide,
+    doppler_consistency,
     expected_counts,
     naive_stability,
     velocity_adaptive_stability,
@@ -37,6 +41,7 @@ class TransformSource(enum.Enum):
     PSEUDO_GT = "pseudo-gt"
     FLOW = "flow"
     ICP = "icp"
+    DOPPLER = "doppler"
 
 
 class ObjectSource(enum.Enum):
@@ -57,7 +62,11 @@ class RefineConfig:
         threshold: its parameter (percentile q, count n_min, or alpha).
         objects: source of per-object neighbourhoods.
         naive_radius_m: radius of the fixed-radius check [m].
-        angle_sigma_rad, range_sigma_m: point jitter for the EXPECTED rule.
+        angle_sigma_rad, range_sigma_m: point jitter for the EXPECTED rule (the angle error also
+            enters the Doppler consistency).
+        doppler_sigma_mps: radial-velocity error of the Doppler consistency.
+        doppler_k: z threshold of the COMBINED rule's Doppler part.
+        min_support: same-residual neighbours that clear a Doppler-inconsistent point.
     """
 
     stability: StabilityConfig = field(default_factory=StabilityConfig)
@@ -67,6 +76,9 @@ class RefineConfig:
     naive_radius_m: float = 0.5
     angle_sigma_rad: float = 0.05
     range_sigma_m: float = 0.1
+    doppler_sigma_mps: float = 0.2
+    doppler_k: float = 4.0
+    min_support: int = 2
 
 
 def frame_transforms(seq: SequenceData, source: TransformSource | str, *, flow_model=None, seed: int = 0,
@@ -79,6 +91,14 @@ def frame_transforms(seq: SequenceData, source: TransformSource | str, *, flow_m
         return seq.fused(seed).T_rel
     clouds = seq.clouds if clouds is None else clouds
     out = np.zeros((len(clouds) - 1, 4, 4))
+    if source is TransformSource.DOPPLER:
+        from mmemp.odometry.sceneflow import doppler_ego_velocity
+
+        for k in range(1, len(clouds)):
+            out[k - 1] = np.eye(4)
+            v = doppler_ego_velocity(clouds[k - 1].xyz_m, clouds[k - 1].radial_velocity_mps)[0]
+            out[k - 1, :3, 3] = -v * (seq.time_s[k] - seq.time_s[k - 1])
+        return out
     if source is TransformSource.ICP:
         from mmemp.odometry.kabsch import icp
 
@@ -90,7 +110,7 @@ def frame_transforms(seq: SequenceData, source: TransformSource | str, *, flow_m
     model = flow_model or FlowModel.load()
     prep = [model.prepare(c.xyz_m, c.radial_velocity_mps, c.snr_db) for c in clouds]
     for k in range(1, len(clouds)):
-        out[k - 1] = model.estimate(prep[k - 1], prep[k]).T_pc
+        out[k - 1] = model.estimate(prep[k - 1], prep[k], seq.time_s[k] - seq.time_s[k - 1]).T_pc
     return out
 
 
@@ -114,6 +134,9 @@ class Counts:
         radius_m: [P] Algorithm 1 radius.
         is_ghost: [P] exact multipath label.
         d_b_m: per frame, the background radius.
+        doppler_z, support: [P] Doppler inconsistency and same-residual support (DOPPLER rule).
+        features: [P, F] the classifier's evidence (:mod:`mmemp.refine.classifier`).
+        ghost_prob: [P] the classifier's output, when one was given (LEARNED rule).
     """
 
     frame: np.ndarray
@@ -123,6 +146,10 @@ class Counts:
     radius_m: np.ndarray
     is_ghost: np.ndarray
     d_b_m: list[float]
+    doppler_z: np.ndarray | None = None
+    support: np.ndarray | None = None
+    features: np.ndarray | None = None
+    ghost_prob: np.ndarray | None = None
 
 
 def _align_sigmas(T_rel_cov: np.ndarray | None, k: int, F: int) -> tuple[np.ndarray, np.ndarray]:
@@ -139,8 +166,14 @@ def _align_sigmas(T_rel_cov: np.ndarray | None, k: int, F: int) -> tuple[np.ndar
 
 
 def refine_frame(seq: SequenceData, clouds, T_rel: np.ndarray, k: int, config: RefineConfig,
-                 T_rel_cov: np.ndarray | None = None) -> dict:
-    """Counts and marks of frame position k (needs k >= F-1)."""
+                 T_rel_cov: np.ndarray | None = None, classifier=None) -> dict:
+    """Counts, Doppler evidence, classifier features and marks of frame position k (needs k >= F-1).
+
+    ``classifier`` (a :class:`~mmemp.refine.classifier.GhostClassifier`) is needed by the LEARNED
+    rule and otherwise only adds its probabilities to the result.
+    """
+    from mmemp.refine.classifier import point_features
+
     F = config.stability.frames
     xyz = [clouds[k - i].xyz_m for i in range(F)]
     T_i0 = window_transforms(T_rel, k, F)
@@ -155,19 +188,30 @@ def refine_frame(seq: SequenceData, clouds, T_rel: np.ndarray, k: int, config: R
     a, b = _align_sigmas(T_rel_cov, k, F)
     E = expected_counts(xyz, T_i0, res.radius_m, angle_sigma_rad=config.angle_sigma_rad,
                         range_sigma_m=config.range_sigma_m, align_sigma_m=a, align_rot_sigma_rad=b)
-    marks = decide(res.counts, config.rule, config.threshold, E)
-    return {"adaptive": res, "naive": nv.counts, "expected": E, "spurious": marks}
+    c = clouds[k]
+    dop = doppler_consistency(c.xyz_m, c.radial_velocity_mps, angle_sigma_rad=config.angle_sigma_rad,
+                              doppler_sigma_mps=config.doppler_sigma_mps, k=config.doppler_k)
+    feats = point_features(c.xyz_m, c.snr_db, doppler=dop, adaptive=res.counts, naive=nv.counts, expected=E,
+                           radius_m=res.radius_m)
+    if config.rule is Rule.LEARNED and classifier is None:
+        raise ValueError("the LEARNED rule needs a ghost classifier")
+    prob = classifier.predict(feats) if classifier is not None else None
+    marks = decide(res.counts, config.rule, config.threshold, E, doppler=dop, doppler_k=config.doppler_k,
+                   min_support=config.min_support, ghost_probability=prob)
+    return {"adaptive": res, "naive": nv.counts, "expected": E, "doppler": dop, "features": feats,
+            "ghost_prob": prob, "spurious": marks}
 
 
 def collect_counts(seq: SequenceData, T_rel: np.ndarray, config: RefineConfig, clouds=None,
-                   T_rel_cov: np.ndarray | None = None) -> Counts:
+                   T_rel_cov: np.ndarray | None = None, classifier=None) -> Counts:
     """Run both checks on every frame with F-1 predecessors and pool the per-point results."""
     clouds = seq.clouds if clouds is None else clouds
     F = config.stability.frames
-    cols: dict[str, list] = {k: [] for k in ("frame", "naive", "adaptive", "expected", "radius", "ghost")}
+    cols: dict[str, list] = {k: [] for k in ("frame", "naive", "adaptive", "expected", "radius", "ghost", "z",
+                                             "support", "features", "prob")}
     d_b = []
     for k in range(F - 1, len(clouds)):
-        r = refine_frame(seq, clouds, T_rel, k, config, T_rel_cov)
+        r = refine_frame(seq, clouds, T_rel, k, config, T_rel_cov, classifier)
         c = clouds[k]
         cols["frame"].append(np.full(len(c), k))
         cols["naive"].append(r["naive"])
@@ -175,10 +219,16 @@ def collect_counts(seq: SequenceData, T_rel: np.ndarray, config: RefineConfig, c
         cols["expected"].append(r["expected"])
         cols["radius"].append(r["adaptive"].radius_m)
         cols["ghost"].append(np.asarray(c.is_multipath, bool) if c.labelled else np.zeros(len(c), bool))
+        cols["z"].append(r["doppler"].z)
+        cols["support"].append(r["doppler"].support)
+        cols["features"].append(r["features"])
+        cols["prob"].append(r["ghost_prob"] if r["ghost_prob"] is not None else np.full(len(c), np.nan))
         d_b.append(r["adaptive"].d_b_m)
     cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
+    feats = np.concatenate(cols["features"]) if cols["features"] else np.zeros((0, 0), np.float32)
     return Counts(cat["frame"].astype(int), cat["naive"], cat["adaptive"], cat["expected"], cat["radius"],
-                  cat["ghost"].astype(bool), d_b)
+                  cat["ghost"].astype(bool), d_b, cat["z"], cat["support"].astype(int), feats,
+                  cat["prob"] if classifier is not None else None)
 
 
 def score(marks: np.ndarray, is_ghost: np.ndarray) -> dict:
@@ -190,36 +240,48 @@ def score(marks: np.ndarray, is_ghost: np.ndarray) -> dict:
             "n_real": int((~g).sum())}
 
 
-def _per_frame(counts: Counts, values: np.ndarray, rule: Rule, thr: float, expected: np.ndarray | None) -> np.ndarray:
+def _per_frame(counts: Counts, values: np.ndarray, rule: Rule, thr: float, expected: np.ndarray | None,
+               config: RefineConfig | None = None) -> np.ndarray:
+    config = config or RefineConfig()
     out = np.zeros(len(values), bool)
     for k in np.unique(counts.frame):
         sel = counts.frame == k
-        out[sel] = decide(values[sel], rule, thr, None if expected is None else expected[sel])
+        dop = (DopplerEvidence(np.zeros(3), np.zeros(int(sel.sum())), counts.doppler_z[sel], counts.support[sel])
+               if counts.doppler_z is not None else None)
+        out[sel] = decide(values[sel], rule, thr, None if expected is None else expected[sel], doppler=dop,
+                          doppler_k=config.doppler_k, min_support=config.min_support,
+                          ghost_probability=None if counts.ghost_prob is None else counts.ghost_prob[sel])
     return out
 
 
-def rule_scores(counts: Counts, which: str, rule: Rule, thr: float) -> dict:
-    """Scores of one (count kind, rule, threshold); ``which`` is 'naive' or 'adaptive'."""
+def rule_scores(counts: Counts, which: str, rule: Rule, thr: float, config: RefineConfig | None = None) -> dict:
+    """Scores of one (count kind, rule, threshold); ``which`` is 'naive' or 'adaptive' (the count the
+    count-based rules threshold; DOPPLER and LEARNED do not use it)."""
     vals = counts.naive if which == "naive" else counts.adaptive
-    return score(_per_frame(counts, vals, rule, thr, counts.expected), counts.is_ghost)
+    return score(_per_frame(counts, vals, rule, thr, counts.expected, config), counts.is_ghost)
 
 
 SWEEPS = {
     Rule.PERCENTILE: np.concatenate([np.arange(0.0, 20.0, 1.0), np.arange(20.0, 101.0, 5.0)]),
     Rule.ABSOLUTE: np.arange(0.0, 41.0, 1.0),
     Rule.EXPECTED: np.concatenate([np.arange(0.0, 1.0, 0.05), np.arange(1.0, 4.01, 0.25)]),
+    Rule.DOPPLER: np.concatenate([np.arange(0.0, 12.0, 0.5), np.arange(12.0, 41.0, 4.0)]),
+    Rule.COMBINED: np.concatenate([np.arange(0.0, 1.0, 0.05), np.arange(1.0, 4.01, 0.25)]),
+    Rule.LEARNED: np.concatenate([np.arange(0.0, 0.1, 0.005), np.arange(0.1, 1.0, 0.02), [1.0]]),
 }
 PUBLISHED = {Rule.PERCENTILE: 5.0}
+COUNT_RULES = (Rule.PERCENTILE, Rule.ABSOLUTE, Rule.EXPECTED, Rule.COMBINED)
 
 
-def sweep(counts: Counts) -> dict:
-    """PR curves: for each (check, rule), the scores over that rule's threshold sweep."""
+def sweep(counts: Counts, config: RefineConfig | None = None) -> dict:
+    """PR curves: for each (check, rule), the scores over that rule's threshold sweep. The count
+    rules run on both checks' counts; DOPPLER once, LEARNED when the counts carry probabilities."""
+    keys = [(w, r) for w in ("naive", "adaptive") for r in COUNT_RULES] + [("adaptive", Rule.DOPPLER)]
+    if counts.ghost_prob is not None:
+        keys.append(("adaptive", Rule.LEARNED))
     out = {}
-    for which in ("naive", "adaptive"):
-        for rule in Rule:
-            rows = []
-            for thr in SWEEPS[rule]:
-                s = rule_scores(counts, which, rule, float(thr))
-                rows.append({"threshold": float(thr), **s})
-            out[f"{which}/{rule.value}"] = rows
+    for which, rule in keys:
+        rows = [{"threshold": float(thr), **rule_scores(counts, which, rule, float(thr), config)}
+                for thr in SWEEPS[rule]]
+        out[f"{which}/{rule.value}" if rule in COUNT_RULES else rule.value] = rows
     return out

@@ -39,17 +39,20 @@ def best_at(rows: list[dict], max_lost: float = 0.05) -> dict | None:
     return max(ok, key=lambda r: (r["recall"], -r["real_lost"])) if ok else None
 
 
-def ghost_section(seq, T_rel, config) -> tuple[dict, dict]:
+def ghost_section(seq, T_rel, config, classifier=None) -> tuple[dict, dict]:
     from mmemp.refine.evaluate import collect_counts, rule_scores, sweep
     from mmemp.refine.stability import Rule
 
-    counts = collect_counts(seq, T_rel, config)
-    curves = sweep(counts)
+    counts = collect_counts(seq, T_rel, config, classifier=classifier)
+    curves = sweep(counts, config)
     summ = {"ghost_fraction": _r(counts.is_ghost.mean()), "n_points": len(counts.is_ghost),
             "d_b_m_median": _r(np.median(counts.d_b_m), 3),
             "published_naive_p5": rule_scores(counts, "naive", Rule.PERCENTILE, 5.0),
             "published_adaptive_p5": rule_scores(counts, "adaptive", Rule.PERCENTILE, 5.0),
             "best_at_5pct_real_lost": {k: best_at(v) for k, v in curves.items()}}
+    if classifier is not None:
+        summ["learned_at_shipped_threshold"] = {"threshold": classifier.threshold,
+                                                **rule_scores(counts, "adaptive", Rule.LEARNED, classifier.threshold)}
     return summ, curves
 
 
@@ -62,10 +65,12 @@ def plot_pr(all_curves: dict, path: Path) -> None:
     names = list(all_curves)
     fig, axes = plt.subplots(2, len(names), figsize=(4.2 * len(names), 7.5), squeeze=False)
     styles = {"naive/percentile": ("C0", "--"), "naive/absolute": ("C0", "-"), "naive/expected": ("C0", ":"),
-              "adaptive/percentile": ("C3", "--"), "adaptive/absolute": ("C3", "-"), "adaptive/expected": ("C2", "-")}
+              "naive/combined": ("C0", "-."), "adaptive/percentile": ("C3", "--"), "adaptive/absolute": ("C3", "-"),
+              "adaptive/expected": ("C2", "-"), "adaptive/combined": ("C1", "-"), "doppler": ("C4", "-"),
+              "learned": ("k", "-")}
     for j, name in enumerate(names):
         for key, rows in all_curves[name].items():
-            c, ls = styles[key]
+            c, ls = styles.get(key, ("C7", "-"))
             rec = [r["recall"] or 0 for r in rows]
             prec = [r["precision"] if r["precision"] is not None else np.nan for r in rows]
             lost = [r["real_lost"] or 0 for r in rows]
@@ -131,17 +136,79 @@ def plot_nees(res, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def write_readme(summary: dict, path: Path) -> None:
+    """``README.md`` of the report: the tables of ``summary.json`` (figures are the PNGs beside it)."""
+    seqs = summary["sequences"]
+    L = ["# Refinement report", "",
+         "Held-out ego-moving sequences (`python reports/refine/make_data.py`), CA-CFAR points "
+         "(Pfa 1e-4), F = 5, d0 = 0.5 m, neighbours counted in the 4 earlier frames. Made by "
+         "`python -m mmemp.refine.report " + " ".join(f"DATA/{n}" for n in seqs) + " -o reports/refine`; "
+         "the numbers below are copied from `summary.json` by that command.", "",
+         "## Ego-motion per frame (median translation cm / rotation deg against the exact transforms)", "",
+         "| sequence | " + " | ".join(next(iter(seqs.values()))["ego_motion"]) + " |",
+         "|---" * (1 + len(next(iter(seqs.values()))["ego_motion"])) + "|"]
+    for n, sec in seqs.items():
+        L.append(f"| {n} | " + " | ".join(f"{v['trans_cm_median']:.1f} / {v['rot_deg_median']:.3f}"
+                                          for v in sec["ego_motion"].values()) + " |")
+    L += ["", "## Ghost removal against the exact multipath labels", "",
+          "Best recall with at most 5 % of real points removed, over each rule's threshold sweep "
+          "(precision in brackets), frame alignment from the scene-flow network; `published` is the paper's "
+          "5th-percentile rule at q = 5. Curves: `ghost_pr_curves.png`.", ""]
+    rules = list(next(iter(seqs.values()))["ghosts_flow_transforms"]["best_at_5pct_real_lost"])
+    L += ["| sequence | ghosts | published | " + " | ".join(rules) + " | learned @ shipped threshold |",
+          "|---" * (4 + len(rules)) + "|"]
+    for n, sec in seqs.items():
+        g = sec["ghosts_flow_transforms"]
+        pub = g["published_adaptive_p5"]
+        cells = []
+        for r in rules:
+            b = g["best_at_5pct_real_lost"][r]
+            cells.append("-" if b is None else f"{_pct(b['recall'])} ({_pct(b['precision'])})")
+        lt = g.get("learned_at_shipped_threshold")
+        lcell = "-" if lt is None else f"{_pct(lt['recall'])} ({_pct(lt['precision'])}), lost {_pct(lt['real_lost'])}"
+        L.append(f"| {n} | {_pct(g['ghost_fraction'])} | {_pct(pub['recall'])} | " + " | ".join(cells)
+                 + f" | {lcell} |")
+    L += ["", "Values are percentages: recall (precision).", "",
+          "With the exact transforms instead (alignment error removed):", "",
+          "| sequence | " + " | ".join(rules) + " |", "|---" * (1 + len(rules)) + "|"]
+    for n, sec in seqs.items():
+        g = sec["ghosts_truth_transforms"]["best_at_5pct_real_lost"]
+        cells = ["-" if g.get(r) is None else f"{_pct(g[r]['recall'])} ({_pct(g[r]['precision'])})" for r in rules]
+        L.append(f"| {n} | " + " | ".join(cells) + " |")
+    keys = list(next(iter(seqs.values()))["ate"])
+    L += ["", "## Radar odometry: ATE RMSE [m] of Kabsch chains (evo)", "",
+          "`refined` uses the rule in `summary.json` (`refined_rule`). The paper reports 5.62 / 2.19 / 1.38 m "
+          "(OS-CFAR / mmEMP / ground truth) on its own data.", "",
+          "| sequence | " + " | ".join(keys) + " |", "|---" * (1 + len(keys)) + "|"]
+    for n, sec in seqs.items():
+        L.append(f"| {n} | " + " | ".join(f"{sec['ate'][k]['rmse_m']:.2f}" for k in keys) + " |")
+    if "nees" in summary:
+        ne = summary["nees"]
+        L += ["", "## EKF consistency", "",
+              f"ANEES over {ne['runs']} runs of {ne['duration_s']:.0f} s: pose {ne['anees_pose_mean']:.2f}, relative "
+              f"transform {ne['anees_rel_mean']:.2f}; 95 % band [{ne['band_95'][0]:.2f}, {ne['band_95'][1]:.2f}] "
+              "(6 dof). `ekf_nees.png`."]
+    path.write_text("\n".join(L) + "\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mmemp.refine.report")
     ap.add_argument("data", nargs="+", help="held-out sequence stores (radar + IMU)")
     ap.add_argument("-o", "--output", default="reports/refine")
     ap.add_argument("--nees-runs", type=int, default=10)
     ap.add_argument("--threshold", type=float, default=0.75, help="alpha of the EXPECTED rule for the refined ATE")
+    ap.add_argument("--classifier", default=None, help="ghost classifier (default: the shipped one, when present)")
     args = ap.parse_args(argv)
 
     from mmemp.odometry.inertial import DEFAULT_WEIGHTS, InertialModel
     from mmemp.odometry.metrics import ate, chain
     from mmemp.odometry.sceneflow import FlowModel
+    from mmemp.refine.classifier import DEFAULT_WEIGHTS as CLF_WEIGHTS
+    from mmemp.refine.classifier import GhostClassifier
     from mmemp.refine.evaluate import RefineConfig, frame_transforms, refine_frame
     from mmemp.refine.sequence import load_sequence
     from mmemp.refine.stability import Rule, StabilityConfig
@@ -154,6 +221,10 @@ def main(argv: list[str] | None = None) -> int:
     summary: dict = {"sequences": {}, "flow_model": flow.info, "notes": []}
     if have_inertial:
         summary["inertial_model"] = InertialModel.load().info
+    clf_path = Path(args.classifier) if args.classifier else CLF_WEIGHTS
+    classifier = GhostClassifier.load(clf_path) if clf_path.exists() else None
+    if classifier is not None:
+        summary["ghost_classifier"] = classifier.info
     all_curves, trajs = {}, {}
     cfg = RefineConfig(stability=StabilityConfig(include_current=False))
     for d in args.data:
@@ -163,15 +234,21 @@ def main(argv: list[str] | None = None) -> int:
         fused = seq.fused(use_network=have_inertial)
         T_flow = frame_transforms(seq, "flow", flow_model=flow)
         T_icp = frame_transforms(seq, "icp")
-        sec["ego_motion"] = ego_motion(seq, {"flow": T_flow, "icp_raw_points": T_icp, "pseudo_gt_ekf": fused.T_rel})
-        sec["ghosts_flow_transforms"], curves = ghost_section(seq, T_flow, cfg)
+        sec["ego_motion"] = ego_motion(seq, {"flow": T_flow, "doppler_prior": frame_transforms(seq, "doppler"),
+                                             "icp_raw_points": T_icp, "pseudo_gt_ekf": fused.T_rel})
+        sec["ghosts_flow_transforms"], curves = ghost_section(seq, T_flow, cfg, classifier)
         sec["ghosts_truth_transforms"], _ = ghost_section(seq, frame_transforms(seq, "truth"), cfg)
         all_curves[name] = curves
         # radar odometry from raw CFAR points, refined points (EXPECTED rule) and the truth cloud
         refined = list(seq.clouds)
-        rcfg = RefineConfig(stability=cfg.stability, rule=Rule.EXPECTED, threshold=args.threshold)
+        if classifier is not None:  # the best rule when there is one, else the best threshold-free rule
+            rcfg = RefineConfig(stability=cfg.stability, rule=Rule.LEARNED, threshold=classifier.threshold)
+        else:
+            rcfg = RefineConfig(stability=cfg.stability, rule=Rule.EXPECTED, threshold=args.threshold)
+        sec["refined_rule"] = {"rule": rcfg.rule.value, "threshold": rcfg.threshold}
         for k in range(rcfg.stability.frames - 1, len(seq.clouds)):
-            refined[k] = seq.clouds[k].select(~refine_frame(seq, seq.clouds, T_flow, k, rcfg)["spurious"])
+            marks = refine_frame(seq, seq.clouds, T_flow, k, rcfg, classifier=classifier)["spurious"]
+            refined[k] = seq.clouds[k].select(~marks)
         truth_clouds = [seq.truth_cloud(k) for k in range(len(seq.frames))]
         T_ref = frame_transforms(seq, "flow", flow_model=flow, clouds=refined)
         T_tru = frame_transforms(seq, "flow", flow_model=flow, clouds=truth_clouds)
@@ -195,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     plot_nees(nees, out / "ekf_nees.png", f"EKF NEES, {'VI + IMU + learned displacement' if net else 'VI + IMU'}")
     summary["elapsed_s"] = round(time.time() - t0, 1)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    write_readme(summary, out / "README.md")
     print(f"wrote {out}")
     return 0
 

@@ -37,6 +37,16 @@ Decision rules (:class:`Rule`)
   point's own jitter ``sigma_p`` grows with range (angle resolution times range), the alignment
   error with the transform's uncertainty and the point's distance; so far points, whose
   re-detections scatter, are not held to the count of near ones.
+* ``DOPPLER``: spurious when the point's radial velocity contradicts a static world,
+  ``z_p = |v_r - u . v_radar| / sigma_p > k`` (``v_radar`` fitted to the frame's own radial
+  velocities, :func:`doppler_consistency`), unless the point has ``min_support`` or more neighbours
+  in its own frame that share its residual (a rigid moving object's points do; an isolated
+  inconsistent point is a ghost). A multipath return's Doppler is half the rate of change of its
+  whole path, which for a bounce off a second surface is not that of a static point at the
+  direction it arrives from: ``(u_A + u_B) . v / 2`` against ``u_B . v``.
+* ``COMBINED``: ``DOPPLER`` (its k fixed) or ``EXPECTED`` (threshold alpha).
+* ``LEARNED``: a classifier over all of this evidence (:mod:`mmemp.refine.classifier`), threshold
+  on its ghost probability.
 """
 
 from __future__ import annotations
@@ -52,7 +62,9 @@ __all__ = [
     "StabilityConfig",
     "StabilityResult",
     "TimeSpan",
+    "DopplerEvidence",
     "decide",
+    "doppler_consistency",
     "expected_counts",
     "naive_stability",
     "superimpose",
@@ -73,6 +85,9 @@ class Rule(enum.Enum):
     PERCENTILE = "percentile"
     ABSOLUTE = "absolute"
     EXPECTED = "expected"
+    DOPPLER = "doppler"
+    COMBINED = "combined"
+    LEARNED = "learned"
 
 
 @dataclass(frozen=True)
@@ -269,16 +284,80 @@ def expected_counts(clouds_xyz: Sequence[np.ndarray], T_i0: np.ndarray, radius_m
     return E
 
 
-def decide(counts: np.ndarray, rule: Rule | str, threshold: float, expected: np.ndarray | None = None
-           ) -> np.ndarray:
-    """Spurious marks [N] bool from neighbour counts [N].
+@dataclass(frozen=True)
+class DopplerEvidence:
+    """Doppler consistency of one frame's points with a static world.
+
+    Attributes:
+        v_radar_mps: [3] radar velocity fitted to the frame's radial velocities (radar frame) [m/s].
+        residual_mps: [N] ``v_r - u . v_radar`` [m/s] (positive approaching).
+        z: [N] ``|residual| / sigma``: sigma combines the Doppler quantisation with the angle error
+            times the velocity across the line of sight.
+        support: [N] neighbours within ``cluster_radius_m`` in the same frame whose residual is within
+            ``cluster_dv_mps`` of the point's own and which are themselves inconsistent (z > k).
+    """
+
+    v_radar_mps: np.ndarray
+    residual_mps: np.ndarray
+    z: np.ndarray
+    support: np.ndarray
+
+
+def doppler_consistency(xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, *, angle_sigma_rad: float = 0.05,
+                        doppler_sigma_mps: float = 0.2, k: float = 4.0, cluster_radius_m: float = 2.0,
+                        cluster_dv_mps: float = 0.75, v_radar_mps: np.ndarray | None = None) -> DopplerEvidence:
+    """Doppler evidence of one frame (see the module doc, rule ``DOPPLER``).
+
+    Args:
+        xyz_m: [N, 3] points in their radar frame [m].
+        radial_velocity_mps: [N] radial velocities, positive approaching [m/s].
+        angle_sigma_rad: angle error of a detection [rad].
+        doppler_sigma_mps: radial-velocity error [m/s] (the default radar's bin is 0.56 m/s).
+        k: z above which a point is inconsistent (for the support count).
+        cluster_radius_m, cluster_dv_mps: neighbourhood of the support count.
+        v_radar_mps: the radar velocity, when known from elsewhere; default: fitted to the frame's
+            own radial velocities (:func:`mmemp.odometry.sceneflow.doppler_ego_velocity`).
+    """
+    from scipy.spatial import cKDTree
+
+    from mmemp.odometry.sceneflow import doppler_ego_velocity
+
+    x = np.asarray(xyz_m, float).reshape(-1, 3)
+    vr = np.asarray(radial_velocity_mps, float)
+    if v_radar_mps is None:
+        v = doppler_ego_velocity(x, vr)[0]
+    else:
+        v = np.asarray(v_radar_mps, float)
+    u = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+    res = vr - u @ v
+    v_perp = np.linalg.norm(v[None] - (u @ v)[:, None] * u, axis=1)
+    z = np.abs(res) / np.sqrt(doppler_sigma_mps**2 + (v_perp * angle_sigma_rad) ** 2)
+    support = np.zeros(len(x), np.int64)
+    bad = np.flatnonzero(z > k)
+    if len(bad) > 1:
+        tree = cKDTree(x[bad])
+        for a, nb in enumerate(tree.query_ball_point(x[bad], cluster_radius_m)):
+            nb = np.asarray(nb, int)
+            support[bad[a]] = int(np.sum(np.abs(res[bad[nb]] - res[bad[a]]) < cluster_dv_mps)) - 1
+    return DopplerEvidence(v, res, z, support)
+
+
+def decide(counts: np.ndarray, rule: Rule | str, threshold: float, expected: np.ndarray | None = None, *,
+           doppler: DopplerEvidence | None = None, doppler_k: float = 4.0, min_support: int = 2,
+           ghost_probability: np.ndarray | None = None) -> np.ndarray:
+    """Spurious marks [N] bool from neighbour counts [N] and, for some rules, more evidence.
 
     Args:
         counts: [N] neighbour counts.
         rule: the decision rule.
         threshold: the rule's parameter: the percentile q (PERCENTILE, published 5), the count
-            n_min (ABSOLUTE), the fraction alpha of the expected count (EXPECTED).
-        expected: [N] expected counts E_p (EXPECTED only).
+            n_min (ABSOLUTE), the fraction alpha of the expected count (EXPECTED, COMBINED), the
+            Doppler z (DOPPLER), the ghost probability (LEARNED).
+        expected: [N] expected counts E_p (EXPECTED, COMBINED).
+        doppler: the frame's Doppler evidence (DOPPLER, COMBINED).
+        doppler_k: the z threshold of COMBINED's Doppler part.
+        min_support: same-residual neighbours that clear a Doppler-inconsistent point (DOPPLER, COMBINED).
+        ghost_probability: [N] the classifier's output (LEARNED).
     """
     rule = Rule(rule)
     c = np.asarray(counts, float)
@@ -288,6 +367,17 @@ def decide(counts: np.ndarray, rule: Rule | str, threshold: float, expected: np.
         return c < np.percentile(c, threshold)
     if rule is Rule.ABSOLUTE:
         return c < threshold
+    if rule is Rule.LEARNED:
+        if ghost_probability is None:
+            raise ValueError("the LEARNED rule needs the classifier's ghost probabilities")
+        return np.asarray(ghost_probability, float) > threshold
+    if rule in (Rule.DOPPLER, Rule.COMBINED) and doppler is None:
+        raise ValueError(f"the {rule.value.upper()} rule needs the Doppler evidence")
+    if rule is Rule.DOPPLER:
+        return (doppler.z > threshold) & (doppler.support < min_support)
     if expected is None:
-        raise ValueError("the EXPECTED rule needs the expected counts")
-    return c < threshold * np.asarray(expected, float)
+        raise ValueError(f"the {rule.value.upper()} rule needs the expected counts")
+    low = c < threshold * np.asarray(expected, float)
+    if rule is Rule.EXPECTED:
+        return low
+    return low | ((doppler.z > doppler_k) & (doppler.support < min_support))

@@ -1,0 +1,72 @@
+"""Make the refinement experiment's sequence stores: ``python reports/refine/make_data.py [DIR]``.
+
+Ego-moving radar + IMU variants of the shipped scenes (:func:`mmemp.refine.scenes.ego_variant`),
+40 frames each, written under DIR (default ``/tmp/refine/data``):
+
+* held out (the report): ``sc_v5``, ``sc_v12`` (street_canyon at 5 and 12 m/s) and ``uc_v5``,
+  ``uc_v12`` (urban_crossing), with the scenes' own seeds;
+* training (the scene-flow network): other speeds, seeds and gently curved paths of the same
+  streets, ``*_t*``;
+* unseen geometry (held out too): ``hw_v20`` (the highway's guard rails at 20 m/s, without its
+  traffic) and ``il_v1`` (the indoor lab at 1 m/s).
+
+Runs are resumable (``simtest generate --resume``): rerunning the script after an interruption
+finishes what is missing and leaves complete stores alone.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from mmemp.refine.scenes import ego_variant
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENES = ROOT / "scenes"
+
+# name: (scene, speed m/s, ego_variant keywords). Street canyon: the radar 2 m ahead of the ego
+# origin, the drive starting 2 m before the street (the scene's own radar stands at x = 0).
+SC = dict(radar_mount_m=(2.0, 0.0, 0.8), start_xy_m=(-2.0, 0.0))
+HELD_OUT = {
+    "sc_v5": ("street_canyon", 5.0, dict(seed=7, **SC)),
+    "sc_v12": ("street_canyon", 12.0, dict(seed=7, **SC)),
+    "uc_v5": ("urban_crossing", 5.0, dict(seed=11)),
+    "uc_v12": ("urban_crossing", 12.0, dict(seed=11)),
+}
+TRAINING = {
+    "sc_t8": ("street_canyon", 8.0, dict(seed=21, curve_m=1.0, **SC)),
+    "uc_t8": ("urban_crossing", 8.0, dict(seed=23, curve_m=-1.5)),
+    "sc_t3": ("street_canyon", 3.0, dict(seed=22, curve_m=-0.5, **SC)),
+    "uc_t10": ("urban_crossing", 10.0, dict(seed=24, curve_m=1.0)),
+    "uc_t3": ("urban_crossing", 3.0, dict(seed=25, curve_m=0.5)),
+    "sc_t14": ("street_canyon", 14.0, dict(seed=26, curve_m=0.8, **SC)),
+}
+# geometry never seen in training: the highway's guard rails (without its traffic) and the lab room
+UNSEEN = {
+    "hw_v20": ("highway", 20.0, dict(start_xy_m=(0.0, -4.0))),
+    "il_v1": ("indoor_lab", 1.0, dict(start_xy_m=(0.5, 0.0))),
+}
+FRAMES = 40
+
+
+def make(name: str, spec: tuple, out: Path) -> Path:
+    scene, speed, kw = spec
+    toml = ego_variant(SCENES / f"{scene}.toml", out / "scenes" / f"{name}.toml", speed, frames=FRAMES,
+                       name_suffix=f"_{name}", **kw)
+    store = out / name
+    cmd = [sys.executable, "-m", "simtest.cli", "generate", str(toml), "-o", str(store), "--resume", "-q"]
+    subprocess.run(cmd, check=True)
+    return store
+
+
+def main(argv: list[str]) -> int:
+    out = Path(argv[0]) if argv else Path("/tmp/refine/data")
+    out.mkdir(parents=True, exist_ok=True)
+    for name, spec in {**HELD_OUT, **TRAINING, **UNSEEN}.items():
+        print(f"{name}: {make(name, spec, out)}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
