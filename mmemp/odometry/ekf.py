@@ -60,6 +60,10 @@ class EkfConfig:
         vio_floor_m, vio_floor_rad: noise floors of a VI relative pose [m], [rad].
         use_vio, use_network: which measurements to apply.
         network_sigma_scale: factor on the network's sigmas (1: as predicted).
+        network_stride_frames: radar frames between network updates; None: one window length, so
+            that the windows do not overlap. Overlapping windows share most of their IMU samples and
+            their errors: an update at every frame with 1 s windows counted the same information ten
+            times, and the filter was overconfident (ANEES 10.4 against a 95 % band of [4.0, 8.3]).
         init_velocity_sigma: initial velocity uncertainty [m/s].
     """
 
@@ -77,6 +81,7 @@ class EkfConfig:
     use_vio: bool = True
     use_network: bool = True
     network_sigma_scale: float = 1.0
+    network_stride_frames: int | None = None
     init_velocity_sigma: float = 0.05
 
     @classmethod
@@ -354,6 +359,7 @@ def fuse(imu_t_s: np.ndarray, gyro_radps: np.ndarray, accel_mps2: np.ndarray, fr
         period = float(np.median(np.diff(ft)))
         m_frames = int(round(network.config.window_s / period))
         n_win = network.config.n_samples
+        stride = max(1, int(config.network_stride_frames or m_frames))
     R_hist = np.zeros((len(t), 3, 3))
     R_hist[kidx[0]] = f.R
     K = len(ft)
@@ -372,7 +378,7 @@ def fuse(imu_t_s: np.ndarray, gyro_radps: np.ndarray, accel_mps2: np.ndarray, fr
             dt = ft[k] - ft[k - 1]
             if use_vio:
                 _vio_update(f, f.get_clone(k - 1), T_world_vio[k - 1], T_world_vio[k], T_imu_vio, dt, config)
-            if use_net and k >= m_frames and kidx[k] - n_win >= 0:
+            if use_net and k >= m_frames and kidx[k] - n_win >= 0 and (k - m_frames) % stride == 0:
                 j1 = kidx[k]
                 j0 = j1 - n_win
                 start = f.get_clone(k - m_frames)

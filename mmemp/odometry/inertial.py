@@ -258,7 +258,12 @@ class InertialModel:
         self.net.eval()
         with torch.no_grad():
             d, ls = self.net(torch.as_tensor(np.asarray(inputs, np.float32)))
-        return d.numpy().astype(float), np.exp(ls.numpy().astype(float))
+        return d.numpy().astype(float), np.exp(ls.numpy().astype(float)) * self.sigma_scale
+
+    @property
+    def sigma_scale(self) -> np.ndarray:
+        """[3] per-axis factor on the network's sigma, from :func:`calibrate_sigma` (ones if never calibrated)."""
+        return np.asarray(self.info.get("sigma_scale", [1.0, 1.0, 1.0]), float)
 
     def save(self, path: str | Path) -> Path:
         from mmemp.odometry.weights_io import save_model
@@ -276,6 +281,35 @@ class InertialModel:
 def gaussian_nll(d: torch.Tensor, log_sigma: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Mean per-window negative log-likelihood of a diagonal Gaussian (constant dropped)."""
     return (0.5 * ((target - d) / log_sigma.exp()) ** 2 + log_sigma).sum(-1).mean()
+
+
+def calibrate_sigma(model: InertialModel, n_trajectories: int = 24, *, seed: int = 1000, stride_s: float = 0.4,
+                    progress: bool = True) -> InertialModel:
+    """Scale the network's sigmas so that its normalised errors have unit variance on fresh drives.
+
+    A Gaussian NLL fit is not calibrated out of the box (the first model's horizontal errors were
+    1.2-1.5 sigma on average, and the EKF that trusts it was overconfident: ANEES 10.4 against a
+    95 % band of [4.0, 8.3]). The factor per axis is ``sqrt(mean(z^2))`` over windows of
+    ``n_trajectories`` random drives drawn with ``seed`` (not the training drives), stored in
+    ``model.info['sigma_scale']`` and applied by :meth:`InertialModel.predict`.
+    """
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(seed)
+    xs, ys = [], []
+    for k in tqdm(range(n_trajectories), desc="calibration windows", disable=not progress, leave=False):
+        x, y = make_windows(random_trajectory(rng), rng, model.config, stride_s=stride_s,
+                            preset="consumer" if k % 4 else "industrial")
+        xs.append(x)
+        ys.append(y)
+    model.info.pop("sigma_scale", None)
+    d, s = model.predict(np.concatenate(xs))
+    z = (d - np.concatenate(ys)) / s
+    scale = np.sqrt((z**2).mean(0))
+    model.info["sigma_scale"] = scale.tolist()
+    model.info["calibration"] = {"windows": int(len(z)), "seed": seed, "raw_mean_sq_normalised_error": (z**2).mean(0)
+                                 .tolist(), "within_1sigma_after": (np.abs(z / scale) < 1).mean(0).tolist()}
+    return model
 
 
 def train_inertial(n_trajectories: int = 120, *, seed: int = 0, config: InertialConfig | None = None,
@@ -327,4 +361,4 @@ def train_inertial(n_trajectories: int = 120, *, seed: int = 0, config: Inertial
                   "val_within_1sigma": (np.abs(z) < 1).mean(0).tolist(),
                   "val_within_2sigma": (np.abs(z) < 2).mean(0).tolist(),
                   "val_mean_sq_normalised_error": (z**2).mean(0).tolist()}
-    return model
+    return calibrate_sigma(model, seed=seed + 1000, stride_s=stride_s, progress=progress)

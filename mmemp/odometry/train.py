@@ -20,6 +20,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trajectories", type=int, default=120)
     p.add_argument("--epochs", type=int, default=16)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--calibrate-only", action="store_true",
+                   help="only recalibrate the sigmas of the weights at -o (default: the shipped ones)")
     p.add_argument("-o", "--output", default=None)
     p = sub.add_parser("flow", help="radar scene-flow network on sequence stores")
     p.add_argument("data", nargs="+", help="training sequence stores")
@@ -31,9 +33,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     t0 = time.time()
     if args.what == "inertial":
-        from mmemp.odometry.inertial import DEFAULT_WEIGHTS, train_inertial
+        from mmemp.odometry.inertial import DEFAULT_WEIGHTS, InertialModel, calibrate_sigma, train_inertial
 
-        model = train_inertial(args.trajectories, seed=args.seed, epochs=args.epochs)
+        if args.calibrate_only:
+            model = calibrate_sigma(InertialModel.load(args.output or DEFAULT_WEIGHTS), seed=args.seed + 1000)
+        else:
+            model = train_inertial(args.trajectories, seed=args.seed, epochs=args.epochs)
         path = model.save(args.output or DEFAULT_WEIGHTS)
     else:
         from mmemp.odometry.sceneflow import DEFAULT_WEIGHTS as FLOW_WEIGHTS
