@@ -33,6 +33,12 @@ rm -rf "$OUT/points/os-cfar_refined"
 $BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" -o "$OUT/points/os-cfar_refined"
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_refined" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_refined/refined" -q
+# 5b. the learned ghost classifier over the same evidence and Doppler consistency (per-object radii
+#     off, as in its training)
+rm -rf "$OUT/points/os-cfar_learned"
+$BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" --rule learned --objects none -o "$OUT/points/os-cfar_learned"
+$BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_learned" -q
+$BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_learned/refined" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar" --truth camera -q
 $BIN/mmemp report "$OUT" -o "$REPORT"
 echo "report: $REPORT/README.md"

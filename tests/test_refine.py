@@ -235,6 +235,12 @@ def test_refine_command(store, capsys):
     assert "error:" in capsys.readouterr().err
 
 
+def test_cli_offers_every_rule():
+    from mmemp.refine.cli import RULES
+
+    assert set(RULES) == {r.value for r in Rule}
+
+
 def test_refine_command_doppler_and_learned_rules(store):
     from mmemp.pipeline import PointsDirectory
     from mmemp.refine.cli import main

@@ -163,10 +163,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("data", nargs="+", help="training sequence stores (radar + IMU)")
     ap.add_argument("--transforms", choices=("flow", "pseudo-gt", "truth", "icp", "doppler"), default="flow",
                     help="frame alignment used for the evidence (default flow, as at test time)")
+    ap.add_argument("--points", nargs="+", default=["ca-cfar", "os-cfar"], metavar="NAME",
+                    help="points directories DATA/points/NAME to learn from (ca-cfar / os-cfar baselines are made "
+                         "when absent; default both)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("-o", "--output", default=str(DEFAULT_WEIGHTS))
     args = ap.parse_args(argv)
 
+    from mmemp.baselines.cfar import CfarKind
+    from mmemp.pipeline import BaselineConfig, run_baseline
     from mmemp.refine.evaluate import RefineConfig, collect_counts, frame_transforms
     from mmemp.refine.sequence import load_sequence
     from mmemp.refine.stability import StabilityConfig
@@ -175,16 +180,22 @@ def main(argv: list[str] | None = None) -> int:
     cfg = RefineConfig(stability=StabilityConfig(include_current=False))
     Xs, ys, gs = [], [], []
     for g, d in enumerate(args.data):
-        seq = load_sequence(d)
-        if not seq.clouds[0].labelled:
-            raise MmempError(f"{seq.points_dir}: points without multipath labels cannot train the classifier")
-        c = collect_counts(seq, frame_transforms(seq, args.transforms), cfg)
-        Xs.append(c.features)
-        ys.append(c.is_ghost)
-        gs.append(np.full(len(c.is_ghost), g))
-        print(f"{Path(d).name}: {len(c.is_ghost)} points, {c.is_ghost.mean():.1%} ghosts", file=sys.stderr)
+        for name in args.points:
+            pdir = Path(d) / "points" / name
+            if not (pdir / "points.json").exists():
+                if name not in ("ca-cfar", "os-cfar"):
+                    raise MmempError(f"{pdir}: no points directory; make it first or use --points ca-cfar os-cfar")
+                run_baseline(d, BaselineConfig(CfarKind(name)), pdir, progress=False)
+            seq = load_sequence(d, pdir)
+            if not seq.clouds[0].labelled:
+                raise MmempError(f"{seq.points_dir}: points without multipath labels cannot train the classifier")
+            c = collect_counts(seq, frame_transforms(seq, args.transforms), cfg)
+            Xs.append(c.features)
+            ys.append(c.is_ghost)
+            gs.append(np.full(len(c.is_ghost), g))  # one group per sequence: its clouds are held out together
+            print(f"{Path(d).name}/{name}: {len(c.is_ghost)} points, {c.is_ghost.mean():.1%} ghosts", file=sys.stderr)
     clf = train_classifier(np.concatenate(Xs), np.concatenate(ys), np.concatenate(gs), seed=args.seed)
-    clf.info.update({"stores": [Path(d).name for d in args.data], "transforms": args.transforms})
+    clf.info.update({"stores": [Path(d).name for d in args.data], "points": args.points, "transforms": args.transforms})
     path = clf.save(args.output)
     print(json.dumps(clf.info, indent=1))
     print(f"wrote {path} (threshold {clf.threshold:.3f}) in {time.time() - t0:.0f} s")

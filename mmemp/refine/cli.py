@@ -13,6 +13,9 @@ from mmemp.errors import MmempError
 
 __all__ = ["add_commands", "main"]
 
+# the values of mmemp.refine.stability.Rule, spelled out so that `--help` imports no numpy
+RULES = ("percentile", "absolute", "expected", "doppler", "combined", "learned")
+
 
 def _cmd_refine(args) -> int:
     import numpy as np
@@ -115,7 +118,6 @@ def _cmd_odometry(args) -> int:
 
 def add_commands(subparsers) -> None:
     """Register ``refine`` and ``odometry`` on an argparse sub-parser collection."""
-    from mmemp.refine.stability import Rule
 
     p = subparsers.add_parser(
         "refine", help="mark and remove spurious (multipath) points by spatial stability (Algorithm 1)",
@@ -127,7 +129,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("-o", "--output", metavar="OUT", help="output points directory (default <P>_refined)")
     p.add_argument("--frames", type=int, default=5, help="F, frames superimposed (default 5)")
     p.add_argument("--d0", type=float, default=0.5, help="minimum neighbourhood radius d0 [m] (default 0.5)")
-    p.add_argument("--rule", choices=[r.value for r in Rule], default="expected",
+    p.add_argument("--rule", choices=RULES, default="expected",
                    help="decision rule (default expected; the paper's is percentile; doppler: radial velocity "
                         "inconsistent with a static world; combined: expected or doppler; learned: the ghost "
                         "classifier)")

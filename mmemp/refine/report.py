@@ -144,9 +144,10 @@ def write_readme(summary: dict, path: Path) -> None:
     """``README.md`` of the report: the tables of ``summary.json`` (figures are the PNGs beside it)."""
     seqs = summary["sequences"]
     L = ["# Refinement report", "",
-         "Held-out ego-moving sequences (`python reports/refine/make_data.py`), CA-CFAR points "
-         "(Pfa 1e-4), F = 5, d0 = 0.5 m, neighbours counted in the 4 earlier frames. Made by "
-         "`python -m mmemp.refine.report " + " ".join(f"DATA/{n}" for n in seqs) + " -o reports/refine`; "
+         "Held-out ego-moving sequences (`python reports/refine/make_data.py`), "
+         f"{summary.get('points', 'ca-cfar').upper()} points (Pfa 1e-4), F = 5, d0 = 0.5 m, neighbours counted in "
+         "the 4 earlier frames. Made by `python -m mmemp.refine.report "
+         + " ".join(f"DATA/{n}" for n in seqs) + f" --points {summary.get('points', 'ca-cfar')} -o OUT`; "
          "the numbers below are copied from `summary.json` by that command.", "",
          "## Ego-motion per frame (median translation cm / rotation deg against the exact transforms)", "",
          "| sequence | " + " | ".join(next(iter(seqs.values()))["ego_motion"]) + " |",
@@ -202,11 +203,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nees-runs", type=int, default=10)
     ap.add_argument("--threshold", type=float, default=0.75, help="alpha of the EXPECTED rule for the refined ATE")
     ap.add_argument("--classifier", default=None, help="ghost classifier (default: the shipped one, when present)")
+    ap.add_argument("--points", default="ca-cfar", choices=("ca-cfar", "os-cfar"),
+                    help="CFAR points of each store to refine (DATA/points/NAME, made when absent; default ca-cfar)")
     args = ap.parse_args(argv)
 
+    from mmemp.baselines.cfar import CfarKind
     from mmemp.odometry.inertial import DEFAULT_WEIGHTS, InertialModel
     from mmemp.odometry.metrics import ate, chain
     from mmemp.odometry.sceneflow import FlowModel
+    from mmemp.pipeline import BaselineConfig, run_baseline
     from mmemp.refine.classifier import DEFAULT_WEIGHTS as CLF_WEIGHTS
     from mmemp.refine.classifier import GhostClassifier
     from mmemp.refine.evaluate import RefineConfig, frame_transforms, refine_frame
@@ -218,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     flow = FlowModel.load()
     have_inertial = DEFAULT_WEIGHTS.exists()
-    summary: dict = {"sequences": {}, "flow_model": flow.info, "notes": []}
+    summary: dict = {"sequences": {}, "points": args.points, "flow_model": flow.info, "notes": []}
     if have_inertial:
         summary["inertial_model"] = InertialModel.load().info
     clf_path = Path(args.classifier) if args.classifier else CLF_WEIGHTS
@@ -228,7 +233,10 @@ def main(argv: list[str] | None = None) -> int:
     all_curves, trajs = {}, {}
     cfg = RefineConfig(stability=StabilityConfig(include_current=False))
     for d in args.data:
-        seq = load_sequence(d)
+        pdir = Path(d) / "points" / args.points
+        if not (pdir / "points.json").exists():
+            run_baseline(d, BaselineConfig(CfarKind(args.points)), pdir, progress=False)
+        seq = load_sequence(d, pdir)
         name = Path(d).name
         sec: dict = {"frames": len(seq.frames)}
         fused = seq.fused(use_network=have_inertial)
@@ -237,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         sec["ego_motion"] = ego_motion(seq, {"flow": T_flow, "doppler_prior": frame_transforms(seq, "doppler"),
                                              "icp_raw_points": T_icp, "pseudo_gt_ekf": fused.T_rel})
         sec["ghosts_flow_transforms"], curves = ghost_section(seq, T_flow, cfg, classifier)
-        sec["ghosts_truth_transforms"], _ = ghost_section(seq, frame_transforms(seq, "truth"), cfg)
+        sec["ghosts_truth_transforms"], _ = ghost_section(seq, frame_transforms(seq, "truth"), cfg, classifier)
         all_curves[name] = curves
         # radar odometry from raw CFAR points, refined points (EXPECTED rule) and the truth cloud
         refined = list(seq.clouds)
