@@ -261,8 +261,10 @@ def main(argv: list[str] | None = None) -> int:
         T_ref = frame_transforms(seq, "flow", flow_model=flow, clouds=refined)
         T_tru = frame_transforms(seq, "flow", flow_model=flow, clouds=truth_clouds)
         T0 = seq.T_world_radar[0]
-        chains = {"raw CA-CFAR": chain(T_flow, T0), "refined": chain(T_ref, T0), "truth cloud": chain(T_tru, T0),
-                  "ICP raw": chain(T_icp, T0), "pseudo-GT (EKF)": chain(fused.T_rel, T0)}
+        chains = {f"raw {args.points.upper()}": chain(T_flow, T0), "refined": chain(T_ref, T0),
+                  "truth cloud": chain(T_tru, T0), "ICP raw": chain(T_icp, T0),
+                  "Doppler translation raw": chain(frame_transforms(seq, "doppler"), T0),
+                  "pseudo-GT (EKF)": chain(fused.T_rel, T0)}
         sec["ate"] = {k: ate(v, seq.T_world_radar, seq.time_s) for k, v in chains.items()}
         sec["ate_unaligned"] = {k: ate(v, seq.T_world_radar, seq.time_s, align=False) for k, v in chains.items()}
         trajs[name] = {**chains, "truth": seq.T_world_radar}
