@@ -39,6 +39,8 @@ if TYPE_CHECKING:
     from simtest.radar.presets import RadarPreset
     from simtest.store import SequenceReader
 
+MOVING_SPEED_MPS = 0.2  # an object moves in a frame when its truth speed exceeds this [m/s]
+
 __all__ = ["FeatureSet", "FrameRef", "RdmDataset", "coherence_pairs", "expand_stores", "frame_features",
            "reader_features"]
 
@@ -171,7 +173,9 @@ class RdmDataset(Dataset):
         progress: progress bar while loading.
 
     Items are ``(x [F, R, D] float32, y [R, D] float32 in {0, 1})``. All stores must share one
-    RD grid (R, D) and, for the ``cube`` set, one virtual array.
+    RD grid (R, D) and, for the ``cube`` set, one virtual array. ``moving`` [N, R, D] bool marks the
+    labelled cells whose energy is dominated by an object moving faster than
+    :data:`MOVING_SPEED_MPS` (from the truth: a training weight, never an input).
     """
 
     def __init__(self, stores: Sequence[str | Path], labels: LabelSource | str = LabelSource.TRUTH,
@@ -192,7 +196,7 @@ class RdmDataset(Dataset):
             raise MmempError("the stores hold no complete radar frame with labels")
         p0 = readers[0].preset
         self.grid = (int(p0.samples_per_chirp), int(p0.chirps_per_tx))
-        xs, ys = [], []
+        xs, ys, ms = [], [], []
         bar = tqdm(total=len(self.frames), desc="load frames", unit="frame", disable=None if progress else True,
                    leave=False)
         for store, reader, frames, stored in plan:
@@ -201,13 +205,18 @@ class RdmDataset(Dataset):
                 raise MmempError(f"{store}: RD grid {(p.samples_per_chirp, p.chirps_per_tx)} differs from "
                                  f"{self.grid} of {self.stores[0]}")
             pairs = coherence_pairs(p) if self.features.needs_cube else None
+            speed = np.linalg.norm(np.asarray(reader.truth("radar").v_world_object), axis=-1)  # [T, objects]
             for i in frames:
                 xs.append(reader_features(reader, i, self.features, pairs))
                 ys.append(label_matrix(reader, i, self.labels, stored))
+                dom = np.asarray(reader.cells(i).dominant_object)
+                ids = np.flatnonzero(speed[i] > MOVING_SPEED_MPS)
+                ms.append(ys[-1].astype(bool) & np.isin(dom, ids))
                 bar.update()
         bar.close()
         self.x = torch.from_numpy(np.stack(xs))  # [N, F, R, D]
         self.y = torch.from_numpy(np.stack(ys).astype(np.float32))  # [N, R, D]
+        self.moving = torch.from_numpy(np.stack(ms))  # [N, R, D] bool
 
     @classmethod
     def from_arrays(cls, x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
@@ -218,6 +227,7 @@ class RdmDataset(Dataset):
         self.labels, self.features = LabelSource.parse(labels), FeatureSet.parse(features)
         self.x = torch.as_tensor(np.asarray(x, dtype=np.float32))
         self.y = torch.as_tensor(np.asarray(y, dtype=np.float32))
+        self.moving = torch.zeros(self.y.shape, dtype=torch.bool)
         if self.x.ndim != 4 or self.y.shape != (self.x.shape[0], *self.x.shape[2:]):
             raise ValueError(f"x must be [N, F, R, D] and y [N, R, D], got {tuple(self.x.shape)}, "
                              f"{tuple(self.y.shape)}")

@@ -185,6 +185,16 @@ def test_seeded_runs_repeat_and_a_resumed_run_matches(tmp_path, monkeypatch):
     assert json.loads((d.run_dir / "history.json").read_text())["best_epoch"] == a.best_epoch
 
 
+def test_focal_loss_weights_cells():
+    g = torch.Generator().manual_seed(1)
+    z = torch.randn(50, generator=g)
+    y = (torch.rand(50, generator=g) < 0.3).float()
+    assert float(focal_loss(z, y, weight=torch.full((50,), 2.0))) == pytest.approx(2 * float(focal_loss(z, y)))
+    w = torch.ones(50)
+    w[:10] = 0.0  # cells without weight do not count
+    assert float(focal_loss(z, y, weight=w)) == pytest.approx(float(focal_loss(z[10:], y[10:])) * 40 / 50, rel=1e-6)
+
+
 def test_config_rejects_bad_values():
     with pytest.raises(MmempError, match="tau"):
         TrainConfig(tau=0.4)
@@ -194,6 +204,8 @@ def test_config_rejects_bad_values():
         TrainConfig(labels="lidar")
     with pytest.raises(MmempError, match="unknown key"):
         TrainConfig.from_dict({"epochs": 2, "epoch": 3})
+    with pytest.raises(MmempError, match="moving_weight needs truth labels"):
+        TrainConfig(labels="dvir", moving_weight=4.0)
 
 
 def test_parse_thresholds():
@@ -239,6 +251,16 @@ def test_truth_labels_are_mmemp_labels(store):
     assert np.array_equal(lab, truth_label(r.cells(0), r.preset))
     with pytest.raises(LabelsUnavailable, match="no 'dvir' label matrices"):
         label_matrix(r, 0, "dvir")
+
+
+def test_dataset_marks_the_moving_target_cells(store):
+    ds = RdmDataset([store], features="rdm")
+    m, y = ds.moving.numpy(), ds.y.numpy().astype(bool)
+    assert m.any() and not (m & ~y).any()  # moving cells are labelled target cells
+    # the radar stands still: the floor sits at zero Doppler (bin 32), the 3 m/s target does not
+    _, _, dop = np.nonzero(m)
+    assert np.all(np.abs(dop - 32) >= 3)
+    assert y[:, :, 32].any() and not m[:, :, 32].any()
 
 
 def test_train_enhance_evaluate_on_a_store(store, tmp_path, capsys):

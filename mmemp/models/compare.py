@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from mmemp.data import MOVING_SPEED_MPS
+
 __all__ = ["CFAR_THRESHOLDS_DB", "CLUTTER_LEVELS", "PAPER", "at_clutter", "compare", "write_report"]
 
 #: mean clutter points per frame at which the detectors are compared (the paper's figure reads ~50)
@@ -32,8 +34,6 @@ PROBABILITY_THRESHOLDS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0
                           0.84, 0.86, 0.88, 0.9, 0.93, 0.96)
 METRICS = ("rpcdl_pct", "moving_rpcdl_pct", "chamfer_m", "modified_hausdorff_m", "points_per_frame",
            "multipath_per_frame")
-#: an object moves in a frame when its truth speed exceeds this [m/s]
-MOVING_SPEED_MPS = 0.2
 
 #: what the paper reports (real data; stereo-camera truth; its own RPCDL definition)
 PAPER = {

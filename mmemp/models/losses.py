@@ -24,7 +24,8 @@ import torch.nn.functional as F
 __all__ = ["critic_loss", "focal_loss", "generator_adversarial_loss", "scaled_labels"]
 
 
-def focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.75, gamma: float = 2.0) -> torch.Tensor:
+def focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.75, gamma: float = 2.0,
+               weight: torch.Tensor | None = None) -> torch.Tensor:
     """Mean binary focal loss.
 
     Args:
@@ -32,6 +33,7 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.75, 
         target: [...] labels in {0, 1} (float).
         alpha: weight of the positive class, in [0, 1] (1 - alpha for the negatives).
         gamma: focusing exponent, >= 0 (0 gives alpha-weighted cross-entropy).
+        weight: [...] optional per-cell weights (e.g. more weight on the rare moving-target cells).
 
     Returns:
         scalar loss.
@@ -40,7 +42,8 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 0.75, 
     p = torch.sigmoid(logits)
     p_t = torch.where(target > 0.5, p, 1.0 - p)
     alpha_t = torch.where(target > 0.5, torch.full_like(p, alpha), torch.full_like(p, 1.0 - alpha))
-    return (alpha_t * (1.0 - p_t).pow(gamma) * bce).mean()
+    loss = alpha_t * (1.0 - p_t).pow(gamma) * bce
+    return (loss if weight is None else loss * weight).mean()
 
 
 def scaled_labels(target: torch.Tensor, prob: torch.Tensor, tau: float = 0.9) -> torch.Tensor:

@@ -64,6 +64,10 @@ class TrainConfig:
         tau: confidence level of the scaled labels the critic sees.
         focal_alpha: focal-loss weight of the positive class.
         focal_gamma: focal-loss focusing exponent.
+        moving_weight: focal-loss weight of target cells dominated by a moving object (truth labels
+            only: the moving objects are read from the truth). Moving targets are a small share of
+            the target cells, and a model trained with weight 1 dropped them first at strict
+            thresholds.
         epochs: training epochs.
         batch_size: frames per step.
         lr: Adam learning rate of the generator (cosine decay to ``lr / 20`` over the epochs).
@@ -89,6 +93,7 @@ class TrainConfig:
     tau: float = 0.9
     focal_alpha: float = 0.75
     focal_gamma: float = 2.0
+    moving_weight: float = 1.0
     epochs: int = 12
     batch_size: int = 8
     lr: float = 2e-3
@@ -110,6 +115,9 @@ class TrainConfig:
             (0.5 < self.tau <= 1.0, "tau must lie in (0.5, 1]"),
             (0.0 <= self.focal_alpha <= 1.0, "focal_alpha must lie in [0, 1]"),
             (self.focal_gamma >= 0, "focal_gamma must be >= 0"),
+            (self.moving_weight > 0, "moving_weight must be > 0"),
+            (self.moving_weight == 1.0 or self.labels == LabelSource.TRUTH.value,
+             "moving_weight needs truth labels (the moving cells are read from the truth)"),
             (self.epochs >= 1 and self.batch_size >= 1, "epochs and batch_size must be positive"),
             (self.lr > 0 and self.critic_lr > 0, "learning rates must be positive"),
             (0.0 <= self.val_fraction < 1.0, "val_fraction must lie in [0, 1)"),
@@ -424,16 +432,22 @@ def train_generator(
         for s in bar:
             idx = order[s:s + config.batch_size]
             x, y = train_data.x[idx], train_data.y[idx]
+            w = None
+            if config.moving_weight != 1.0:
+                w = 1.0 + (config.moving_weight - 1.0) * train_data.moving[idx].float()
             r0 = 0
             if crop is not None:
                 r0 = int(torch.randint(0, (n_range - crop) // step + 1, (1,), generator=rng)) * step
                 x, y = x[:, :, r0:r0 + crop], y[:, r0:r0 + crop]
+                w = None if w is None else w[:, r0:r0 + crop]
             if config.doppler_roll:
                 shift = int(torch.randint(0, n_doppler, (1,), generator=rng))
                 x, y = torch.roll(x, shift, dims=-1), torch.roll(y, shift, dims=-1)
+                w = None if w is None else torch.roll(w, shift, dims=-1)
             x, y = x.to(device), y.to(device)
+            w = None if w is None else w.to(device)
             logits = gen(x, range_start=r0)
-            loss_f = focal_loss(logits, y, config.focal_alpha, config.focal_gamma)
+            loss_f = focal_loss(logits, y, config.focal_alpha, config.focal_gamma, w)
             loss = loss_f
             if critic is not None:
                 prob = torch.sigmoid(logits)
