@@ -152,7 +152,8 @@ def _cmd_report(args) -> int:
 # -- entry point ------------------------------------------------------------------------------------
 
 # Stages that register their own subcommands (each module: ``add_commands(subparsers)``, light imports only).
-COMMAND_MODULES: tuple[str, ...] = ("mmemp.recon.cli", "mmemp.models.cli", "mmemp.refine.cli")
+COMMAND_MODULES: tuple[str, ...] = ("mmemp.recon.cli", "mmemp.models.cli", "mmemp.refine.cli",
+                                   "mmemp.report.ablation")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -270,3 +270,23 @@ def test_odometry_command(store):
     assert doc["ate_pseudo_gt"]["rmse_m"] < 0.02
     with np.load(store / "odo" / "trajectories.npz") as z:
         assert z["T_world_radar_radar_only"].shape == (7, 4, 4)
+
+
+def test_ablation_command_runs_each_generator_with_and_without_refinement(store, tmp_path, capsys):
+    from mmemp.cli import main as mmemp_main
+    from mmemp.models.infer import DEFAULT_MODEL
+
+    out = tmp_path / "ablation"
+    assert mmemp_main(["ablation", str(store), "--model", f"a={DEFAULT_MODEL}", f"b={DEFAULT_MODEL}",
+                       "--transforms", "truth", "-o", str(out), "-q"]) == 0
+    doc = json.loads((out / "ablation.json").read_text())
+    rows = doc["rows"]
+    assert [(r["model"], r["refinement"]) for r in rows] == [("a", False), ("a", True), ("b", False), ("b", True)]
+    for plain, refined in (rows[:2], rows[2:]):
+        assert refined["points_per_frame"] <= plain["points_per_frame"]  # refinement only removes points
+        assert refined["marks"]["n_marked"] >= 0
+    assert rows[0]["rpcdl_pct"] == rows[2]["rpcdl_pct"]  # the same model twice gives the same figures
+    text = (out / "ablation.md").read_text()
+    assert "| a | none |" in text and "Table I" in text and (out / "ablation.png").exists()
+    assert mmemp_main(["ablation", str(store), "--model", "nocheckpoint", "-o", str(out)]) == 2
+    assert "expected NAME=CHECKPOINT" in capsys.readouterr().err

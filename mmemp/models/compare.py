@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from mmemp.data import MOVING_SPEED_MPS
+from mmemp.report.ablation import PAPER_TABLE_I
 
 __all__ = ["CFAR_THRESHOLDS_DB", "CLUTTER_LEVELS", "PAPER", "at_clutter", "compare", "write_report"]
 
@@ -40,12 +41,7 @@ PAPER = {
     "figure_rpcdl": "at about 50 clutter points mmEMP's cloud is more than twice as dense as OS-/CA-CFAR's",
     "median_chamfer_m": {"mmEMP": 0.38, "Cheng et al.": 0.50},
     "median_modified_hausdorff_m": {"mmEMP": 0.30, "Cheng et al.": 0.34},
-    "ablation": [  # Table I: (DVIR, point refinement) -> RPCDL, Chamfer [m], mod. Hausdorff [m]
-        {"dvir": False, "refinement": False, "rpcdl": 59.07, "chamfer_m": 0.342, "modified_hausdorff_m": 0.387},
-        {"dvir": True, "refinement": False, "rpcdl": 74.39, "chamfer_m": 0.233, "modified_hausdorff_m": 0.286},
-        {"dvir": False, "refinement": True, "rpcdl": 68.68, "chamfer_m": 0.258, "modified_hausdorff_m": 0.312},
-        {"dvir": True, "refinement": True, "rpcdl": 78.64, "chamfer_m": 0.192, "modified_hausdorff_m": 0.248},
-    ],
+    "ablation": PAPER_TABLE_I,  # Table I: (labels, point refinement) -> RPCDL, Chamfer, mod. Hausdorff
 }
 
 

@@ -18,64 +18,12 @@ RULES = ("percentile", "absolute", "expected", "doppler", "combined", "learned")
 
 
 def _cmd_refine(args) -> int:
-    import numpy as np
+    from mmemp.refine.run import refine_points
 
-    from mmemp.pipeline import PointsWriter
-    from mmemp.refine.evaluate import ObjectSource, RefineConfig, TransformSource, frame_transforms, refine_frame
-    from mmemp.refine.evaluate import score as ghost_score
-    from mmemp.refine.sequence import load_sequence
-    from mmemp.refine.stability import Rule, StabilityConfig, TimeSpan
-
-    try:
-        stab = StabilityConfig(frames=args.frames, d0_m=args.d0, time_span=TimeSpan(args.time_span),
-                               include_current=not args.previous_only)
-    except ValueError as exc:
-        raise MmempError(str(exc)) from None
-    rule = Rule(args.rule)
-    classifier = None
-    if rule is Rule.LEARNED or args.classifier:
-        from mmemp.refine.classifier import DEFAULT_WEIGHTS, GhostClassifier
-
-        classifier = GhostClassifier.load(args.classifier or DEFAULT_WEIGHTS)
-    thr = args.threshold if args.threshold is not None else {
-        Rule.PERCENTILE: 5.0, Rule.ABSOLUTE: 2.0, Rule.EXPECTED: 0.75, Rule.DOPPLER: 4.0, Rule.COMBINED: 0.25,
-        Rule.LEARNED: classifier.threshold if classifier is not None else 0.5}[rule]
-    objects = args.objects or ("recon" if (Path(args.data) / "recon" / "ground-plane").is_dir() else "none")
-    cfg = RefineConfig(stability=stab, rule=rule, threshold=thr, objects=ObjectSource(objects))
-    seq = load_sequence(args.data, args.points)
-    src = TransformSource(args.transforms)
-    T_rel = frame_transforms(seq, src, seed=args.seed)
-    cov = seq.fused(args.seed).T_rel_cov if src is TransformSource.PSEUDO_GT else None
-    out = Path(args.output) if args.output else seq.points_dir.parent / f"{seq.points_dir.name}_refined"
-    params = {"source_points": str(seq.points_dir), "transforms": src.value, "rule": rule.value, "threshold": thr,
-              "frames": stab.frames, "d0_m": stab.d0_m, "time_span": stab.time_span.value,
-              "include_current": stab.include_current, "objects": cfg.objects.value,
-              "objects_note": {ObjectSource.ORACLE: "oracle: truth segmentation and translations (upper bound)",
-                               ObjectSource.RECON: "moving objects and translations from mmemp reconstruct",
-                               ObjectSource.NONE: "every point treated as background"}[cfg.objects]}
-    marked = PointsWriter(out, "refine", params, seq.reader)
-    kept = PointsWriter(out / "refined", "refine", {**params, "removed": "spurious points"}, seq.reader)
-    rows, all_marks, all_ghost = [], [], []
-    for k, (i, cloud) in enumerate(zip(seq.frames, seq.clouds)):
-        if k < stab.frames - 1:
-            marks = None
-            rows.append({"index": i, "checked": False})
-        else:
-            r = refine_frame(seq, seq.clouds, T_rel, k, cfg, cov, classifier)
-            marks = r["spurious"]
-            rows.append({"index": i, "checked": True, "n_points": len(cloud), "n_spurious": int(marks.sum()),
-                         "d_b_m": r["adaptive"].d_b_m, "d_j_m": {str(j): d for j, d in r["adaptive"].d_j_m.items()}})
-            if cloud.labelled:
-                all_marks.append(marks)
-                all_ghost.append(np.asarray(cloud.is_multipath))
-        marked.add(i, cloud, seq.time_s[k], spurious=marks)
-        kept.add(i, cloud if marks is None else cloud.select(~marks), seq.time_s[k])
-    marked.close()
-    kept.close()
-    doc = {"parameters": params, "frames": rows}
-    if all_marks:
-        doc["scores"] = ghost_score(np.concatenate(all_marks), np.concatenate(all_ghost))
-    (out / "refine.json").write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    out, doc = refine_points(args.data, args.points, args.output, frames=args.frames, d0_m=args.d0,
+                             time_span=args.time_span, previous_only=args.previous_only, rule=args.rule,
+                             threshold=args.threshold, classifier=args.classifier, objects=args.objects,
+                             transforms=args.transforms, seed=args.seed)
     s = doc.get("scores")
     msg = (f"; ghosts: precision {s['precision'] if s['precision'] is None else round(s['precision'], 3)}, "
            f"recall {round(s['recall'] or 0, 3)}, real points lost {round(100 * (s['real_lost'] or 0), 1)} %"
