@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from mmemp.ablation import PAPER_TABLE_I
 from mmemp.data import MOVING_SPEED_MPS
-from mmemp.report.ablation import PAPER_TABLE_I
 
 __all__ = ["CFAR_THRESHOLDS_DB", "CLUTTER_LEVELS", "PAPER", "at_clutter", "compare", "write_report"]
 
