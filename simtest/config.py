@@ -127,3 +127,24 @@ class Table:
             hint = difflib.get_close_matches(key, sorted(self._seen), n=1)
             fix = f"did you mean '{hint[0]}'?" if hint else f"known keys: {', '.join(sorted(self._seen))}"
             self.fail(f"unknown key '{key}' ({fix})")
+
+
+def preset_names(directory: Path) -> list[str]:
+    """Names of the preset files ``directory/*.toml``."""
+    return sorted(p.stem for p in Path(directory).glob("*.toml"))
+
+
+def preset_path(name_or_path: str | Path, directory: Path, kind: str) -> Path:
+    """The TOML file of a preset given by name (``directory/NAME.toml``) or as a path to a ``.toml``.
+
+    Raises:
+        ScenarioError: an unknown name, listing the available ones.
+    """
+    path = Path(name_or_path)
+    if path.suffix == ".toml":
+        return path
+    path = Path(directory) / f"{name_or_path}.toml"
+    if not path.exists():
+        raise ScenarioError(f"unknown {kind} preset '{name_or_path}' (available: "
+                            f"{', '.join(preset_names(directory))}, or give a path to a preset .toml)")
+    return path

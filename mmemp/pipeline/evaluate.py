@@ -10,8 +10,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mmemp.errors import MmempError, PointsError
-from mmemp.pipeline.points import FORMAT_VERSION, PointsDirectory, progress_bar, read_json, write_json
+from mmemp.errors import MmempError
+from mmemp.pipeline.points import FORMAT_VERSION, PointsDirectory, progress_bar, read_format_json, write_json
 from mmemp.pipeline.truth import (
     MULTIPATH_THRESHOLD,
     camera_truth,
@@ -220,10 +220,7 @@ class SequenceMetrics:
     @classmethod
     def load(cls, directory: str | Path) -> SequenceMetrics:
         """Read ``directory/metrics.json``."""
-        path = Path(directory) / "metrics.json"
-        doc = read_json(path, "metrics")
-        if doc.get("format") != METRICS_FORMAT or doc.get("format_version") != FORMAT_VERSION:
-            raise PointsError(f"{path}: not a {METRICS_FORMAT} file of format {FORMAT_VERSION}")
+        doc = read_format_json(Path(directory) / "metrics.json", "metrics", METRICS_FORMAT)
         return cls(method=doc["method"], delta_m=doc["delta_m"], truth_snr_db=doc["truth_snr_db"],
                    frames=doc["frames"], overall=doc["overall"], definitions=doc.get("definitions", {}),
                    truth=doc.get("truth", "radar"))

@@ -49,6 +49,14 @@ def read_json(path: Path, what: str) -> dict:
         raise PointsError(f"{path}: damaged {what} ({exc})") from None
 
 
+def read_format_json(path: Path, what: str, fmt: str) -> dict:
+    """Read a JSON file of this project's ``fmt`` (and :data:`FORMAT_VERSION`), or raise PointsError."""
+    doc = read_json(path, what)
+    if doc.get("format") != fmt or doc.get("format_version") != FORMAT_VERSION:
+        raise PointsError(f"{path}: not a {fmt} file of format {FORMAT_VERSION}")
+    return doc
+
+
 def store_identity(reader: SequenceReader) -> dict[str, Any]:
     """What ties a points directory to its sequence: path, scene hash, seed, frame count."""
     m = reader.manifest
@@ -125,9 +133,7 @@ class PointsDirectory:
         d = Path(directory)
         if not d.is_dir():
             raise PointsError(f"{d}: no such points directory (make one with `mmemp baseline DATA`)")
-        doc = read_json(d / "points.json", "points index")
-        if doc.get("format") != POINTS_FORMAT or doc.get("format_version") != FORMAT_VERSION:
-            raise PointsError(f"{d / 'points.json'}: not a {POINTS_FORMAT} index of format {FORMAT_VERSION}")
+        doc = read_format_json(d / "points.json", "points index", POINTS_FORMAT)
         if not doc.get("complete"):
             raise PointsError(f"{d}: points directory is incomplete (its writer was interrupted); rerun it")
         for f in doc.get("frames", []):

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from mmemp.baselines.cfar import CfarKind
-from mmemp.errors import MmempError, PointsError
+from mmemp.errors import MmempError
 from mmemp.pipeline.baseline import BaselineConfig, Detector, frame_power
 from mmemp.pipeline.evaluate import (
     FrameEvaluation,
@@ -21,7 +21,7 @@ from mmemp.pipeline.evaluate import (
     save_evaluation,
     truth_threshold,
 )
-from mmemp.pipeline.points import FORMAT_VERSION, PointsWriter, progress_bar, read_json, write_json
+from mmemp.pipeline.points import FORMAT_VERSION, PointsWriter, progress_bar, read_format_json, write_json
 from mmemp.pipeline.truth import visible_truth
 
 __all__ = ["SWEEP_FORMAT", "SweepResult", "parse_sweep", "run_sweep"]
@@ -95,10 +95,7 @@ class SweepResult:
     @classmethod
     def load(cls, directory: str | Path) -> SweepResult:
         """Read ``directory/sweep.json``."""
-        path = Path(directory) / "sweep.json"
-        doc = read_json(path, "sweep")
-        if doc.get("format") != SWEEP_FORMAT or doc.get("format_version") != FORMAT_VERSION:
-            raise PointsError(f"{path}: not a {SWEEP_FORMAT} file of format {FORMAT_VERSION}")
+        doc = read_format_json(Path(directory) / "sweep.json", "sweep", SWEEP_FORMAT)
         return cls(method=doc["method"], delta_m=doc["delta_m"], truth_snr_db=doc["truth_snr_db"],
                    rows=doc["thresholds"], parameters=doc.get("parameters", {}))
 

@@ -14,8 +14,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from simtest.config import Table, read_toml
-from simtest.errors import ScenarioError
+from simtest.config import Table, preset_names, preset_path, read_toml
 
 __all__ = ["ImuPreset", "available_presets", "load_preset"]
 
@@ -58,18 +57,12 @@ class ImuPreset:
 
 
 def available_presets() -> list[str]:
-    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
+    return preset_names(PRESET_DIR)
 
 
 def load_preset(name_or_path: str | Path) -> ImuPreset:
     """Load an IMU preset by name (``consumer``, ``industrial``) or from a TOML file path."""
-    path = Path(name_or_path)
-    if path.suffix != ".toml":
-        path = PRESET_DIR / f"{name_or_path}.toml"
-        if not path.exists():
-            raise ScenarioError(
-                f"unknown IMU preset '{name_or_path}' (available: {', '.join(available_presets())}, "
-                "or give a path to a preset .toml)")
+    path = preset_path(name_or_path, PRESET_DIR, "IMU")
     top = Table(read_toml(path), path)
     gyro = top.table("gyro", required=True)
     accel = top.table("accel", required=True)

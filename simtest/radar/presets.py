@@ -14,8 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy.constants import Boltzmann, speed_of_light
 
-from simtest.config import Table, read_toml
-from simtest.errors import ScenarioError
+from simtest.config import Table, preset_names, preset_path, read_toml
 
 PRESET_DIR = Path(__file__).with_name("presets")
 
@@ -156,18 +155,12 @@ class RadarPreset:
 
 
 def available_presets() -> list[str]:
-    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
+    return preset_names(PRESET_DIR)
 
 
 def load_preset(name_or_path: str | Path) -> RadarPreset:
     """Load a preset by name (``default``, ``cascade``) or from a TOML file path."""
-    path = Path(name_or_path)
-    if path.suffix != ".toml":
-        path = PRESET_DIR / f"{name_or_path}.toml"
-        if not path.exists():
-            raise ScenarioError(
-                f"unknown radar preset '{name_or_path}' (available: {', '.join(available_presets())}, "
-                "or give a path to a preset .toml)")
+    path = preset_path(name_or_path, PRESET_DIR, "radar")
     top = Table(read_toml(path), path)
     name = top.str("name")
     description = top.str("description", "")
