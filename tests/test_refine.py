@@ -290,3 +290,33 @@ def test_ablation_command_runs_each_generator_with_and_without_refinement(store,
     assert "| a | none |" in text and "Table I" in text and (out / "ablation.png").exists()
     assert mmemp_main(["ablation", str(store), "--model", "nocheckpoint", "-o", str(out)]) == 2
     assert "expected NAME=CHECKPOINT" in capsys.readouterr().err
+
+
+def test_regress_gate_passes_on_itself_fails_on_a_worse_cloud_and_refuses_other_truth(store, tmp_path, capsys):
+    from mmemp.cli import main as mmemp_main
+    from mmemp.regress import compare_to_baseline
+
+    good, bad = tmp_path / "os", tmp_path / "os_1db"
+    assert mmemp_main(["baseline", str(store), "--method", "os-cfar", "-o", str(good), "-q"]) == 0
+    assert mmemp_main(["baseline", str(store), "--method", "os-cfar", "--threshold-db", "1", "-o", str(bad),
+                       "-q"]) == 0
+    base = tmp_path / "ci" / "baseline.json"
+    assert mmemp_main(["regress", str(store), "--points", str(good), "--baseline", str(base), "--update", "-q"]) == 0
+    capsys.readouterr()
+    assert mmemp_main(["regress", str(store), "--points", str(good), "--baseline", str(base), "-q"]) == 0
+    assert "no regression" in capsys.readouterr().out
+    # a 1 dB threshold floods the cloud with noise: clutter and distances regress
+    assert mmemp_main(["regress", str(store), "--points", str(bad), "--baseline", str(base), "-q"]) == 1
+    captured = capsys.readouterr()
+    assert "clutter_per_frame" in captured.err and "REGRESSED" in captured.out
+    # another ground truth is refused, not compared
+    doc = json.loads(base.read_text())
+    doc["truth_digest"] = "0" * 64
+    base.write_text(json.dumps(doc))
+    assert mmemp_main(["regress", str(store), "--points", str(good), "--baseline", str(base), "-q"]) == 2
+    assert "recorded on another sequence" in capsys.readouterr().err
+    # directions: higher RPCDL is better, larger Chamfer worse; tolerances are allowed slack
+    rows = {r["figure"]: r for r in compare_to_baseline({"rpcdl_pct": 49.8, "chamfer_m": 1.5},
+                                                        {"rpcdl_pct": 50.0, "chamfer_m": 1.0})}
+    assert not rows["rpcdl_pct"]["regressed"] and rows["chamfer_m"]["regressed"]
+    assert not compare_to_baseline({"chamfer_m": 0.5}, {"chamfer_m": 1.0})[0]["regressed"]
