@@ -2,7 +2,7 @@
 
 ``mmemp ablation DATA --model conventional=CKPT dvir=CKPT [truth=CKPT] -o DIR`` runs, for every
 generator, ``enhance`` (at the checkpoint's own threshold, or ``--threshold``), ``evaluate``, then
-``refine`` of that cloud (``--rule``, default ``expected``) and ``evaluate`` of the refined cloud,
+``refine`` of that cloud (``--rule``, default ``learned`` as in ``mmemp refine``) and ``evaluate`` of the refined cloud,
 and writes ``DIR/ablation.md``, ``ablation.json`` and ``ablation.png``. The paper's rows are listed
 beside ours; they come from real data with stereo-camera truth and are not comparable in absolute
 terms.
@@ -65,7 +65,7 @@ def _row(data: Path, points: Path, truth_snr_db: float) -> dict[str, Any]:
     return row
 
 
-def run_ablation(data: str | Path, models: dict[str, str | Path], out_dir: str | Path, *, rule: str = "expected",
+def run_ablation(data: str | Path, models: dict[str, str | Path], out_dir: str | Path, *, rule: str = "learned",
                  rule_threshold: float | None = None, threshold: float | None = None, transforms: str = "flow",
                  progress: bool = True) -> dict[str, Any]:
     """Run every generator with and without refinement on one store; write the report.
@@ -189,7 +189,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--model", nargs="+", required=True, metavar="NAME=CKPT",
                    help="generators to compare, e.g. conventional=runs/conv/best.pt dvir=runs/dvir/best.pt")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="report directory")
-    p.add_argument("--rule", choices=RULES, default="expected", help="refinement decision rule (default expected)")
+    p.add_argument("--rule", choices=RULES, default="learned", help="refinement decision rule (default learned)")
     p.add_argument("--rule-threshold", type=float, help="the rule's parameter (default: mmemp refine's)")
     p.add_argument("--threshold", type=float, help="generator probability threshold (default: each checkpoint's)")
     p.add_argument("--transforms", choices=("flow", "pseudo-gt", "truth", "icp", "doppler"), default="flow",

@@ -28,15 +28,15 @@ $BIN/mmemp reconstruct "$OUT" --variant ground-plane -q
 rm -rf "$OUT/points/generator"
 $BIN/mmemp enhance "$OUT" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/generator" -q
-# 5. refinement: spatial stability across frames marks multipath ghosts; score marks and refined cloud
+# 5. refinement, Algorithm 1 with the expected-count rule and per-object radii from the reconstruction;
+#    score the marks and the refined cloud
 rm -rf "$OUT/points/os-cfar_refined"
-$BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" -o "$OUT/points/os-cfar_refined"
+$BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" --rule expected -o "$OUT/points/os-cfar_refined"
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_refined" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_refined/refined" -q
-# 5b. the learned ghost classifier over the same evidence and Doppler consistency (per-object radii
-#     off, as in its training)
+# 5b. the default rule: the learned ghost classifier over the same evidence and Doppler consistency
 rm -rf "$OUT/points/os-cfar_learned"
-$BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" --rule learned --objects none -o "$OUT/points/os-cfar_learned"
+$BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" -o "$OUT/points/os-cfar_learned"
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_learned" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_learned/refined" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar" --truth camera -q

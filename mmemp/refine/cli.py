@@ -77,10 +77,11 @@ def add_commands(subparsers) -> None:
     p.add_argument("-o", "--output", metavar="OUT", help="output points directory (default <P>_refined)")
     p.add_argument("--frames", type=int, default=5, help="F, frames superimposed (default 5)")
     p.add_argument("--d0", type=float, default=0.5, help="minimum neighbourhood radius d0 [m] (default 0.5)")
-    p.add_argument("--rule", choices=RULES, default="expected",
-                   help="decision rule (default expected; the paper's is percentile; doppler: radial velocity "
-                        "inconsistent with a static world; combined: expected or doppler; learned: the ghost "
-                        "classifier)")
+    p.add_argument("--rule", choices=RULES, default="learned",
+                   help="decision rule (default learned: the ghost classifier over the stability and Doppler "
+                        "evidence, the best measured; the paper's is percentile; expected: fewer neighbours than "
+                        "a static point would get; doppler: radial velocity inconsistent with a static world; "
+                        "combined: expected or doppler)")
     p.add_argument("--threshold", type=float,
                    help="rule parameter: percentile q (default 5), count n_min (default 2), alpha (expected 0.75, "
                         "combined 0.25), Doppler z (default 4), ghost probability (default: the classifier's own)")
@@ -91,8 +92,8 @@ def add_commands(subparsers) -> None:
                         "exact, ICP, Doppler translation")
     p.add_argument("--objects", choices=("recon", "none", "oracle"),
                    help="per-object neighbourhoods: from the dynamic reconstruction (recon; the default when "
-                        "DATA/recon/ground-plane exists, else none), none, or from the truth (oracle: an upper "
-                        "bound for comparison, not the method)")
+                        "DATA/recon/ground-plane exists and the rule is not learned, else none), none, or from the "
+                        "truth (oracle: an upper bound for comparison, not the method)")
     p.add_argument("--time-span", choices=("span", "sum-of-ages"), default="span",
                    help="reading of Algorithm 1's time span (default: t0 - t_{F-1})")
     p.add_argument("--previous-only", action="store_true", help="count neighbours in the F-1 earlier frames only")

@@ -16,7 +16,7 @@ DEFAULT_THRESHOLDS = {"percentile": 5.0, "absolute": 2.0, "expected": 0.75, "dop
 
 def refine_points(data: str | Path, points: str | Path | None = None, output: str | Path | None = None, *,
                   frames: int = 5, d0_m: float = 0.5, time_span: str = "span", previous_only: bool = False,
-                  rule: str = "expected", threshold: float | None = None, classifier: str | Path | None = None,
+                  rule: str = "learned", threshold: float | None = None, classifier: str | Path | None = None,
                   objects: str | None = None, transforms: str = "flow", seed: int = 0) -> tuple[Path, dict[str, Any]]:
     """Mark spurious points of every frame with F-1 predecessors; write marks and the refined cloud.
 
@@ -28,10 +28,12 @@ def refine_points(data: str | Path, points: str | Path | None = None, output: st
             for labelled points, the ghost scores.
         frames, d0_m, time_span, previous_only: Algorithm 1's F, d0, reading of Delta t, and whether
             the current frame's own points count as neighbours.
-        rule, threshold: decision rule and its parameter (default :data:`DEFAULT_THRESHOLDS`).
+        rule, threshold: decision rule (default ``learned``: the best measured, ``reports/refine``) and its
+            parameter (default :data:`DEFAULT_THRESHOLDS`, or the classifier's operating point).
         classifier: ghost classifier file (LEARNED; default the shipped one).
-        objects: per-object neighbourhoods (``recon``, ``none``, ``oracle``; default recon when the
-            store has a ground-plane reconstruction).
+        objects: per-object neighbourhoods (``recon``, ``none``, ``oracle``). Default: ``none`` for
+            the learned rule (its classifier was trained so), else recon when the store has a
+            ground-plane reconstruction.
         transforms: frame alignment (``flow``, ``pseudo-gt``, ``truth``, ``icp``, ``doppler``).
         seed: seed of the VI drift draw (pseudo-gt).
 
@@ -62,7 +64,9 @@ def refine_points(data: str | Path, points: str | Path | None = None, output: st
         clf = GhostClassifier.load(classifier or DEFAULT_WEIGHTS)
     if threshold is None:
         threshold = clf.threshold if rule_ is Rule.LEARNED else DEFAULT_THRESHOLDS[rule_.value]
-    objects = objects or ("recon" if (Path(data) / "recon" / "ground-plane").is_dir() else "none")
+    if objects is None:
+        has_recon = (Path(data) / "recon" / "ground-plane").is_dir()
+        objects = "recon" if has_recon and rule_ is not Rule.LEARNED else "none"
     cfg = RefineConfig(stability=stab, rule=rule_, threshold=threshold, objects=ObjectSource(objects))
     seq = load_sequence(data, points)
     src = TransformSource(transforms)
