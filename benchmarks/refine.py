@@ -1,6 +1,8 @@
 """Median milliseconds per frame: the stability check (F = 5, 2 000 points a frame) and the flow network.
 
-Run ``python benchmarks/refine.py``; the last line is ``refine_ms=X flow_ms=Y``.
+Run ``python benchmarks/refine.py``; the last line is ``refine_ms=X flow_ms=Y``. The line before
+gives the whole learned rule per frame (stability and naive counts, expected counts, Doppler
+evidence, features and the classifier), ``learned_ms=Z``.
 """
 
 from __future__ import annotations
@@ -36,8 +38,32 @@ def main() -> None:
         model.estimate(prep[0], prep[1], 0.1)
         fl.append(time.perf_counter() - t0)
     flow_ms = 1e3 * float(np.median(fl))
+    learned_ms = None
+    from mmemp.refine.classifier import DEFAULT_WEIGHTS as CLF_WEIGHTS
+
+    if CLF_WEIGHTS.exists():
+        from mmemp.refine.classifier import GhostClassifier, point_features
+        from mmemp.refine.stability import doppler_consistency, expected_counts, naive_stability
+
+        clf = GhostClassifier.load()
+        u = clouds[0] / np.linalg.norm(clouds[0], axis=1, keepdims=True)
+        vr = u @ np.array([8.0, 0.0, 0.0]) + rng.normal(0, 0.1, n)
+        lt = []
+        for _ in range(15):
+            t0 = time.perf_counter()
+            r = velocity_adaptive_stability(clouds, T, dt)
+            nv = naive_stability(clouds, T, 0.5)
+            E = expected_counts(clouds, T, r.radius_m, angle_sigma_rad=0.05, range_sigma_m=0.1)
+            dop = doppler_consistency(clouds[0], vr)
+            X = point_features(clouds[0], snr, doppler=dop, adaptive=r.counts, naive=nv.counts, expected=E,
+                               radius_m=r.radius_m)
+            decide(r.counts, Rule.LEARNED, clf.threshold, ghost_probability=clf.predict(X))
+            lt.append(time.perf_counter() - t0)
+        learned_ms = 1e3 * float(np.median(lt))
     print(f"stability check: F={F}, {n} points a frame; flow network: {model.config.max_points} points a cloud "
           f"(clouds subsampled by SNR)")
+    if learned_ms is not None:
+        print(f"learned_ms={learned_ms:.1f}")
     print(f"refine_ms={refine_ms:.1f} flow_ms={flow_ms:.1f}")
 
 

@@ -335,10 +335,11 @@ def doppler_consistency(xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, *, a
     support = np.zeros(len(x), np.int64)
     bad = np.flatnonzero(z > k)
     if len(bad) > 1:
-        tree = cKDTree(x[bad])
-        for a, nb in enumerate(tree.query_ball_point(x[bad], cluster_radius_m)):
-            nb = np.asarray(nb, int)
-            support[bad[a]] = int(np.sum(np.abs(res[bad[nb]] - res[bad[a]]) < cluster_dv_mps)) - 1
+        pairs = cKDTree(x[bad]).query_pairs(cluster_radius_m, output_type="ndarray")  # [M, 2], i < j
+        if len(pairs):
+            i, j = bad[pairs[:, 0]], bad[pairs[:, 1]]
+            same = np.abs(res[i] - res[j]) < cluster_dv_mps
+            support += np.bincount(i[same], minlength=len(x)) + np.bincount(j[same], minlength=len(x))
     return DopplerEvidence(v, res, z, support)
 
 
