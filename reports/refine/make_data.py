@@ -7,8 +7,11 @@ Ego-moving radar + IMU variants of the shipped scenes (:func:`mmemp.refine.scene
   ``uc_v12`` (urban_crossing), with the scenes' own seeds;
 * training (the scene-flow network): other speeds, seeds and gently curved paths of the same
   streets, ``*_t*``;
-* unseen geometry (held out too): ``hw_v20`` (the highway's guard rails at 20 m/s, without its
-  traffic) and ``il_v1`` (the indoor lab at 1 m/s).
+* held out too: ``hw_v20`` (the highway's guard rails at 20 m/s, without its traffic) and ``il_v1``
+  (the indoor lab at 1 m/s), and ``tu_v12`` (the road tunnel at 12 m/s, geometry no training
+  sequence contains);
+* training of the ghost classifier beside ``*_t*``: ``hw_t*`` and ``il_t*``, other drives through the
+  highway and the lab.
 
 Runs are resumable (``simtest generate --resume``): rerunning the script after an interruption
 finishes what is missing and leaves complete stores alone.
@@ -42,10 +45,22 @@ TRAINING = {
     "uc_t3": ("urban_crossing", 3.0, dict(seed=25, curve_m=0.5)),
     "sc_t14": ("street_canyon", 14.0, dict(seed=26, curve_m=0.8, **SC)),
 }
-# geometry never seen in training: the highway's guard rails (without its traffic) and the lab room
+# more held-out sequences: the highway's guard rails (without its traffic) and the lab room; the
+# first classifier saw neither geometry, the second trains on other drives through both (TRAINING_2)
 UNSEEN = {
     "hw_v20": ("highway", 20.0, dict(start_xy_m=(0.0, -4.0))),
     "il_v1": ("indoor_lab", 1.0, dict(start_xy_m=(0.5, 0.0))),
+}
+# training drives through the highway and the lab (other seeds and speeds) for the ghost classifier
+TRAINING_2 = {
+    "hw_t15": ("highway", 15.0, dict(seed=41, start_xy_m=(0.0, -4.0), curve_m=0.8)),
+    "hw_t25": ("highway", 25.0, dict(seed=42, start_xy_m=(0.0, -8.0))),
+    "il_t05": ("indoor_lab", 0.5, dict(seed=43, start_xy_m=(0.5, 0.5))),
+    "il_t2": ("indoor_lab", 2.0, dict(seed=44, start_xy_m=(0.5, -0.5), curve_m=0.3)),
+}
+# geometry no training sequence contains: the road tunnel
+TUNNEL = {
+    "tu_v12": ("tunnel", 12.0, dict(start_xy_m=(0.0, -1.75))),
 }
 FRAMES = 40
 
@@ -63,7 +78,7 @@ def make(name: str, spec: tuple, out: Path) -> Path:
 def main(argv: list[str]) -> int:
     out = Path(argv[0]) if argv else Path("/tmp/refine/data")
     out.mkdir(parents=True, exist_ok=True)
-    for name, spec in {**HELD_OUT, **TRAINING, **UNSEEN}.items():
+    for name, spec in {**HELD_OUT, **TRAINING, **UNSEEN, **TRAINING_2, **TUNNEL}.items():
         print(f"{name}: {make(name, spec, out)}", flush=True)
     return 0
 
