@@ -134,7 +134,8 @@ def test_ghost_classifier_learns_threshold_out_of_fold_and_round_trips(tmp_path)
     groups = np.arange(n) % 3
     clf = train_classifier(X, y, groups)
     oof = clf.info["out_of_fold"]
-    assert oof["real_lost"] <= 0.06 and oof["recall"] > 0.8
+    # the median of the per-sequence 5 % thresholds: about 5 % of the pooled real points
+    assert 0.03 <= oof["real_lost"] <= 0.07 and oof["recall"] > 0.8 and len(oof["per_sequence_thresholds"]) == 3
     Xt = rng.normal(size=(2000, len(FEATURES))).astype(np.float32)
     yt = rng.random(2000) < 0.2
     Xt[:, 0] += 3.0 * yt

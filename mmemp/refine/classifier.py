@@ -12,8 +12,10 @@ transforms (by default the radar scene-flow network's), so the classifier learns
 that alignment too. A retrained flow network calls for a retrained classifier.
 
 Operating point: :attr:`GhostClassifier.threshold` is chosen on out-of-fold predictions
-(sequences held out in turn) as the probability above which 5 % of real points are marked, so the
-shipped threshold is not tuned on the data it is scored on.
+(sequences held out in turn), so the shipped threshold is not tuned on the data it is scored on:
+for each training sequence, the probability above which 5 % of its real points are marked; the
+threshold is the median of those. (One threshold for all sequences pooled was dominated by the
+sequences whose real points score high, and marked far fewer ghosts in the others.)
 
 Train: ``python -m mmemp.refine.classifier STORE... [-o PATH]``.
 """
@@ -146,9 +148,12 @@ def train_classifier(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *, seed: 
     if n_groups >= 2:
         oof = cross_val_predict(_estimator(seed), X, y, groups=groups, cv=GroupKFold(min(n_groups, 5)),
                                 method="predict_proba")[:, 1]
-        thr = threshold_at_real_loss(oof, y, max_real_lost)
+        per_group = {str(g): threshold_at_real_loss(oof[groups == g], y[groups == g], max_real_lost)
+                     for g in np.unique(groups)}
+        thr = float(np.median(list(per_group.values())))
         m = oof > thr
-        info["out_of_fold"] = {"threshold": thr, "recall": float((m & y).sum() / max(y.sum(), 1)),
+        info["out_of_fold"] = {"threshold": thr, "per_sequence_thresholds": per_group,
+                               "recall": float((m & y).sum() / max(y.sum(), 1)),
                                "real_lost": float((m & ~y).sum() / max((~y).sum(), 1))}
     model = _estimator(seed).fit(X, y)
     if n_groups < 2:
