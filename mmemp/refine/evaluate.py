@@ -32,8 +32,8 @@ from mmemp.refine.stability import (
     velocity_adaptive_stability,
 )
 
-__all__ = ["Counts", "RefineConfig", "TransformSource", "collect_counts", "frame_transforms", "rule_scores",
-           "score", "sweep"]
+__all__ = ["Counts", "RefineConfig", "TransformSource", "collect_counts", "frame_transforms", "per_frame_marks",
+           "rule_scores", "score", "sweep"]
 
 
 class TransformSource(enum.Enum):
@@ -240,8 +240,9 @@ def score(marks: np.ndarray, is_ghost: np.ndarray) -> dict:
             "n_real": int((~g).sum())}
 
 
-def _per_frame(counts: Counts, values: np.ndarray, rule: Rule, thr: float, expected: np.ndarray | None,
-               config: RefineConfig | None = None) -> np.ndarray:
+def per_frame_marks(counts: Counts, values: np.ndarray, rule: Rule, thr: float, expected: np.ndarray | None = None,
+                    config: RefineConfig | None = None) -> np.ndarray:
+    """Spurious marks [P] of pooled counts, each frame decided on its own (the PERCENTILE rule is per frame)."""
     config = config or RefineConfig()
     out = np.zeros(len(values), bool)
     for k in np.unique(counts.frame):
@@ -258,7 +259,7 @@ def rule_scores(counts: Counts, which: str, rule: Rule, thr: float, config: Refi
     """Scores of one (count kind, rule, threshold); ``which`` is 'naive' or 'adaptive' (the count the
     count-based rules threshold; DOPPLER and LEARNED do not use it)."""
     vals = counts.naive if which == "naive" else counts.adaptive
-    return score(_per_frame(counts, vals, rule, thr, counts.expected, config), counts.is_ghost)
+    return score(per_frame_marks(counts, vals, rule, thr, counts.expected, config), counts.is_ghost)
 
 
 SWEEPS = {

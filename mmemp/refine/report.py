@@ -56,6 +56,37 @@ def ghost_section(seq, T_rel, config, classifier=None) -> tuple[dict, dict]:
     return summ, curves
 
 
+def per_object_section(seq, T_rel, config, alpha: float = 0.75) -> dict:
+    """Algorithm 1's per-object neighbourhoods: the EXPECTED rule (alpha) with objects none / recon /
+    oracle, scored on moving real points (truth speed > 0.2 m/s), static real points and ghosts."""
+    from dataclasses import replace
+
+    from mmemp.data import MOVING_SPEED_MPS
+    from mmemp.refine.evaluate import ObjectSource, collect_counts, per_frame_marks, rule_scores
+    from mmemp.refine.stability import Rule
+
+    tr = seq.reader.truth("radar")
+    F = config.stability.frames
+    moving = []
+    for k in range(F - 1, len(seq.clouds)):
+        c = seq.clouds[k]
+        oid = np.asarray(c.object_id)
+        speed = np.linalg.norm(tr.v_world_object[seq.frames[k]], axis=1)
+        fast = speed[np.clip(oid, 0, None)] > MOVING_SPEED_MPS
+        moving.append(~np.asarray(c.is_multipath, bool) & (oid >= 0) & fast)
+    moving = np.concatenate(moving)
+    out = {"rule": "expected", "alpha": alpha, "n_moving_real": int(moving.sum())}
+    for src in ObjectSource:
+        cfg = replace(config, objects=src)
+        counts = collect_counts(seq, T_rel, cfg)
+        marks = per_frame_marks(counts, counts.adaptive, Rule.EXPECTED, alpha, counts.expected, cfg)
+        static = ~counts.is_ghost & ~moving
+        out[src.value] = {"moving_real_lost": _r(marks[moving].mean()) if moving.any() else None,
+                          "static_real_lost": _r(marks[static].mean()),
+                          "ghost_recall": rule_scores(counts, "adaptive", Rule.EXPECTED, alpha, cfg)["recall"]}
+    return out
+
+
 def plot_pr(all_curves: dict, path: Path) -> None:
     import matplotlib
 
@@ -143,11 +174,14 @@ def _pct(x) -> str:
 def write_readme(summary: dict, path: Path) -> None:
     """``README.md`` of the report: the tables of ``summary.json`` (figures are the PNGs beside it)."""
     seqs = summary["sequences"]
+    po_names = list(summary.get("per_object_neighbourhoods", {}))
+    per_object_arg = (" --per-object " + " ".join(f"DATA/{n}" for n in po_names)) if po_names else ""
     L = ["# Refinement report", "",
          "Held-out ego-moving sequences (`python reports/refine/make_data.py`), "
          f"{summary.get('points', 'ca-cfar').upper()} points (Pfa 1e-4), F = 5, d0 = 0.5 m, neighbours counted in "
          "the 4 earlier frames. Made by `python -m mmemp.refine.report "
-         + " ".join(f"DATA/{n}" for n in seqs) + f" --points {summary.get('points', 'ca-cfar')} -o OUT`; "
+         + " ".join(f"DATA/{n}" for n in seqs) + per_object_arg
+         + f" --points {summary.get('points', 'ca-cfar')} -o OUT`; "
          "the numbers below are copied from `summary.json` by that command.", "",
          "## Ego-motion per frame (median translation cm / rotation deg against the exact transforms)", "",
          "| sequence | " + " | ".join(next(iter(seqs.values()))["ego_motion"]) + " |",
@@ -180,6 +214,20 @@ def write_readme(summary: dict, path: Path) -> None:
         g = sec["ghosts_truth_transforms"]["best_at_5pct_real_lost"]
         cells = ["-" if g.get(r) is None else f"{_pct(g[r]['recall'])} ({_pct(g[r]['precision'])})" for r in rules]
         L.append(f"| {n} | " + " | ".join(cells) + " |")
+    po = summary.get("per_object_neighbourhoods", {})
+    if po:
+        L += ["", "## Algorithm 1's per-object neighbourhoods (sequences with a camera and `mmemp reconstruct`)", "",
+              "The `expected` rule (alpha 0.75) with every point treated as background (`none`), with moving "
+              "objects and their translations from the dynamic reconstruction (`recon`, the method), and from the "
+              "truth (`oracle`, an upper bound). Share of moving real points, static real points and ghosts "
+              "marked:", "",
+              "| sequence | moving real points | objects | moving real marked | static real marked | ghost recall |",
+              "|---|---:|---|---:|---:|---:|"]
+        for n, d in po.items():
+            for src in ("none", "recon", "oracle"):
+                r = d[src]
+                L.append(f"| {n} | {d['n_moving_real']} | {src} | {_pct(r['moving_real_lost'])} | "
+                         f"{_pct(r['static_real_lost'])} | {_pct(r['ghost_recall'])} |")
     keys = list(next(iter(seqs.values()))["ate"])
     L += ["", "## Radar odometry: ATE RMSE [m] of Kabsch chains (evo)", "",
           "`refined` uses the rule in `summary.json` (`refined_rule`). The paper reports 5.62 / 2.19 / 1.38 m "
@@ -203,6 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nees-runs", type=int, default=10)
     ap.add_argument("--threshold", type=float, default=0.75, help="alpha of the EXPECTED rule for the refined ATE")
     ap.add_argument("--classifier", default=None, help="ghost classifier (default: the shipped one, when present)")
+    ap.add_argument("--per-object", nargs="+", default=[], metavar="STORE",
+                    help="stores with a camera and `mmemp reconstruct` output, for the section on Algorithm 1's "
+                         "per-object neighbourhoods")
     ap.add_argument("--points", default="ca-cfar", choices=("ca-cfar", "os-cfar"),
                     help="CFAR points of each store to refine (DATA/points/NAME, made when absent; default ca-cfar)")
     args = ap.parse_args(argv)
@@ -217,6 +268,13 @@ def main(argv: list[str] | None = None) -> int:
     from mmemp.refine.evaluate import RefineConfig, frame_transforms, refine_frame
     from mmemp.refine.sequence import load_sequence
     from mmemp.refine.stability import Rule, StabilityConfig
+
+    def open_points(d: str):
+        """The store with its ``args.points`` CFAR cloud (made when absent)."""
+        pdir = Path(d) / "points" / args.points
+        if not (pdir / "points.json").exists():
+            run_baseline(d, BaselineConfig(CfarKind(args.points)), pdir, progress=False)
+        return load_sequence(d, pdir)
 
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
@@ -233,10 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     all_curves, trajs = {}, {}
     cfg = RefineConfig(stability=StabilityConfig(include_current=False))
     for d in args.data:
-        pdir = Path(d) / "points" / args.points
-        if not (pdir / "points.json").exists():
-            run_baseline(d, BaselineConfig(CfarKind(args.points)), pdir, progress=False)
-        seq = load_sequence(d, pdir)
+        seq = open_points(d)
         name = Path(d).name
         sec: dict = {"frames": len(seq.frames)}
         fused = seq.fused(use_network=have_inertial)
@@ -270,6 +325,13 @@ def main(argv: list[str] | None = None) -> int:
         trajs[name] = {**chains, "truth": seq.T_world_radar}
         summary["sequences"][name] = sec
         print(f"{name}: done ({time.time() - t0:.0f} s)", file=sys.stderr)
+    for d in args.per_object:
+        if not (Path(d) / "recon" / "ground-plane").is_dir():
+            raise SystemExit(f"error: {d}: no reconstruction; run `mmemp reconstruct {d} --variant ground-plane`")
+        seq = open_points(d)
+        summary.setdefault("per_object_neighbourhoods", {})[Path(d).name] = per_object_section(
+            seq, frame_transforms(seq, "flow", flow_model=flow), cfg)
+        print(f"{Path(d).name}: per-object neighbourhoods done ({time.time() - t0:.0f} s)", file=sys.stderr)
     plot_pr(all_curves, out / "ghost_pr_curves.png")
     plot_traj(trajs, out / "odometry_trajectories.png")
     (out / "ghost_pr_curves.json").write_text(json.dumps(all_curves, default=float) + "\n")

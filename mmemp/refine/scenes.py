@@ -68,7 +68,7 @@ def ego_variant(scene: str | Path, out: str | Path, speed_mps: float, *, frames:
                 seed: int | None = None, start_xy_m: tuple[float, float] = (0.0, 0.0), heading_rad: float = 0.0,
                 curve_m: float = 0.0, radar_mount_m: tuple[float, float, float] | None = None,
                 imu_preset: str = "consumer", name_suffix: str | None = None,
-                samples_per_src: int | None = None) -> Path:
+                samples_per_src: int | None = None, keep_camera: bool = False) -> Path:
     """Write an ego-moving, radar + IMU variant of a scene file.
 
     Args:
@@ -85,9 +85,11 @@ def ego_variant(scene: str | Path, out: str | Path, speed_mps: float, *, frames:
         imu_preset: IMU noise preset.
         name_suffix: appended to the scene name (default ``_v<speed>``).
         samples_per_src: solver rays per source (default: the scene's).
+        keep_camera: keep the scene's camera (for the dynamic reconstruction's per-object
+            neighbourhoods); by default it is dropped (radar and IMU only, faster).
 
     Returns:
-        ``out`` as a Path. The camera is dropped (the experiments use radar and IMU only).
+        ``out`` as a Path.
     """
     doc = tomllib.loads(Path(scene).read_text())
     n = int(frames if frames is not None else doc["frames"]["count"])
@@ -104,7 +106,8 @@ def ego_variant(scene: str | Path, out: str | Path, speed_mps: float, *, frames:
         sensors = {"radar": {"preset": radar.get("preset", "default"), "position_m": mount}}
     else:
         sensors = dict(doc.pop("sensors"))
-        sensors.pop("camera", None)
+        if not keep_camera:
+            sensors.pop("camera", None)
         sensors["radar"] = dict(sensors["radar"])
         if radar_mount_m is not None:
             sensors["radar"]["position_m"] = list(radar_mount_m)

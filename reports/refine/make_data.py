@@ -62,6 +62,12 @@ TRAINING_2 = {
 TUNNEL = {
     "tu_v12": ("tunnel", 12.0, dict(start_xy_m=(0.0, -1.75))),
 }
+# urban crossing again with its camera, for Algorithm 1's per-object neighbourhoods from the
+# dynamic reconstruction (`mmemp reconstruct DATA/ucc_v* --variant ground-plane`)
+WITH_CAMERA = {
+    "ucc_v5": ("urban_crossing", 5.0, dict(seed=11, keep_camera=True)),
+    "ucc_v12": ("urban_crossing", 12.0, dict(seed=11, keep_camera=True)),
+}
 FRAMES = 40
 
 
@@ -78,7 +84,7 @@ def make(name: str, spec: tuple, out: Path) -> Path:
 def main(argv: list[str]) -> int:
     out = Path(argv[0]) if argv else Path("/tmp/refine/data")
     out.mkdir(parents=True, exist_ok=True)
-    for name, spec in {**HELD_OUT, **TRAINING, **UNSEEN, **TRAINING_2, **TUNNEL}.items():
+    for name, spec in {**HELD_OUT, **TRAINING, **UNSEEN, **TRAINING_2, **TUNNEL, **WITH_CAMERA}.items():
         print(f"{name}: {make(name, spec, out)}", flush=True)
     return 0
 
