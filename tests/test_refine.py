@@ -321,3 +321,19 @@ def test_regress_gate_passes_on_itself_fails_on_a_worse_cloud_and_refuses_other_
                                                         {"rpcdl_pct": 50.0, "chamfer_m": 1.0})}
     assert not rows["rpcdl_pct"]["regressed"] and rows["chamfer_m"]["regressed"]
     assert not compare_to_baseline({"chamfer_m": 0.5}, {"chamfer_m": 1.0})[0]["regressed"]
+
+
+def test_refinement_report_runs_end_to_end(store, tmp_path):
+    from mmemp.refine.report import main as report_main
+
+    out = tmp_path / "report"
+    assert report_main([str(store), "--nees-runs", "1", "-o", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    sec = summary["sequences"][store.name]
+    # the EKF pseudo ground truth (VI poses + IMU) is within centimetres of the exact transforms
+    assert sec["ego_motion"]["pseudo_gt_ekf"]["trans_cm_median"] < 5.0
+    assert {"learned", "doppler", "adaptive/expected"} <= set(sec["ghosts_flow_transforms"]["best_at_5pct_real_lost"])
+    text = (out / "README.md").read_text()
+    assert "## Ghost removal" in text and store.name in text
+    for png in ("ghost_pr_curves.png", "odometry_trajectories.png", "ekf_nees.png"):
+        assert (out / png).stat().st_size > 1000
