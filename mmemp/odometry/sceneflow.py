@@ -87,34 +87,54 @@ class FlowResult:
 
 
 def doppler_ego_velocity(xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, iterations: int = 3,
-                         inlier_mps: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-    """Radar velocity from radial velocities, iteratively reweighted least squares.
+                         inlier_mps: float = 0.5, *, ransac_trials: int = 200, ransac_threshold_mps: float = 0.3,
+                         vertical_sigma_mps: float | None = 0.3, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Radar velocity from radial velocities: RANSAC over three-point fits, then least squares on the inliers.
 
     A static point at unit direction u has radial velocity (positive approaching) ``u . v_radar``.
+    Ghosts and movers break that relation, so a consensus set is found first (``ransac_trials``
+    random triples, seeded: the same cloud gives the same answer), then refined by
+    ``iterations`` rounds of least squares over the points within ``inlier_mps``. The vertical
+    component is weakly observed (a flat scene, little elevation aperture): a prior
+    ``v_z ~ N(0, vertical_sigma_mps^2)`` (radar frame; a level radar on a ground vehicle) keeps
+    it from swinging by metres per second (None: no prior). Against a plain reweighted fit this
+    cut the 90th percentile of the velocity error on the refinement's seven held-out sequences
+    from 0.39-3.6 m/s to 0.26-0.57 m/s (the lab at 1 m/s alone got slightly worse: median
+    0.25 -> 0.29 m/s).
 
     Args:
         xyz_m: [N, 3] points (radar frame) [m].
         radial_velocity_mps: [N] radial velocities [m/s].
-        iterations: reweighting rounds (points off by more than ``inlier_mps`` dropped).
+        iterations: least-squares rounds after the consensus.
+        inlier_mps: residual bound of those rounds [m/s].
+        ransac_trials, ransac_threshold_mps: consensus trials and their inlier bound.
+        vertical_sigma_mps: prior sigma of the vertical velocity.
+        seed: seed of the trials.
 
     Returns:
         (v_radar [3] in the radar frame [m/s], residuals [N] = v_r - u . v_radar [m/s]).
     """
-    x = np.asarray(xyz_m, float)
+    x = np.asarray(xyz_m, float).reshape(-1, 3)
     vr = np.asarray(radial_velocity_mps, float)
     if len(x) < 3:
         return np.zeros(3), vr.copy()
     u = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-6)
-    keep = np.ones(len(x), bool)
-    v = np.zeros(3)
-    for it in range(iterations + 1):
-        A = u[keep]
-        if len(A) < 3:
+    # the prior in units of the measurements (radial-velocity sigma ~ one Doppler bin / 2)
+    prior = np.diag([1e-6, 1e-6, 1e-6 if vertical_sigma_mps is None else (0.25 / vertical_sigma_mps) ** 2])
+    rng = np.random.default_rng(seed)
+    idx = np.stack([rng.choice(len(x), 3, replace=False) for _ in range(ransac_trials)])  # [T, 3]
+    A = u[idx]  # [T, 3, 3]
+    H = np.einsum("tki,tkj->tij", A, A) + prior
+    v_t = np.linalg.solve(H, np.einsum("tki,tk->ti", A, vr[idx])[..., None])[..., 0]  # [T, 3]
+    support = (np.abs(vr[None] - v_t @ u.T) < ransac_threshold_mps).sum(1)
+    keep = np.abs(vr - u @ v_t[int(np.argmax(support))]) < ransac_threshold_mps
+    v = v_t[int(np.argmax(support))]
+    for _ in range(iterations):
+        if keep.sum() < 3:
             break
-        v = np.linalg.lstsq(A.T @ A + 1e-3 * np.eye(3), A.T @ vr[keep], rcond=None)[0]
-        res = vr - u @ v
-        thr = max(inlier_mps, 2.5 * float(np.median(np.abs(res[keep])))) if it == 0 else inlier_mps
-        keep = np.abs(res) < thr
+        B = u[keep]
+        v = np.linalg.solve(B.T @ B + prior, B.T @ vr[keep])
+        keep = np.abs(vr - u @ v) < inlier_mps
     return v, vr - u @ v
 
 
