@@ -15,6 +15,19 @@ Ego-moving radar + IMU variants of the shipped scenes (:func:`mmemp.refine.scene
 
 Runs are resumable (``simtest generate --resume``): rerunning the script after an interruption
 finishes what is missing and leaves complete stores alone.
+
+The shipped networks were trained on the ten training drives (``T`` below), then the report made::
+
+    T="DATA/sc_t8 DATA/uc_t8 DATA/sc_t3 DATA/uc_t10 DATA/uc_t3 DATA/sc_t14 DATA/hw_t15 DATA/hw_t25
+       DATA/il_t05 DATA/il_t2"
+    python -m mmemp.odometry.train flow $T --epochs 8          # mmemp/odometry/weights/sceneflow.pt
+    python -m mmemp.refine.classifier $T                         # mmemp/refine/weights/ghost_classifier.joblib
+    for d in DATA/ucc_v5 DATA/ucc_v12; do mmemp reconstruct $d --variant ground-plane; done
+    python -m mmemp.refine.report DATA/sc_v5 DATA/sc_v12 DATA/uc_v5 DATA/uc_v12 DATA/hw_v20 DATA/il_v1 \
+        DATA/tu_v12 --per-object DATA/ucc_v5 DATA/ucc_v12 -o reports/refine
+
+(The inertial network is trained on simulated drives of its own: ``python -m mmemp.odometry.train
+inertial``.)
 """
 
 from __future__ import annotations
