@@ -175,7 +175,9 @@ class RdmDataset(Dataset):
     Items are ``(x [F, R, D] float32, y [R, D] float32 in {0, 1})``. All stores must share one
     RD grid (R, D) and, for the ``cube`` set, one virtual array. ``moving`` [N, R, D] bool marks the
     labelled cells whose energy is dominated by an object moving faster than
-    :data:`MOVING_SPEED_MPS` (from the truth: a training weight, never an input).
+    :data:`MOVING_SPEED_MPS`; ``ghost`` [N, R, D] bool the unlabelled cells where multipath energy
+    clears the truth label's noise margin and exceeds the single-bounce energy (a multipath
+    ghost a detector would see). Both come from the truth: training weights, never inputs.
     """
 
     def __init__(self, stores: Sequence[str | Path], labels: LabelSource | str = LabelSource.TRUTH,
@@ -196,7 +198,9 @@ class RdmDataset(Dataset):
             raise MmempError("the stores hold no complete radar frame with labels")
         p0 = readers[0].preset
         self.grid = (int(p0.samples_per_chirp), int(p0.chirps_per_tx))
-        xs, ys, ms = [], [], []
+        from mmemp.labels.truth import TRUTH_MARGIN_DB, noise_floor_w
+
+        xs, ys, ms, gs = [], [], [], []
         bar = tqdm(total=len(self.frames), desc="load frames", unit="frame", disable=None if progress else True,
                    leave=False)
         for store, reader, frames, stored in plan:
@@ -206,17 +210,21 @@ class RdmDataset(Dataset):
                                  f"{self.grid} of {self.stores[0]}")
             pairs = coherence_pairs(p) if self.features.needs_cube else None
             speed = np.linalg.norm(np.asarray(reader.truth("radar").v_world_object), axis=-1)  # [T, objects]
+            floor = noise_floor_w(p) * 10.0 ** (TRUTH_MARGIN_DB / 10.0)
             for i in frames:
                 xs.append(reader_features(reader, i, self.features, pairs))
                 ys.append(label_matrix(reader, i, self.labels, stored))
-                dom = np.asarray(reader.cells(i).dominant_object)
+                cells = reader.cells(i)
                 ids = np.flatnonzero(speed[i] > MOVING_SPEED_MPS)
-                ms.append(ys[-1].astype(bool) & np.isin(dom, ids))
+                ms.append(ys[-1].astype(bool) & np.isin(np.asarray(cells.dominant_object), ids))
+                mp, real = np.asarray(cells.energy_multipath_w), np.asarray(cells.energy_real_w)
+                gs.append(~ys[-1].astype(bool) & (mp >= floor) & (mp > real))
                 bar.update()
         bar.close()
         self.x = torch.from_numpy(np.stack(xs))  # [N, F, R, D]
         self.y = torch.from_numpy(np.stack(ys).astype(np.float32))  # [N, R, D]
         self.moving = torch.from_numpy(np.stack(ms))  # [N, R, D] bool
+        self.ghost = torch.from_numpy(np.stack(gs))  # [N, R, D] bool
 
     @classmethod
     def from_arrays(cls, x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
@@ -228,6 +236,7 @@ class RdmDataset(Dataset):
         self.x = torch.as_tensor(np.asarray(x, dtype=np.float32))
         self.y = torch.as_tensor(np.asarray(y, dtype=np.float32))
         self.moving = torch.zeros(self.y.shape, dtype=torch.bool)
+        self.ghost = torch.zeros(self.y.shape, dtype=torch.bool)
         if self.x.ndim != 4 or self.y.shape != (self.x.shape[0], *self.x.shape[2:]):
             raise ValueError(f"x must be [N, F, R, D] and y [N, R, D], got {tuple(self.x.shape)}, "
                              f"{tuple(self.y.shape)}")

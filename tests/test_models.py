@@ -204,7 +204,7 @@ def test_config_rejects_bad_values():
         TrainConfig(labels="lidar")
     with pytest.raises(MmempError, match="unknown key"):
         TrainConfig.from_dict({"epochs": 2, "epoch": 3})
-    with pytest.raises(MmempError, match="moving_weight needs truth labels"):
+    with pytest.raises(MmempError, match="need truth labels"):
         TrainConfig(labels="dvir", moving_weight=4.0)
 
 
@@ -261,6 +261,14 @@ def test_dataset_marks_the_moving_target_cells(store):
     _, _, dop = np.nonzero(m)
     assert np.all(np.abs(dop - 32) >= 3)
     assert y[:, :, 32].any() and not m[:, :, 32].any()
+    # ghost cells: unlabelled, and there the multipath energy exceeds the single-bounce energy
+    from simtest.store import open_sequence
+
+    g = ds.ghost.numpy()
+    assert not (g & y).any()
+    cells = open_sequence(store).cells(ds.frames[0].index)
+    mp, real = np.asarray(cells.energy_multipath_w), np.asarray(cells.energy_real_w)
+    assert np.all(mp[g[0]] > real[g[0]])
 
 
 def test_train_enhance_evaluate_on_a_store(store, tmp_path, capsys):

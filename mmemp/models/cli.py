@@ -40,7 +40,7 @@ def _cmd_train_generator(args) -> int:
     kw = {"labels": args.labels, "features": args.features, "adversarial": args.mode == "gan",
           "epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "critic_lr": args.critic_lr,
           "focal_alpha": args.alpha, "focal_gamma": args.gamma, "adv_weight": args.adv_weight,
-          "moving_weight": args.moving_weight,
+          "moving_weight": args.moving_weight, "multipath_weight": args.multipath_weight,
           "base_channels": args.base_channels, "depth": args.depth, "seed": args.seed, "device": args.device,
           "threads": args.threads, "val_fraction": args.val_fraction}
     kw = {k: v for k, v in kw.items() if v is not None}
@@ -142,6 +142,9 @@ def add_commands(subparsers) -> None:
     g.add_argument("--adv-weight", type=float, help="weight of the adversarial term (default 0.005)")
     g.add_argument("--moving-weight", type=float,
                    help="focal-loss weight of target cells on moving objects (truth labels only; default 1)")
+    g.add_argument("--multipath-weight", type=float,
+                   help="focal-loss weight of multipath-ghost cells, which are negatives (truth labels only; "
+                        "default 1)")
     g.add_argument("--base-channels", type=_positive_int, help="U-Net width of the first level (default 16)")
     g.add_argument("--depth", type=_positive_int, help="U-Net poolings (default 3)")
     g.add_argument("--crop-range", type=int, metavar="BINS",

@@ -68,6 +68,8 @@ class TrainConfig:
             only: the moving objects are read from the truth). Moving targets are a small share of
             the target cells, and a model trained with weight 1 dropped them first at strict
             thresholds.
+        multipath_weight: focal-loss weight of unlabelled cells where multipath energy dominates above
+            the noise margin (truth labels only): the generator's false alarms there are ghosts.
         epochs: training epochs.
         batch_size: frames per step.
         lr: Adam learning rate of the generator (cosine decay to ``lr / 20`` over the epochs).
@@ -94,6 +96,7 @@ class TrainConfig:
     focal_alpha: float = 0.75
     focal_gamma: float = 2.0
     moving_weight: float = 1.0
+    multipath_weight: float = 1.0
     epochs: int = 12
     batch_size: int = 8
     lr: float = 2e-3
@@ -116,8 +119,9 @@ class TrainConfig:
             (0.0 <= self.focal_alpha <= 1.0, "focal_alpha must lie in [0, 1]"),
             (self.focal_gamma >= 0, "focal_gamma must be >= 0"),
             (self.moving_weight > 0, "moving_weight must be > 0"),
-            (self.moving_weight == 1.0 or self.labels == LabelSource.TRUTH.value,
-             "moving_weight needs truth labels (the moving cells are read from the truth)"),
+            (self.multipath_weight > 0, "multipath_weight must be > 0"),
+            ((self.moving_weight == 1.0 and self.multipath_weight == 1.0) or self.labels == LabelSource.TRUTH.value,
+             "moving_weight and multipath_weight need truth labels (those cells are read from the truth)"),
             (self.epochs >= 1 and self.batch_size >= 1, "epochs and batch_size must be positive"),
             (self.lr > 0 and self.critic_lr > 0, "learning rates must be positive"),
             (0.0 <= self.val_fraction < 1.0, "val_fraction must lie in [0, 1)"),
@@ -433,8 +437,9 @@ def train_generator(
             idx = order[s:s + config.batch_size]
             x, y = train_data.x[idx], train_data.y[idx]
             w = None
-            if config.moving_weight != 1.0:
-                w = 1.0 + (config.moving_weight - 1.0) * train_data.moving[idx].float()
+            if config.moving_weight != 1.0 or config.multipath_weight != 1.0:
+                w = (1.0 + (config.moving_weight - 1.0) * train_data.moving[idx].float()
+                     + (config.multipath_weight - 1.0) * train_data.ghost[idx].float())
             r0 = 0
             if crop is not None:
                 r0 = int(torch.randint(0, (n_range - crop) // step + 1, (1,), generator=rng)) * step
