@@ -112,9 +112,24 @@ def _cmd_regress(args) -> int:
 
     tolerances = _parse_tolerances(args.tolerance)
     baseline_path = Path(args.baseline)
+    digest = truth_digest(args.data)
+    doc = None
+    if not args.update:  # check the baseline before scoring anything
+        if not baseline_path.exists():
+            raise MmempError(f"{baseline_path}: no baseline; record one with `mmemp regress {args.data} --points "
+                             f"{args.points} --baseline {baseline_path} --update`")
+        try:
+            doc = json.loads(baseline_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise MmempError(f"{baseline_path}: damaged baseline ({exc})") from None
+        if doc.get("format") != BASELINE_FORMAT:
+            raise MmempError(f"{baseline_path}: not a regression baseline (format {doc.get('format')!r})")
+        if doc["truth_digest"] != digest:
+            raise MmempError(f"{baseline_path}: recorded on another sequence (truth digest "
+                             f"{doc['truth_digest'][:12]}, {args.data} has {digest[:12]}); regenerate the store from "
+                             "the same scene and seed or record a new baseline with --update")
     metrics = evaluate_points(args.data, args.points, progress=not args.quiet)
     current = {k: metrics.overall.get(k) for k in FIGURES}
-    digest = truth_digest(args.data)
     if args.update:
         doc = {"format": BASELINE_FORMAT, "format_version": 1, "truth_digest": digest,
                "points_method": metrics.method, "delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db,
@@ -124,19 +139,6 @@ def _cmd_regress(args) -> int:
         print(f"wrote {baseline_path}: {len([v for v in current.values() if v is not None])} figures of "
               f"{args.points} (truth digest {digest[:12]})")
         return 0
-    if not baseline_path.exists():
-        raise MmempError(f"{baseline_path}: no baseline; record one with `mmemp regress {args.data} --points "
-                         f"{args.points} --baseline {baseline_path} --update`")
-    try:
-        doc = json.loads(baseline_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise MmempError(f"{baseline_path}: damaged baseline ({exc})") from None
-    if doc.get("format") != BASELINE_FORMAT:
-        raise MmempError(f"{baseline_path}: not a regression baseline (format {doc.get('format')!r})")
-    if doc["truth_digest"] != digest:
-        raise MmempError(f"{baseline_path}: recorded on another sequence (truth digest {doc['truth_digest'][:12]}, "
-                         f"{args.data} has {digest[:12]}); regenerate the store from the same scene and seed or "
-                         "record a new baseline with --update")
     if (doc.get("delta_m"), doc.get("truth_snr_db")) != (metrics.delta_m, metrics.truth_snr_db):
         raise MmempError(f"{baseline_path}: recorded with delta {doc.get('delta_m')} m and truth SNR "
                          f"{doc.get('truth_snr_db')} dB, these points were scored with {metrics.delta_m} m and "
