@@ -94,35 +94,44 @@ def plot_pr(all_curves: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     names = list(all_curves)
-    fig, axes = plt.subplots(2, len(names), figsize=(4.2 * len(names), 7.5), squeeze=False)
+    cols = min(len(names), 4)  # a pair of rows (PR curve; recall against real loss) per 4 sequences
+    blocks = -(-len(names) // cols)
+    fig, grid = plt.subplots(2 * blocks, cols, figsize=(4.2 * cols, 7.5 * blocks), squeeze=False)
     styles = {"naive/percentile": ("C0", "--"), "naive/absolute": ("C0", "-"), "naive/expected": ("C0", ":"),
               "naive/combined": ("C0", "-."), "adaptive/percentile": ("C3", "--"), "adaptive/absolute": ("C3", "-"),
               "adaptive/expected": ("C2", "-"), "adaptive/combined": ("C1", "-"), "doppler": ("C4", "-"),
               "learned": ("k", "-")}
-    for j, name in enumerate(names):
+    for j in range(blocks * cols):
+        block, col = divmod(j, cols)
+        top, bottom = grid[2 * block, col], grid[2 * block + 1, col]
+        if j >= len(names):
+            top.set_visible(False)
+            bottom.set_visible(False)
+            continue
+        name = names[j]
         for key, rows in all_curves[name].items():
-            c, ls = styles.get(key, ("C7", "-"))
+            color, ls = styles.get(key, ("C7", "-"))
             rec = [r["recall"] or 0 for r in rows]
             prec = [r["precision"] if r["precision"] is not None else np.nan for r in rows]
             lost = [r["real_lost"] or 0 for r in rows]
-            axes[0, j].plot(rec, prec, color=c, ls=ls, label=key)
-            axes[1, j].plot(lost, rec, color=c, ls=ls, label=key)
+            top.plot(rec, prec, color=color, ls=ls, label=key)
+            bottom.plot(lost, rec, color=color, ls=ls, label=key)
             if key.endswith("percentile"):
                 p5 = next(r for r in rows if r["threshold"] == 5.0)
-                axes[0, j].plot(p5["recall"] or 0, p5["precision"] or 0, "o", color=c, ms=7, mfc="none")
-                axes[1, j].plot(p5["real_lost"] or 0, p5["recall"] or 0, "o", color=c, ms=7, mfc="none")
-        axes[0, j].set_title(name)
-        axes[0, j].set_xlabel("ghost recall")
-        axes[0, j].set_ylabel("precision")
-        axes[1, j].axvline(0.05, color="k", lw=0.6)
-        axes[1, j].axhline(0.8, color="k", lw=0.6)
-        axes[1, j].set_xlabel("fraction of real points removed")
-        axes[1, j].set_ylabel("ghost recall")
-        axes[1, j].set_xlim(0, 0.5)
-    axes[0, 0].legend(fontsize=7)
+                top.plot(p5["recall"] or 0, p5["precision"] or 0, "o", color=color, ms=7, mfc="none")
+                bottom.plot(p5["real_lost"] or 0, p5["recall"] or 0, "o", color=color, ms=7, mfc="none")
+        top.set_title(name)
+        top.set_xlabel("ghost recall")
+        top.set_ylabel("precision")
+        bottom.axvline(0.05, color="k", lw=0.6)
+        bottom.axhline(0.8, color="k", lw=0.6)
+        bottom.set_xlabel("fraction of real points removed")
+        bottom.set_ylabel("ghost recall")
+        bottom.set_xlim(0, 0.5)
+    grid[0, 0].legend(fontsize=7)
     fig.suptitle("Ghost removal: threshold sweeps; circles = the published 5th-percentile operating point; "
                  "lines = goal (recall 0.8, 5 % real lost)", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.985))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
