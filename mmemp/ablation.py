@@ -51,8 +51,8 @@ def _parse_models(items: list[str]) -> dict[str, Path]:
     return out
 
 
-def _row(data: Path, points: Path, truth_snr_db: float) -> dict[str, Any]:
-    from mmemp.models.compare import moving_coverage
+def _row(data: Path, points: Path, base: Path) -> dict[str, Any]:
+    """Figures of a points directory (``moving_rpcdl_pct`` is filled in for all rows at once)."""
     from mmemp.pipeline import evaluate_points
 
     m = evaluate_points(data, points, progress=False)
@@ -61,7 +61,7 @@ def _row(data: Path, points: Path, truth_snr_db: float) -> dict[str, Any]:
                                  "modified_hausdorff_m")}
     ghosts = o.get("ghost_fraction")  # multipath and not noise, as in `mmemp report`
     row["ghost_pct"] = None if ghosts is None else 100.0 * ghosts
-    row["moving_rpcdl_pct"] = moving_coverage(data, points.parent, [{"points_dir": points.name}], truth_snr_db)[0]
+    row["points_dir"] = str(points.relative_to(base))
     return row
 
 
@@ -82,6 +82,7 @@ def run_ablation(data: str | Path, models: dict[str, str | Path], out_dir: str |
     Returns:
         the ``ablation.json`` document.
     """
+    from mmemp.models.compare import moving_coverage
     from mmemp.models.infer import enhance_sequence
     from mmemp.pipeline import visible_snr_db
     from mmemp.refine.run import refine_points
@@ -99,12 +100,15 @@ def run_ablation(data: str | Path, models: dict[str, str | Path], out_dir: str |
         if progress:
             print(f"ablation: {name}: enhance, evaluate, refine ({rule}), evaluate", file=sys.stderr, flush=True)
         pts = enhance_sequence(data, ckpt, base / name, threshold=threshold, progress=False).directory
-        rows.append({"model": name, "checkpoint": str(ckpt), "refinement": False, **_row(data, pts, snr)})
+        rows.append({"model": name, "checkpoint": str(ckpt), "refinement": False, **_row(data, pts, base)})
         out, doc = refine_points(data, pts, base / f"{name}_refined", rule=rule, threshold=rule_threshold,
                                  transforms=transforms)
         rows.append({"model": name, "checkpoint": str(ckpt), "refinement": True, "rule": doc["parameters"]["rule"],
                      "rule_threshold": doc["parameters"]["threshold"], "marks": doc.get("scores"),
-                     **_row(data, out / "refined", snr)})
+                     **_row(data, out / "refined", base)})
+    # the moving-object truth of the store is read once for every row
+    for r, moving in zip(rows, moving_coverage(data, base, rows, snr)):
+        r["moving_rpcdl_pct"] = moving
     result = {"store": str(data), "rule": rule, "transforms": transforms, "generator_threshold": threshold,
               "truth_snr_db": snr, "delta_m": 1.0, "rows": rows, "paper_table_i": PAPER_TABLE_I}
     write_report(result, out_dir)

@@ -283,6 +283,18 @@ def gaussian_nll(d: torch.Tensor, log_sigma: torch.Tensor, target: torch.Tensor)
     return (0.5 * ((target - d) / log_sigma.exp()) ** 2 + log_sigma).sum(-1).mean()
 
 
+def simulated_windows(n_trajectories: int, rng: np.random.Generator, config: InertialConfig, *,
+                      stride_s: float = 0.4, desc: str = "imu windows", progress: bool = True
+                      ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(inputs, displacements) of the windows of ``n_trajectories`` random drives, one in four with
+    the ``industrial`` IMU preset and the others ``consumer``."""
+    from tqdm import tqdm
+
+    return [make_windows(random_trajectory(rng), rng, config, stride_s=stride_s,
+                         preset="consumer" if k % 4 else "industrial")
+            for k in tqdm(range(n_trajectories), desc=desc, disable=not progress, leave=False)]
+
+
 def calibrate_sigma(model: InertialModel, n_trajectories: int = 24, *, seed: int = 1000, stride_s: float = 0.4,
                     progress: bool = True) -> InertialModel:
     """Scale the network's sigmas so that its normalised errors have unit variance on fresh drives.
@@ -293,18 +305,11 @@ def calibrate_sigma(model: InertialModel, n_trajectories: int = 24, *, seed: int
     ``n_trajectories`` random drives drawn with ``seed`` (not the training drives), stored in
     ``model.info['sigma_scale']`` and applied by :meth:`InertialModel.predict`.
     """
-    from tqdm import tqdm
-
-    rng = np.random.default_rng(seed)
-    xs, ys = [], []
-    for k in tqdm(range(n_trajectories), desc="calibration windows", disable=not progress, leave=False):
-        x, y = make_windows(random_trajectory(rng), rng, model.config, stride_s=stride_s,
-                            preset="consumer" if k % 4 else "industrial")
-        xs.append(x)
-        ys.append(y)
+    windows = simulated_windows(n_trajectories, np.random.default_rng(seed), model.config, stride_s=stride_s,
+                                desc="calibration windows", progress=progress)
     model.info.pop("sigma_scale", None)
-    d, s = model.predict(np.concatenate(xs))
-    z = (d - np.concatenate(ys)) / s
+    d, s = model.predict(np.concatenate([x for x, _ in windows]))
+    z = (d - np.concatenate([y for _, y in windows])) / s
     scale = np.sqrt((z**2).mean(0))
     model.info["sigma_scale"] = scale.tolist()
     model.info["calibration"] = {"windows": int(len(z)), "seed": seed, "raw_mean_sq_normalised_error": (z**2).mean(0)
@@ -328,11 +333,9 @@ def train_inertial(n_trajectories: int = 120, *, seed: int = 0, config: Inertial
     config = config or InertialConfig()
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
-    xs, val = [], []
-    for k in tqdm(range(n_trajectories), desc="imu windows", disable=not progress, leave=False):
-        x, y = make_windows(random_trajectory(rng), rng, config, stride_s=stride_s,
-                            preset="consumer" if k % 4 else "industrial")
-        (val if k % 8 == 7 else xs).append((x, y))
+    windows = simulated_windows(n_trajectories, rng, config, stride_s=stride_s, progress=progress)
+    xs = [w for k, w in enumerate(windows) if k % 8 != 7]
+    val = [w for k, w in enumerate(windows) if k % 8 == 7]
     X = torch.as_tensor(np.concatenate([a for a, _ in xs]))
     Y = torch.as_tensor(np.concatenate([b for _, b in xs]))
     Xv = torch.as_tensor(np.concatenate([a for a, _ in val]))

@@ -175,8 +175,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-o", "--output", default=str(DEFAULT_WEIGHTS))
     args = ap.parse_args(argv)
 
-    from mmemp.baselines.cfar import CfarKind
-    from mmemp.pipeline import BaselineConfig, run_baseline
     from mmemp.refine.evaluate import RefineConfig, collect_counts, frame_transforms
     from mmemp.refine.sequence import load_sequence
     from mmemp.refine.stability import StabilityConfig
@@ -186,12 +184,10 @@ def main(argv: list[str] | None = None) -> int:
     Xs, ys, gs = [], [], []
     for g, d in enumerate(args.data):
         for name in args.points:
-            pdir = Path(d) / "points" / name
-            if not (pdir / "points.json").exists():
-                if name not in ("ca-cfar", "os-cfar"):
-                    raise MmempError(f"{pdir}: no points directory; make it first or use --points ca-cfar os-cfar")
-                run_baseline(d, BaselineConfig(CfarKind(name)), pdir, progress=False)
-            seq = load_sequence(d, pdir)
+            if name in ("ca-cfar", "os-cfar"):
+                seq = load_sequence(d, cfar=name)  # the baseline is made when absent
+            else:
+                seq = load_sequence(d, Path(d) / "points" / name)
             if not seq.clouds[0].labelled:
                 raise MmempError(f"{seq.points_dir}: points without multipath labels cannot train the classifier")
             c = collect_counts(seq, frame_transforms(seq, args.transforms), cfg)

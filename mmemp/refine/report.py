@@ -65,16 +65,9 @@ def per_object_section(seq, T_rel, config, alpha: float = 0.75) -> dict:
     from mmemp.refine.evaluate import ObjectSource, collect_counts, per_frame_marks, rule_scores
     from mmemp.refine.stability import Rule
 
-    tr = seq.reader.truth("radar")
-    F = config.stability.frames
-    moving = []
-    for k in range(F - 1, len(seq.clouds)):
-        c = seq.clouds[k]
-        oid = np.asarray(c.object_id)
-        speed = np.linalg.norm(tr.v_world_object[seq.frames[k]], axis=1)
-        fast = speed[np.clip(oid, 0, None)] > MOVING_SPEED_MPS
-        moving.append(~np.asarray(c.is_multipath, bool) & (oid >= 0) & fast)
-    moving = np.concatenate(moving)
+    moving = np.concatenate([~np.asarray(seq.clouds[k].is_multipath, bool)
+                             & (seq.moving_object_ids(k, MOVING_SPEED_MPS) >= 0)
+                             for k in range(config.stability.frames - 1, len(seq.clouds))])
     out = {"rule": "expected", "alpha": alpha, "n_moving_real": int(moving.sum())}
     for src in ObjectSource:
         cfg = replace(config, objects=src)
@@ -267,23 +260,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="CFAR points of each store to refine (DATA/points/NAME, made when absent; default ca-cfar)")
     args = ap.parse_args(argv)
 
-    from mmemp.baselines.cfar import CfarKind
     from mmemp.odometry.inertial import DEFAULT_WEIGHTS, InertialModel
     from mmemp.odometry.metrics import ate, chain
     from mmemp.odometry.sceneflow import FlowModel
-    from mmemp.pipeline import BaselineConfig, run_baseline
     from mmemp.refine.classifier import DEFAULT_WEIGHTS as CLF_WEIGHTS
     from mmemp.refine.classifier import GhostClassifier
     from mmemp.refine.evaluate import RefineConfig, frame_transforms, refine_frame
     from mmemp.refine.sequence import load_sequence
     from mmemp.refine.stability import Rule, StabilityConfig
-
-    def open_points(d: str):
-        """The store with its ``args.points`` CFAR cloud (made when absent)."""
-        pdir = Path(d) / "points" / args.points
-        if not (pdir / "points.json").exists():
-            run_baseline(d, BaselineConfig(CfarKind(args.points)), pdir, progress=False)
-        return load_sequence(d, pdir)
 
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
@@ -300,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     all_curves, trajs = {}, {}
     cfg = RefineConfig(stability=StabilityConfig(include_current=False))
     for d in args.data:
-        seq = open_points(d)
+        seq = load_sequence(d, cfar=args.points)
         name = Path(d).name
         sec: dict = {"frames": len(seq.frames)}
         fused = seq.fused(use_network=have_inertial)
@@ -337,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     for d in args.per_object:
         if not (Path(d) / "recon" / "ground-plane").is_dir():
             raise SystemExit(f"error: {d}: no reconstruction; run `mmemp reconstruct {d} --variant ground-plane`")
-        seq = open_points(d)
+        seq = load_sequence(d, cfar=args.points)
         summary.setdefault("per_object_neighbourhoods", {})[Path(d).name] = per_object_section(
             seq, frame_transforms(seq, "flow", flow_model=flow), cfg)
         print(f"{Path(d).name}: per-object neighbourhoods done ({time.time() - t0:.0f} s)", file=sys.stderr)

@@ -131,7 +131,7 @@ class SequenceData:
             frame-k radar coordinates [m]).
         """
         tr = self._truth()
-        ids = [self._frame_pos_ids(k - i, tr, min_speed_mps) for i in range(F)]
+        ids = [self.moving_object_ids(k - i, min_speed_mps) for i in range(F)]
         R0 = self.T_world_radar[k][:3, :3]
         moving = {int(j) for a in ids for j in np.unique(a) if j >= 0}
         trans = {}
@@ -194,7 +194,10 @@ class SequenceData:
             self._cache["truth"] = self._reader.truth("radar")
         return self._cache["truth"]
 
-    def _frame_pos_ids(self, k: int, tr, min_speed_mps: float) -> np.ndarray:
+    def moving_object_ids(self, k: int, min_speed_mps: float = 0.2) -> np.ndarray:
+        """TRUTH: [N] per point of frame position k, the id of the object its cell is dominated by
+        when that object moves faster than ``min_speed_mps``, else -1 (evaluation and the oracle only)."""
+        tr = self._truth()
         c = self.clouds[k]
         if c.object_id is None:
             return np.full(len(c), -1)
@@ -206,22 +209,25 @@ class SequenceData:
         return out
 
 
-def load_sequence(data: str | Path, points: str | Path | None = None, *, progress: bool = False) -> SequenceData:
-    """Open a store and its points directory (``points`` or ``DATA/points/ca-cfar``, made if absent).
+def load_sequence(data: str | Path, points: str | Path | None = None, *, cfar: str = "ca-cfar",
+                  progress: bool = False) -> SequenceData:
+    """Open a store and its points directory: ``points``, or else ``DATA/points/<cfar>`` (the CA- or
+    OS-CFAR baseline, made with its defaults if absent).
 
     Raises:
         MmempError: a store without radar frames, a points directory of another sequence, or a
             store without the poses and IMU the refinement needs.
     """
+    from mmemp.baselines.cfar import CfarKind
     from mmemp.pipeline import BaselineConfig, PointsDirectory, run_baseline
     from simtest.store import open_sequence
 
     root = Path(data)
     reader = open_sequence(root)
     if points is None:
-        pdir_path = root / "points" / "ca-cfar"
+        pdir_path = root / "points" / cfar
         pdir = (PointsDirectory.open(pdir_path) if (pdir_path / "points.json").exists()
-                else run_baseline(root, BaselineConfig("ca-cfar"), pdir_path, progress=progress))
+                else run_baseline(root, BaselineConfig(CfarKind(cfar)), pdir_path, progress=progress))
     else:
         pdir = PointsDirectory.open(points)
     pdir.check_store(reader)
