@@ -10,6 +10,16 @@ Summing over paths incoherently gives each cell's real and multipath energy; int
 between paths in one cell cannot be attributed to either and is left out of the split
 (the simulated RDM itself is the coherent sum). A path is attributed to every object it
 touched when the dominant object of a cell is chosen.
+
+Path SNR is what an ideal detector sees at the path's best cell, straddle loss included:
+SNR_p = |A_p|^2 max_r |W_r(r - beta_r)|^2 max_d |W_d(d - beta_d)|^2 / N_cell, the peak of the
+path's own cell kernel sampled at the grid bins (not the continuous on-bin value |A_p|^2),
+over the expected noise power N_cell of one cell of one channel. It is per channel: the
+integrated cell and its noise both carry the factor of the channel count. A path on a bin
+centre loses nothing; at half a bin the unit-sum periodic Hann window loses about 1.4 dB per
+axis (up to ~2.8 dB in both). The kernel is separable, so the maximum of the product is the
+product of the per-axis maxima, and equals the noise-free RDM of the path alone at its
+strongest cell.
 """
 
 from __future__ import annotations
@@ -49,7 +59,7 @@ class PathTruth:
     range_m: np.ndarray               # [P]
     radial_velocity_mps: np.ndarray   # [P]
     power_w: np.ndarray               # [P] per-channel received power |A_p|^2
-    snr_db: np.ndarray                # [P] peak-cell SNR in the integrated RDM
+    snr_db: np.ndarray                # [P] best-cell SNR per channel, straddle loss included (module doc)
 
 
 def path_bins(paths: RadarPaths, preset: RadarPreset) -> tuple[np.ndarray, np.ndarray]:
@@ -69,6 +79,15 @@ def cell_kernels(paths: RadarPaths, preset: RadarPreset) -> tuple[np.ndarray, np
     """Window power responses of each path: range [P, R] and Doppler [P, D]."""
     beta_r, beta_d = path_bins(paths, preset)
     return _kernel(beta_r, preset.samples_per_chirp), _kernel(beta_d, preset.chirps_per_tx)
+
+
+def straddle_gain(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
+    """[P] peak of each path's own cell kernel over the grid, max_r |W_r|^2 max_d |W_d|^2, in (0, 1].
+
+    1 for a path on a bin centre in both axes; the straddle (scalloping) loss is -10 log10 of it.
+    """
+    kr, kd = cell_kernels(paths, preset)
+    return kr.max(axis=1, initial=0.0) * kd.max(axis=1, initial=0.0)
 
 
 def cell_energy(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
@@ -114,7 +133,8 @@ def path_truth(paths: RadarPaths, preset: RadarPreset, T_world_radar: np.ndarray
     app_world = app_radar @ T_world_radar[:3, :3].T + T_world_radar[:3, 3]
     power = np.abs(amp) ** 2
     noise = noise_cell_power_w(preset.noise_power_w, preset.samples_per_chirp, preset.chirps_per_tx)
-    snr = 10 * np.log10(np.maximum(preset.n_virtual * power, 1e-300) / (preset.n_virtual * noise))
+    peak = power * straddle_gain(paths, preset)
+    snr = 10 * np.log10(np.maximum(peak, 1e-300) / noise)
     return PathTruth(
         n_interactions=paths.n_interactions.astype(np.int8), objects=paths.objects.astype(np.int16),
         first_point_world_m=paths.vertices_world_m[:, 0, :].astype(np.float32),
