@@ -65,3 +65,40 @@ def test_truth_snr_matches_rdm_at_random_offsets():
     for rb, db in zip(rng.uniform(5, 200, 5), rng.uniform(2, 60, 5)):
         one = path_at_bins(p, rb, db)
         assert path_truth(one, p, np.eye(4)).snr_db[0] == pytest.approx(rdm_snr_db(one, p), abs=0.1)
+
+
+def test_frame_without_paths_is_noise_only_and_stored(write_scene, tmp_path):
+    """A 2 cm box at 45 m returns no path: the frame is valid, its truth empty, its RDM noise."""
+    from simtest.pipeline import simulate_radar
+    from simtest.scenario import load_scene
+    from simtest.store import open_sequence, verify_sequence
+
+    path = write_scene([{"name": "tiny", "shape": "box", "size_m": [0.02, 0.02, 0.02],
+                         "position_m": [45.0, 0.0, 1.0], "material": "metal"}], name="empty")
+    sc = load_scene(path)
+    p = sc.radar.preset
+    out = simulate_radar(sc, tmp_path / "store", progress=False)
+    assert verify_sequence(out) == []
+    r = open_sequence(out)
+    pt, ct = r.paths(0), r.cells(0)
+    assert len(pt.range_m) == 0 and pt.objects.shape[0] == 0 and pt.first_point_world_m.shape == (0, 3)
+    assert r.truth_cloud(0)["xyz_world_m"].shape == (0, 3)
+    assert not ct.energy_w.any() and (ct.dominant_object == -1).all() and np.isnan(ct.multipath_fraction).all()
+    # the RDM is thermal noise: its mean cell power is the expected integrated noise of a cell
+    noise = p.n_virtual * noise_cell_power_w(p.noise_power_w, p.samples_per_chirp, p.chirps_per_tx)
+    power = 10 ** (r.rdm_db(0).astype(np.float64) / 10)
+    assert power.mean() / noise == pytest.approx(1.0, rel=0.02)
+    assert power.max() / noise < 10  # nothing stands out of the noise
+
+
+def test_empty_paths_through_every_stage():
+    from simtest.radar.simulator import RadarSimulator, frame_rng
+    from simtest.truth.radar import cell_energy, radar_truth_cloud
+
+    p = load_preset("default")
+    empty = RadarPaths.concat([])
+    assert len(empty) == 0
+    f = RadarSimulator(p, noise=False).from_paths(empty, 0.0, np.eye(4), frame_rng(0, 0), n_objects=0)
+    assert f.rd_cube.shape == (p.n_virtual, p.samples_per_chirp, p.chirps_per_tx) and not f.rd_cube.any()
+    assert cell_energy(empty, p).shape == (p.samples_per_chirp, p.chirps_per_tx)
+    assert len(radar_truth_cloud(f.paths)["snr_db"]) == 0

@@ -69,7 +69,17 @@ class RadarPaths:
                             for f in self.__dataclass_fields__))
 
     @staticmethod
+    def empty(depth: int = 1) -> RadarPaths:
+        """No paths (a frame of noise only), with interaction arrays of depth ``depth``."""
+        return RadarPaths(a=np.zeros(0, np.complex128), tau_s=np.zeros(0), doppler_hz=np.zeros(0),
+                          u_tx_radar=np.zeros((0, 3)), u_rx_radar=np.zeros((0, 3)),
+                          interaction_types=np.zeros((0, depth), np.uint8), objects=np.zeros((0, depth), np.int32),
+                          vertices_world_m=np.zeros((0, depth, 3)))
+
+    @staticmethod
     def concat(parts: list[RadarPaths]) -> RadarPaths:
+        if not parts:
+            return RadarPaths.empty()
         depth = max(p.interaction_types.shape[1] for p in parts)
 
         def pad(x: np.ndarray, fill) -> np.ndarray:

@@ -162,7 +162,8 @@ class SequenceWriter:
             if name in sub:
                 del sub[name]
             a = np.asarray(value)
-            arr = sub.create_array(name, shape=a.shape, dtype=a.dtype, chunks=a.shape if a.size else None)
+            # zarr refuses zero-length chunks: an empty array (a frame without paths) gets chunks of 1
+            arr = sub.create_array(name, shape=a.shape, dtype=a.dtype, chunks=tuple(max(n, 1) for n in a.shape))
             if a.size:
                 arr[...] = a
         paths = sorted(arrays)
@@ -181,7 +182,8 @@ class SequenceWriter:
             sub = self.group.require_group(group_path)
             if name in sub:
                 del sub[name]
-            arr = sub.create_array(name, shape=a.shape, dtype=a.dtype, chunks=a.shape if a.size else None)
+            # zarr refuses zero-length chunks: an empty array (a frame without paths) gets chunks of 1
+            arr = sub.create_array(name, shape=a.shape, dtype=a.dtype, chunks=tuple(max(n, 1) for n in a.shape))
             if a.size:
                 arr[...] = a
         paths = sorted(arrays)

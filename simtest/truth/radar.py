@@ -112,8 +112,10 @@ def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTr
     groups[:, 0], groups[:, 1] = ~mp, mp
     for oid in np.unique(paths.objects[paths.objects >= 0]):
         groups[:, 2 + oid] = (paths.objects == oid).any(axis=1)
-    e = (kr.T @ (groups[:, :, None] * weighted[:, None, :]).reshape(len(paths), -1)).reshape(
-        kr.shape[1], 2 + n_obj, -1)
+    R, D = preset.samples_per_chirp, preset.chirps_per_tx
+    # explicit shapes: a frame with no path (noise only) is a valid frame with zero energy
+    e = (kr.T @ (groups[:, :, None] * weighted[:, None, :]).reshape(len(paths), (2 + n_obj) * D)).reshape(
+        R, 2 + n_obj, D)
     e_real, e_mp, per_obj = e[:, 0], e[:, 1], e[:, 2:].transpose(1, 0, 2)
     total = e_real + e_mp
     # "no energy": below 1e-12 of the strongest cell, i.e. numerically zero side-lobe tails
@@ -137,7 +139,7 @@ def path_truth(paths: RadarPaths, preset: RadarPreset, T_world_radar: np.ndarray
     snr = 10 * np.log10(np.maximum(peak, 1e-300) / noise)
     return PathTruth(
         n_interactions=paths.n_interactions.astype(np.int8), objects=paths.objects.astype(np.int16),
-        first_point_world_m=paths.vertices_world_m[:, 0, :].astype(np.float32),
+        first_point_world_m=paths.vertices_world_m[:, :1, :].reshape(len(paths), 3).astype(np.float32),
         apparent_position_world_m=app_world.astype(np.float32), range_m=rng_m.astype(np.float32),
         radial_velocity_mps=paths.radial_velocity(preset.fc_hz).astype(np.float32),
         power_w=power.astype(np.float32), snr_db=snr.astype(np.float32))
