@@ -16,8 +16,9 @@ the defaults of the commands (default radar preset):
 The refinement's settings are those ``mmemp refine`` takes by default: rule ``learned`` with the
 shipped classifier, whose stored feature configuration gives F, d0, the neighbourhoods and the
 alignment (:func:`mmemp.refine.run.refine_points`), so the benchmark follows the command.
-Frames are processed as a stream (one new frame at a time, the window of earlier clouds and transforms kept); only frames with F-1 predecessors are timed
-(the first F-1 of each pass have no refinement), and the first pass is a warm-up. ``--check``
+Frames are processed as a stream (one new frame at a time, the window of earlier clouds and
+transforms kept); only frames with F-1 predecessors are timed (the first F-1 of each pass have no
+refinement), and the first pass is a warm-up. ``--check``
 also runs ``mmemp enhance`` and ``mmemp refine`` (the library functions behind them) on the same
 store and asserts that the streamed marks are theirs.
 
