@@ -90,9 +90,9 @@ def _cmd_verify(args) -> int:
 
     problems = verify_sequence(args.directory)
     for p in problems:
-        print(f"problem: {p}")
+        print(f"error: {p}", file=sys.stderr)
     if problems:
-        return 1
+        return 2
     print(f"{args.directory}: ok")
     return 0
 

@@ -59,14 +59,14 @@ def test_round_trip_resume_and_verify(scene, tmp_path):
     target.write_bytes(bytes(data))
     problems = verify_sequence(full)
     assert problems and "radar frame 1" in problems[0]
-    assert main(["verify", str(full)]) == 1
+    assert main(["verify", str(full)]) == 2
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["radar", str(tmp_path / "missing.toml"), "-o", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "missing.toml" in err
-    assert main(["verify", str(tmp_path)]) == 1
+    assert main(["verify", str(tmp_path)]) == 2
     assert main(["radar-info", "nope"]) == 2
 
 

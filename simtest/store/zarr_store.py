@@ -1,6 +1,7 @@
 """Sequence store layout (one directory per sequence)::
 
     manifest.json                   scene hash, seeds, versions, sensor configs, counts (atomic rewrite)
+    manifest.sha256                 SHA-256 of manifest.json, written after it (see simtest.store.manifest)
     frames/<stream>/000012.json     record of frame 12 of a stream (radar, camera), written last
     frames/<stream>.json            record of a stream written in one piece (imu, truth)
     data.zarr/                      Zarr v3 group, one chunk per frame along the first axis
@@ -15,39 +16,75 @@
                   v_world_object, w_world_object [T,n,3]   at every timestamp of each stream
 
 A frame's arrays are written first, then its record by atomic rename, holding the list of
-array paths it wrote and a SHA-256 digest of their bytes. A killed run therefore loses at most
-the frame in flight, ``--resume`` redoes exactly the frames without a record, and ``verify``
-detects any array changed on disk after its record was written.
+array paths it wrote, a SHA-256 ``digests`` entry per array (of the bytes of the element it
+wrote) and one ``digest`` over all of them in record order. A killed run therefore loses at most
+the frame in flight, ``--resume`` redoes exactly the frames without a record, and any array
+changed on disk after its record was written is caught:
+
+* by :class:`SequenceReader`, on the first access of each (array, frame): a damaged or missing
+  chunk, a broken ``zarr.json`` or an edited record ends in one :class:`StoreError` naming the
+  stream, frame and array, so no caller computes on altered data (``verify=False`` skips the
+  digests, for speed, and keeps the record checks);
+* by :func:`verify_sequence`, which checks every array of every frame and lists each problem.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import hashlib
 import json
-import os
 import platform
+import re
+from collections.abc import Iterator
 from dataclasses import asdict, fields
 from importlib import metadata
+from numbers import Integral
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from simtest.errors import StoreError
 from simtest.radar.presets import RadarPreset
+from simtest.store.manifest import (
+    FORMAT,
+    FORMAT_VERSION,
+    MANIFEST,
+    MANIFEST_DIGEST,
+    atomic_write_bytes,
+    read_manifest,
+    write_manifest,
+)
 from simtest.truth.radar import CellTruth, PathTruth
 
-FORMAT = "simtest-sequence"
-FORMAT_VERSION = 2
+__all__ = ["FORMAT", "FORMAT_VERSION", "SequenceReader", "SequenceWriter", "open_sequence", "verification",
+           "verify_sequence"]
+
 _CELL_FIELDS = ("energy_real_w", "energy_multipath_w", "multipath_fraction", "dominant_object")
+_RECORD_NAME = re.compile(r"^(\d{6})\.json$")
+_RAGGED = re.compile(r"^truth/paths/f(\d{6})/[^/]+$")
+#: groups of per-frame arrays (first axis = frame) and the stream whose records cover them
+_FRAME_GROUPS = {"radar": "radar", "truth/cells": "radar", "camera": "camera"}
+_VERIFY: contextvars.ContextVar[bool] = contextvars.ContextVar("simtest_store_verify", default=True)
+
+
+@contextlib.contextmanager
+def verification(enabled: bool) -> Iterator[None]:
+    """Within the block, readers opened without ``verify=`` check digests iff ``enabled``."""
+    token = _VERIFY.set(enabled)
+    try:
+        yield
+    finally:
+        _VERIFY.reset(token)
 
 
 def _atomic_write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=1, sort_keys=True)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, json.dumps(obj, indent=1, sort_keys=True).encode())
+
+
+def _one_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:200]
 
 
 def preset_to_dict(p: RadarPreset) -> dict:
@@ -75,18 +112,26 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def _digest(arrays: list[np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for a in arrays:
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
+def _array_bytes(a) -> bytes:
+    return np.ascontiguousarray(a).tobytes()
+
+
+def _digests(paths: list[str], values: dict[str, np.ndarray]) -> tuple[str, dict[str, str]]:
+    """(one digest over every array in ``paths`` order, {path: digest of that array})."""
+    joint, each = hashlib.sha256(), {}
+    for p in paths:
+        b = _array_bytes(np.asarray(values[p]))
+        joint.update(b)
+        each[p] = hashlib.sha256(b).hexdigest()
+    return joint.hexdigest(), each
 
 
 class SequenceWriter:
     """Create or resume a sequence store at ``root``.
 
     ``manifest`` must hold ``scene_sha256``, ``seed`` and ``n_frames``: a resume with other
-    values is refused, so a store never mixes frames of two configurations.
+    values is refused, so a store never mixes frames of two configurations. A resume of a store
+    whose manifest was edited after it was written is refused too.
     """
 
     def __init__(self, root: str | Path, manifest: dict, preset: RadarPreset, resume: bool = False):
@@ -94,12 +139,12 @@ class SequenceWriter:
 
         self.root = Path(root)
         self.preset = preset
-        man_path = self.root / "manifest.json"
+        man_path = self.root / MANIFEST
         if man_path.exists():
-            old = json.loads(man_path.read_text())
             if not resume:
                 raise StoreError(f"{self.root}: a sequence already exists here; pass --resume to continue it "
                                  "or choose another output directory")
+            old = read_manifest(self.root, interrupted_ok=True)
             for key in ("scene_sha256", "seed", "n_frames", "format_version"):
                 new = FORMAT_VERSION if key == "format_version" else manifest.get(key)
                 if old.get(key) != new:
@@ -111,17 +156,27 @@ class SequenceWriter:
         (self.root / "frames").mkdir(exist_ok=True)
         self.manifest = dict(manifest, format=FORMAT, format_version=FORMAT_VERSION,
                              preset=preset_to_dict(preset), versions=package_versions())
-        self.group = zarr.open_group(self.root / "data.zarr", mode="a")
+        try:
+            self.group = zarr.open_group(self.root / "data.zarr", mode="a")
+        except Exception as exc:  # any failure to parse the group metadata is damage
+            raise StoreError(f"{self.root / 'data.zarr'}: cannot open ({_one_line(exc)}); use a new output "
+                             "directory") from None
         self._write_manifest()
 
     # -- declarations ------------------------------------------------------------------
     def declare(self, path: str, shape: tuple, dtype: str, fill=0, per_frame: bool = True) -> None:
         """Create array ``path`` (e.g. ``camera/rgb``) unless it exists with this shape."""
         group_path, name = path.rsplit("/", 1)
-        group = self.group.require_group(group_path)
-        if name in group:
-            if tuple(group[name].shape) != tuple(shape):
-                raise StoreError(f"{self.root}: array {path} has shape {group[name].shape}, expected {shape}")
+        try:
+            group = self.group.require_group(group_path)
+            exists = name in group
+            old_shape = tuple(group[name].shape) if exists else None
+        except Exception as exc:
+            raise StoreError(f"{self.root}: array {path} is damaged ({_one_line(exc)}); use a new output "
+                             "directory") from None
+        if exists:
+            if old_shape != tuple(shape):
+                raise StoreError(f"{self.root}: array {path} has shape {old_shape}, expected {shape}")
             return
         chunks = (1,) + tuple(shape[1:]) if per_frame and len(shape) else tuple(shape)
         group.create_array(name, shape=shape, chunks=chunks, dtype=dtype, fill_value=fill)
@@ -141,54 +196,48 @@ class SequenceWriter:
     # -- records -----------------------------------------------------------------------
     def _write_manifest(self) -> None:
         self.manifest["frames_complete"] = {s: len(self.done(s)) for s in ("radar", "camera")}
-        _atomic_write_json(self.root / "manifest.json", self.manifest)
+        write_manifest(self.root, self.manifest)
 
     def done(self, stream: str) -> set[int]:
         """Indices of the complete frames of ``stream``."""
-        return {int(p.stem) for p in (self.root / "frames" / stream).glob("*.json")}
+        return {int(m.group(1)) for p in (self.root / "frames" / stream).glob("*.json")
+                if (m := _RECORD_NAME.match(p.name))}
 
     def stream_done(self, stream: str) -> bool:
         return (self.root / "frames" / f"{stream}.json").exists()
 
+    def _write_whole(self, path: str, value) -> None:
+        group_path, name = path.rsplit("/", 1)
+        sub = self.group.require_group(group_path)
+        if name in sub:
+            del sub[name]
+        a = np.asarray(value)
+        arr = sub.create_array(name, shape=a.shape, dtype=a.dtype, chunks=a.shape if a.size else None)
+        if a.size:
+            arr[...] = a
+
     def write_frame(self, stream: str, index: int, arrays: dict[str, np.ndarray],
                     ragged: dict[str, np.ndarray] | None = None, extra: dict | None = None) -> None:
         """Write element ``index`` of each array path in ``arrays``, ragged arrays whole, record last."""
-        g = self.group
         for path, value in arrays.items():
-            g[path][index] = value
+            self.group[path][index] = value
         for path, value in (ragged or {}).items():
-            group_path, name = path.rsplit("/", 1)
-            sub = g.require_group(group_path)
-            if name in sub:
-                del sub[name]
-            a = np.asarray(value)
-            # zarr refuses zero-length chunks: an empty array (a frame without paths) gets chunks of 1
-            arr = sub.create_array(name, shape=a.shape, dtype=a.dtype, chunks=tuple(max(n, 1) for n in a.shape))
-            if a.size:
-                arr[...] = a
-        paths = sorted(arrays)
-        rpaths = sorted(ragged or {})
-        record = {"stream": stream, "index": index, "arrays": paths, "ragged": rpaths,
-                  "digest": _digest([np.asarray(arrays[p]) for p in paths] + [np.asarray(ragged[p]) for p in rpaths]),
-                  **(extra or {})}
+            self._write_whole(path, value)
+        paths, rpaths = sorted(arrays), sorted(ragged or {})
+        digest, each = _digests(paths + rpaths, {**arrays, **(ragged or {})})
+        record = {"stream": stream, "index": index, "arrays": paths, "ragged": rpaths, "digest": digest,
+                  "digests": each, **(extra or {})}
         (self.root / "frames" / stream).mkdir(exist_ok=True)
         _atomic_write_json(self.root / "frames" / stream / f"{index:06d}.json", record)
 
     def write_stream(self, stream: str, arrays: dict[str, np.ndarray], extra: dict | None = None) -> None:
         """Write whole arrays (created here) for a stream made in one piece, record last."""
         for path, value in arrays.items():
-            a = np.asarray(value)
-            group_path, name = path.rsplit("/", 1)
-            sub = self.group.require_group(group_path)
-            if name in sub:
-                del sub[name]
-            # zarr refuses zero-length chunks: an empty array (a frame without paths) gets chunks of 1
-            arr = sub.create_array(name, shape=a.shape, dtype=a.dtype, chunks=tuple(max(n, 1) for n in a.shape))
-            if a.size:
-                arr[...] = a
+            self._write_whole(path, value)
         paths = sorted(arrays)
-        record = {"stream": stream, "arrays": paths, "ragged": [],
-                  "digest": _digest([np.asarray(arrays[p]) for p in paths]), **(extra or {})}
+        digest, each = _digests(paths, arrays)
+        record = {"stream": stream, "arrays": paths, "ragged": [], "digest": digest, "digests": each,
+                  **(extra or {})}
         _atomic_write_json(self.root / "frames" / f"{stream}.json", record)
 
     def write_radar_frame(self, index: int, frame) -> None:
@@ -207,43 +256,92 @@ class SequenceWriter:
         self._write_manifest()
 
 
-class SequenceReader:
-    """Read a sequence store. Frame accessors take the frame index of their stream."""
+def _owner(path: str) -> tuple[str, int | None, bool]:
+    """(stream, frame, per_frame) of array ``path``: per-frame arrays have frame None (any row);
+    ragged path truth belongs to one radar frame; other arrays to a stream written whole (stream '')."""
+    m = _RAGGED.match(path)
+    if m:
+        return "radar", int(m.group(1)), False
+    group = path.rsplit("/", 1)[0]
+    if group in _FRAME_GROUPS:
+        return _FRAME_GROUPS[group], None, True
+    return "", None, False
 
-    def __init__(self, root: str | Path):
+
+class SequenceReader:
+    """Read a sequence store. Frame accessors take the frame index of their stream.
+
+    Every array goes through :meth:`array`, which checks, on the first access of each (array,
+    frame), the frame's record (present, well formed, listing the array) and, when ``verify``,
+    the SHA-256 of the bytes read against the record's digest. ``verify`` defaults to the
+    enclosing :func:`verification` block (on outside any).
+    """
+
+    def __init__(self, root: str | Path, verify: bool | None = None):
         import zarr
 
         self.root = Path(root)
-        man = self.root / "manifest.json"
-        if not man.exists():
-            raise StoreError(f"{self.root}: no manifest.json, not a sequence store "
-                             "(make one with `simtest generate SCENE -o DIR`)")
+        self.manifest = read_manifest(self.root)
+        self.verify = _VERIFY.get() if verify is None else bool(verify)
         try:
-            self.manifest = json.loads(man.read_text())
-        except json.JSONDecodeError as exc:
-            raise StoreError(f"{man}: damaged manifest ({exc})") from None
-        if self.manifest.get("format") != FORMAT:
-            raise StoreError(f"{man}: not a {FORMAT} store")
-        if self.manifest.get("format_version") != FORMAT_VERSION:
-            raise StoreError(f"{man}: store format {self.manifest.get('format_version')}, this reader reads "
-                             f"{FORMAT_VERSION}; regenerate the sequence")
-        self.preset = preset_from_dict(self.manifest["preset"])
+            self.preset = preset_from_dict(self.manifest["preset"])
+        except (TypeError, ValueError) as exc:
+            raise StoreError(f"{self.root / MANIFEST}: [preset] not a usable radar preset ({_one_line(exc)})") from None
         self.n_frames = int(self.manifest["n_frames"])
+        self.streams: dict[str, int | None] = dict(self.manifest["streams"])
         self.object_names: list[str] = list(self.manifest.get("objects", []))
         try:
             self.group = zarr.open_group(self.root / "data.zarr", mode="r")
-        except Exception as exc:
-            raise StoreError(f"{self.root / 'data.zarr'}: cannot open ({exc})") from None
+        except Exception as exc:  # any failure to parse the group metadata is damage
+            raise StoreError(f"{self.root / 'data.zarr'}: cannot open ({_one_line(exc)}); regenerate the "
+                             "sequence") from None
+        self._records: dict[tuple[str, int | None], dict] = {}
+        self._checked: set[tuple[str, int | None]] = set()
+        self._whole_owner: dict[str, str] | None = None
 
     # -- records -----------------------------------------------------------------------
     def complete_frames(self, stream: str = "radar") -> list[int]:
-        return sorted(int(p.stem) for p in (self.root / "frames" / stream).glob("*.json"))
+        """Indices with a record file, within the stream's frame count (stray files are ignored here)."""
+        count = self.streams.get(stream)
+        if not isinstance(count, int):
+            return []
+        out = []
+        for p in (self.root / "frames" / stream).glob("*.json"):
+            m = _RECORD_NAME.match(p.name)
+            if m and int(m.group(1)) < count:
+                out.append(int(m.group(1)))
+        return sorted(out)
 
-    def record(self, index: int, stream: str = "radar") -> dict:
-        path = self.root / "frames" / stream / f"{index:06d}.json"
-        if not path.exists():
-            raise StoreError(f"{self.root}: {stream} frame {index} is not complete (rerun with --resume)")
-        return json.loads(path.read_text())
+    def _record_path(self, stream: str, index: int | None) -> Path:
+        frames = self.root / "frames"
+        return frames / f"{stream}.json" if index is None else frames / stream / f"{index:06d}.json"
+
+    def record(self, index: int | None, stream: str = "radar") -> dict:
+        """The checked record of frame ``index`` of ``stream`` (``index`` None: a stream written whole)."""
+        key = (stream, index)
+        if key in self._records:
+            return self._records[key]
+        path = self._record_path(stream, index)
+        what = f"{stream} frame {index}" if index is not None else f"stream {stream}"
+        count = self.streams.get(stream, "absent")
+        if index is not None and not (isinstance(count, int) and 0 <= index < count):
+            raise StoreError(f"{self.root}: {what} does not exist (the manifest lists {stream}: {count})")
+        if index is None and count is not None:
+            raise StoreError(f"{self.root}: the manifest lists no stream '{stream}' written in one piece")
+        try:
+            rec = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise StoreError(f"{self.root}: {what} is not complete (rerun the generating command with "
+                             "--resume)") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise StoreError(f"{path}: damaged record of {what} ({_one_line(exc)}); delete it and rerun the "
+                             "generating command with --resume") from None
+        problem = _record_problem(rec, stream, index)
+        if problem:
+            raise StoreError(f"{path}: damaged record of {what}: {problem}; delete it and rerun the generating "
+                             "command with --resume")
+        self._records[key] = rec
+        return rec
 
     def has(self, path: str) -> bool:
         try:
@@ -252,11 +350,81 @@ class SequenceReader:
         except KeyError:
             return False
 
-    def array(self, path: str, index=...) -> np.ndarray:
+    def _node(self, path: str, what: str):
         try:
-            return np.asarray(self.group[path][index])
+            return self.group[path]
         except KeyError:
             raise StoreError(f"{self.root}: the store has no '{path}' (generate it with the sensor enabled)") from None
+        except Exception as exc:  # unparsable zarr.json
+            raise StoreError(f"{self.root}: {what}: array {path} has damaged metadata ({_one_line(exc)}); "
+                             "regenerate the sequence") from None
+
+    def _read(self, node, path: str, index, what: str) -> np.ndarray:
+        try:
+            return np.asarray(node[index])
+        except IndexError:
+            raise
+        except Exception as exc:  # any decoding failure of a chunk is damage
+            raise StoreError(f"{self.root}: {what}: array {path} is unreadable ({_one_line(exc)}); delete "
+                             f"the frame's record and rerun the generating command with --resume") from None
+
+    def _check(self, path: str, value: np.ndarray, stream: str, index: int | None) -> None:
+        """Refuse ``value`` of ``path`` unless the record of (stream, index) lists it with its digest."""
+        rec = self.record(index, stream)
+        what = f"{stream} frame {index}" if index is not None else f"stream {stream}"
+        digest = rec["digests"].get(path)
+        if digest is None:
+            raise StoreError(f"{self._record_path(stream, index)}: {what}: array {path} is not in its record "
+                             "(the record was edited or the array added later); regenerate the sequence")
+        if self.verify and hashlib.sha256(_array_bytes(value)).hexdigest() != digest:
+            raise StoreError(f"{self.root}: {what}: array {path} does not match its record's digest (changed "
+                             "on disk after it was written); regenerate the sequence, or delete "
+                             f"{self._record_path(stream, index).relative_to(self.root)} and rerun with --resume")
+        self._checked.add((path, index))
+
+    def _whole_stream_of(self, path: str) -> str:
+        if self._whole_owner is None:
+            owner: dict[str, str] = {}
+            for stream, count in self.streams.items():
+                if count is None and self._record_path(stream, None).exists():
+                    for p in self.record(None, stream)["arrays"]:
+                        owner[p] = stream
+            self._whole_owner = owner
+        if path not in self._whole_owner:
+            raise StoreError(f"{self.root}: array {path} is not in the record of any stream (incomplete or "
+                             "edited store); rerun the generating command with --resume")
+        return self._whole_owner[path]
+
+    def array(self, path: str, index=...) -> np.ndarray:
+        """Element ``index`` of array ``path`` (an int: that frame's row of a per-frame array), checked
+        against its record on first access; StoreError naming the frame and array when damaged."""
+        stream, frame, per_frame = _owner(path)
+        if per_frame and isinstance(index, Integral):
+            node = self._node(path, f"{stream} frame {index}")
+            i = int(index) + (node.shape[0] if index < 0 else 0)
+            what = f"{stream} frame {i}"
+            if (path, i) in self._checked:
+                return self._read(node, path, i, what)
+            self.record(i, stream)  # an incomplete frame is refused before any read
+            value = self._read(node, path, i, what)
+            self._check(path, value, stream, i)
+            return value
+        if per_frame:  # several rows: check each complete one
+            node = self._node(path, f"stream {stream}")
+            whole = self._read(node, path, ..., f"stream {stream}")
+            for i in self.complete_frames(stream):
+                if (path, i) not in self._checked:
+                    self._check(path, whole[i], stream, i)
+            return whole if index is ... else whole[index]
+        if frame is None:
+            stream = self._whole_stream_of(path)
+        what = f"{stream} frame {frame}" if frame is not None else f"stream {stream}"
+        self.record(frame, stream)
+        node = self._node(path, what)
+        whole = self._read(node, path, ..., what)
+        if (path, frame) not in self._checked:
+            self._check(path, whole, stream, frame)
+        return whole if index is ... else whole[index]
 
     # -- radar ---------------------------------------------------------------------------
     def time_s(self, index: int) -> float:
@@ -277,8 +445,7 @@ class SequenceReader:
         return CellTruth(**{n: self.array(f"truth/cells/{n}", index) for n in _CELL_FIELDS})
 
     def paths(self, index: int) -> PathTruth:
-        g = self.group[f"truth/paths/f{index:06d}"]
-        return PathTruth(**{f.name: np.asarray(g[f.name][...]) for f in fields(PathTruth)})
+        return PathTruth(**{f.name: self.array(f"truth/paths/f{index:06d}/{f.name}") for f in fields(PathTruth)})
 
     def truth_cloud(self, index: int, frame: str = "radar") -> dict[str, np.ndarray]:
         """Radar-visible truth cloud of radar frame ``index``, in ``world`` and (if asked) ``radar``."""
@@ -327,46 +494,117 @@ class SequenceReader:
         for i in self.complete_frames("camera"):
             yield self.camera(i)
 
-    # -- integrity -----------------------------------------------------------------------
-    def _check_record(self, rec: dict, index=None) -> bool:
-        arrays = [np.asarray(self.group[p][index if index is not None else ...]) for p in rec["arrays"]]
-        arrays += [np.asarray(self.group[p][...]) for p in rec["ragged"]]
-        return _digest(arrays) == rec["digest"]
+
+def _record_problem(rec: Any, stream: str, index: int | None) -> str | None:
+    """What makes ``rec`` unusable as the record of (stream, index), or None."""
+    if not isinstance(rec, dict):
+        return f"a JSON {type(rec).__name__}, not an object"
+    if rec.get("stream") != stream:
+        return f"[stream] is {rec.get('stream')!r}, expected {stream!r}"
+    if index is not None and rec.get("index") != index:
+        return f"[index] is {rec.get('index')!r}, expected {index}"
+    for key in ("arrays", "ragged"):
+        v = rec.get(key)
+        if not (isinstance(v, list) and all(isinstance(p, str) for p in v)):
+            return f"[{key}] is not a list of array paths"
+    digests = rec.get("digests")
+    if not (isinstance(digests, dict) and all(isinstance(d, str) for d in digests.values())):
+        return "[digests] is not an object of array path -> SHA-256"
+    if set(digests) != set(rec["arrays"]) | set(rec["ragged"]):
+        return "[digests] does not list exactly the record's arrays"
+    if not isinstance(rec.get("digest"), str):
+        return "[digest] missing"
+    return None
 
 
-def open_sequence(root: str | Path) -> SequenceReader:
-    return SequenceReader(root)
+def open_sequence(root: str | Path, verify: bool | None = None) -> SequenceReader:
+    return SequenceReader(root, verify=verify)
+
+
+def _stray_files(reader: SequenceReader) -> list[str]:
+    """Entries under frames/ that are no record of the manifest's streams."""
+    frames = reader.root / "frames"
+    if not frames.is_dir():
+        return [f"{frames}: missing; rerun the generating command with --resume"]
+    out = []
+    for entry in sorted(frames.iterdir()):
+        name = entry.name
+        if entry.is_file() and name.endswith(".json") and reader.streams.get(name[:-5], 0) is None:
+            continue
+        count = reader.streams.get(name)
+        if entry.is_dir() and isinstance(count, int):
+            for f in sorted(entry.iterdir()):
+                m = _RECORD_NAME.match(f.name)
+                if not (f.is_file() and m and int(m.group(1)) < count):
+                    out.append(f"{f}: stray file (not a record of one of the {count} {name} frames); remove it")
+            continue
+        out.append(f"{entry}: stray {'directory' if entry.is_dir() else 'file'} (no stream of the manifest); "
+                   "remove it")
+    return out
+
+
+def _frame_arrays(reader: SequenceReader, stream: str) -> list[str]:
+    """Paths of the per-frame arrays of ``stream`` present in the Zarr group."""
+    out = []
+    for group, owner in _FRAME_GROUPS.items():
+        if owner != stream:
+            continue
+        try:
+            out += [f"{group}/{name}" for name in reader.group[group].array_keys()]
+        except KeyError:
+            pass
+    return sorted(out)
 
 
 def verify_sequence(root: str | Path) -> list[str]:
-    """Check a store; returns a list of problems (empty when the store is intact)."""
-    problems: list[str] = []
+    """Check a store; returns a list of problems, one line each (empty when the store is intact).
+
+    Checked: the manifest (digest and structure), stray files under ``frames/``, every record,
+    that every per-frame array is in its frames' records, and the digest of every array of every
+    complete frame and stream.
+    """
     try:
-        reader = SequenceReader(root)
+        reader = SequenceReader(root, verify=True)
     except StoreError as exc:
         return [str(exc)]
-    expected = reader.manifest.get("streams", {"radar": reader.n_frames})
-    for stream, count in expected.items():
+    problems = _stray_files(reader)
+    for stream, count in reader.streams.items():
         if count is None:  # made in one piece
-            path = reader.root / "frames" / f"{stream}.json"
-            if not path.exists():
+            if not reader._record_path(stream, None).exists():
                 problems.append(f"{stream}: not written; rerun the command with --resume")
                 continue
             try:
-                if not reader._check_record(json.loads(path.read_text())):
-                    problems.append(f"{stream}: data on disk does not match its record (damaged)")
-            except Exception as exc:
-                problems.append(f"{stream}: unreadable ({type(exc).__name__}: {exc})")
+                paths = reader.record(None, stream)["arrays"]
+            except StoreError as exc:
+                problems.append(str(exc))
+                continue
+            for path in paths:
+                try:
+                    reader.array(path)
+                except StoreError as exc:
+                    problems.append(str(exc))
             continue
         done = reader.complete_frames(stream)
         missing = sorted(set(range(count)) - set(done))
         if missing:
             problems.append(f"{stream}: {len(missing)} of {count} frames incomplete (first: {missing[0]}); "
                             "rerun the command with --resume")
+        expected = _frame_arrays(reader, stream)
         for i in done:
             try:
-                if not reader._check_record(reader.record(i, stream), i):
-                    problems.append(f"{stream} frame {i}: data on disk does not match its record (damaged)")
-            except Exception as exc:  # any decoding failure is damage
-                problems.append(f"{stream} frame {i}: unreadable ({type(exc).__name__}: {exc})")
+                rec = reader.record(i, stream)
+            except StoreError as exc:
+                problems.append(str(exc))
+                continue
+            for path in sorted(set(expected) - set(rec["arrays"])):
+                problems.append(f"{reader._record_path(stream, i)}: {stream} frame {i}: array {path} is not in "
+                                "its record; regenerate the sequence")
+            for path in rec["arrays"] + rec["ragged"]:
+                try:
+                    reader.array(path, i if path in rec["arrays"] else ...)
+                except StoreError as exc:
+                    problems.append(str(exc))
+                except IndexError:
+                    problems.append(f"{reader.root}: {stream} frame {i}: array {path} has no row {i}; "
+                                    "regenerate the sequence")
     return problems
