@@ -120,34 +120,108 @@ def test_doppler_consistency_tells_bounces_and_movers_from_static_points():
         decide(np.zeros(3), Rule.DOPPLER, 4.0)
 
 
-def test_ghost_classifier_learns_threshold_out_of_fold_and_round_trips(tmp_path):
-    pytest.importorskip("sklearn")
-    from mmemp.errors import MmempError
-    from mmemp.refine.classifier import FEATURES, GhostClassifier, train_classifier
+def _toy_evidence(rng, n):
+    """[n, len(FEATURES)] evidence in which ghosts are Doppler-inconsistent and have fewer neighbours."""
+    from mmemp.refine.classifier import FEATURES
 
-    rng = np.random.default_rng(0)
-    n = 1500
     y = rng.random(n) < 0.2
     X = rng.normal(size=(n, len(FEATURES))).astype(np.float32)
-    X[:, 0] += 3.0 * y  # ghosts: Doppler-inconsistent
-    X[:, 4] -= 2.0 * y  # and fewer neighbours
-    groups = np.arange(n) % 3
+    X[:, FEATURES.index("doppler_z")] += 3.0 * y
+    X[:, FEATURES.index("adaptive_count")] -= 2.0 * y
+    return X, y
+
+
+def test_ghost_classifier_learns_threshold_out_of_fold_and_round_trips(tmp_path):
+    from mmemp.errors import MmempError
+    from mmemp.refine.classifier import POSITION_FEATURES, GhostClassifier, train_classifier
+
+    rng = np.random.default_rng(0)
+    X, y = _toy_evidence(rng, 1500)
+    X[:, 9] += 5.0 * y  # range_m: a position feature that would give ghosts away, left out by default
+    groups = np.arange(len(y)) % 3
     clf = train_classifier(X, y, groups)
+    assert not set(POSITION_FEATURES) & set(clf.config.features)
+    assert clf.info["threshold_method"] == "out-of-fold-median"
     oof = clf.info["out_of_fold"]
     # the median of the per-sequence 5 % thresholds: about 5 % of the pooled real points
     assert 0.03 <= oof["real_lost"] <= 0.07 and oof["recall"] > 0.8 and len(oof["per_sequence_thresholds"]) == 3
-    Xt = rng.normal(size=(2000, len(FEATURES))).astype(np.float32)
-    yt = rng.random(2000) < 0.2
-    Xt[:, 0] += 3.0 * yt
-    Xt[:, 4] -= 2.0 * yt
+    Xt, yt = _toy_evidence(rng, 2000)
     p = clf.predict(Xt)
     m = p > clf.threshold
     assert (m & yt).sum() / yt.sum() > 0.8 and (m & ~yt).sum() / (~yt).sum() < 0.08
-    path = clf.save(tmp_path / "c.joblib")
+    Xt2 = Xt.copy()
+    Xt2[:, 9] = 1e3  # the model does not read the position columns
+    assert np.array_equal(clf.predict(Xt2), p)
+    path = clf.save(tmp_path / "c.skops")
     again = GhostClassifier.load(path)
-    assert np.array_equal(again.predict(Xt), p) and again.threshold == clf.threshold
+    assert np.array_equal(again.predict(Xt), p) and again.threshold == clf.threshold and again.config == clf.config
+    assert again.info["threshold_method"] == "out-of-fold-median"
     with pytest.raises(MmempError, match="no ghost classifier"):
-        GhostClassifier.load(tmp_path / "missing.joblib")
+        GhostClassifier.load(tmp_path / "missing.skops")
+
+
+def test_ghost_classifier_threshold_on_validation_stores_marks_5pct_of_their_real_points():
+    from mmemp.refine.classifier import train_classifier
+
+    rng = np.random.default_rng(3)
+    X, y = _toy_evidence(rng, 1500)
+    Xv, yv = _toy_evidence(rng, 3000)
+    gv = np.arange(len(yv)) % 2
+    clf = train_classifier(X, y, np.arange(len(y)) % 3, validation=(Xv, yv, gv))
+    assert clf.info["threshold_method"] == "validation-pooled" and "out_of_fold" not in clf.info
+    lost = ((clf.predict(Xv) > clf.threshold) & ~yv).sum() / (~yv).sum()
+    # pooled: at most 5 % of the validation real points, and not far below (the quantile's granularity)
+    assert 0.045 <= lost <= 0.05 and clf.info["validation"]["real_lost"] == pytest.approx(lost)
+    assert set(clf.info["validation"]["per_sequence"]) == {"0", "1"}
+
+
+def test_ghost_classifier_refuses_foreign_and_malformed_files(tmp_path):
+    import skops.io as sio
+
+    from mmemp.errors import MmempError
+    from mmemp.refine.classifier import FORMAT, GhostClassifier
+
+    shipped = GhostClassifier.load()
+    bad = tmp_path / "not_a_zip.skops"
+    bad.write_bytes(b"PK\x03\x04 but not really")
+    with pytest.raises(MmempError, match="not a skops"):
+        GhostClassifier.load(bad)
+    # a valid archive whose metadata lacks the feature configuration
+    meta = shipped.meta()
+    del meta["feature_config"]
+    sio.dump({"format": FORMAT, "format_version": 1, "model": shipped.model, "meta_json": json.dumps(meta)},
+             tmp_path / "nometa.skops")
+    with pytest.raises(MmempError, match=r"malformed metadata \(missing key 'feature_config'\)"):
+        GhostClassifier.load(tmp_path / "nometa.skops")
+    meta = shipped.meta()
+    meta["feature_config"]["include_current"] = "no"
+    sio.dump({"format": FORMAT, "format_version": 1, "model": shipped.model, "meta_json": json.dumps(meta)},
+             tmp_path / "badtype.skops")
+    with pytest.raises(MmempError, match=r"\[feature_config.include_current\] expected bool"):
+        GhostClassifier.load(tmp_path / "badtype.skops")
+    meta = shipped.meta()
+    meta["feature_config"]["features"] = meta["feature_config"]["features"][:5]
+    sio.dump({"format": FORMAT, "format_version": 1, "model": shipped.model, "meta_json": json.dumps(meta)},
+             tmp_path / "fewer.skops")
+    with pytest.raises(MmempError, match="reads 14 features, its metadata lists 5"):
+        GhostClassifier.load(tmp_path / "fewer.skops")
+
+
+def test_shipped_classifier_carries_its_feature_configuration():
+    from mmemp.refine.classifier import FEATURES, GhostClassifier
+    from mmemp.refine.evaluate import RefineConfig
+    from mmemp.refine.stability import StabilityConfig
+
+    clf = GhostClassifier.load()
+    # trained with all 14 features and without the current frame's own neighbours
+    assert clf.config.features == FEATURES and clf.config.include_current is False
+    assert clf.config.transforms == "flow" and clf.info["threshold_method"] == "out-of-fold-median"
+    X = np.zeros((3, len(FEATURES)), np.float32)
+    clf.predict(X, clf.config.refine_config())
+    from mmemp.errors import MmempError
+
+    with pytest.raises(MmempError, match="include_current True"):
+        clf.predict(X, RefineConfig(stability=StabilityConfig(include_current=True)))
 
 
 def test_expected_counts_fall_with_range():
@@ -231,7 +305,7 @@ def test_refine_command(store, capsys):
         assert marks is not None and int(marks.sum()) == f["n_spurious"]
         assert len(kept.load(f["index"])[0]) == len(cloud) - f["n_spurious"]
         assert f["d_b_m"] == pytest.approx(max(0.5, 0.5 * 6.0 * 0.4), rel=0.02)
-    assert "scores" in doc
+    assert "scores_checked_frames" in doc
     assert main(["refine", str(store), "--frames", "1"]) == 2
     assert "error:" in capsys.readouterr().err
 
@@ -258,6 +332,63 @@ def test_refine_command_doppler_and_learned_rules(store):
     from mmemp.refine.classifier import GhostClassifier
 
     assert doc["parameters"]["threshold"] == pytest.approx(GhostClassifier.load().threshold)
+
+
+def test_training_and_refine_compute_identical_features(store, tmp_path, monkeypatch, capsys):
+    """The evidence the classifier is trained on (``python -m mmemp.refine.classifier``) and the one
+    ``mmemp refine`` feeds it are the same arrays: the model file carries the configuration."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    from mmemp.refine.classifier import FeatureConfig, collect_training_set, train_classifier
+    from mmemp.refine.classifier import main as train_main
+    from mmemp.refine.cli import main
+
+    # a configuration unlike the refine defaults: the refine run must take every setting from the model
+    cfg = FeatureConfig(frames=4, d0_m=0.7, time_span="sum-of-ages", include_current=False, transforms="truth")
+    X, y, g, presets = collect_training_set([store], cfg, ("ca-cfar",), progress=False)
+    assert len(X) > 50 and y.any() and set(presets) == {store.name}
+    path = train_classifier(X, y, g, config=cfg).save(tmp_path / "mine.skops")
+    seen = []
+    orig = HistGradientBoostingClassifier.predict_proba
+
+    def spy(self, Xin):
+        seen.append(np.array(Xin))
+        return orig(self, Xin)
+
+    monkeypatch.setattr(HistGradientBoostingClassifier, "predict_proba", spy)
+    out = tmp_path / "refined"
+    assert main(["refine", str(store), "--classifier", str(path), "-o", str(out)]) == 0
+    params = json.loads((out / "refine.json").read_text())["parameters"]
+    assert (params["frames"], params["d0_m"], params["time_span"], params["include_current"], params["transforms"]) \
+        == (4, 0.7, "sum-of-ages", False, "truth")
+    from mmemp.refine.classifier import FEATURES
+
+    cols = [FEATURES.index(f) for f in cfg.features]
+    assert len(seen) == 7 - 4 + 1  # one prediction per checked frame
+    assert np.array_equal(np.concatenate(seen), X[:, cols])
+    # the training command's own run gives a model with the same record
+    capsys.readouterr()
+    assert train_main([str(store), "--points", "ca-cfar", "--transforms", "truth", "--features", "all",
+                       "-o", str(tmp_path / "all.skops")]) == 0
+    from mmemp.refine.classifier import GhostClassifier
+
+    full = GhostClassifier.load(tmp_path / "all.skops")
+    assert full.config.features == FEATURES and full.info["feature_set"] == "all"
+    assert full.info["threshold_method"] == "training-points" and full.info["stores"] == [store.name]
+
+
+def test_refine_refuses_settings_that_contradict_the_classifier(store, capsys):
+    from mmemp.refine.cli import main
+
+    # the shipped classifier was trained without the current frame's own neighbours, on F = 5
+    for flags, word in ((["--no-previous-only"], "--no-previous-only"), (["--frames", "4"], "--frames"),
+                        (["--objects", "oracle"], "--objects")):
+        capsys.readouterr()
+        assert main(["refine", str(store), "--transforms", "truth", *flags]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and word in err[0] and "retrain" in err[0]
+    assert main(["refine", str(store), "--rule", "absolute", "--classifier", "x.skops"]) == 2
+    assert "goes with --rule learned" in capsys.readouterr().err
 
 
 def test_odometry_command(store):

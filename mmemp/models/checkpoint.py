@@ -25,8 +25,8 @@ import torch
 from mmemp.errors import MmempError
 from mmemp.models.networks import UNetGenerator
 
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "GeneratorCheckpoint", "first_line", "load_generator",
-           "save_generator"]
+__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "GeneratorCheckpoint", "checkpoint_meta", "first_line",
+           "load_generator", "save_generator"]
 
 CHECKPOINT_FORMAT = "mmemp-generator"
 FORMAT_VERSION = 1
@@ -98,10 +98,37 @@ def load_generator(path: str | Path, device: str | torch.device = "cpu") -> Gene
     if doc.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: checkpoint format {doc.get('format_version')}, this code reads "
                               f"{FORMAT_VERSION}")
+    meta = checkpoint_meta(path, doc)
+    hp, state = doc.get("hyperparameters"), doc.get("state_dict")
+    if not isinstance(hp, dict) or not isinstance(state, dict):
+        raise CheckpointError(f"{path}: [hyperparameters] or [state_dict] missing or not a table; "
+                              "re-save it with `mmemp train generator`")
     try:
-        net = UNetGenerator(**doc["hyperparameters"])
-        net.load_state_dict(doc["state_dict"])
-    except (TypeError, RuntimeError, KeyError) as exc:
+        net = UNetGenerator(**hp)
+        net.load_state_dict(state)
+    except (TypeError, RuntimeError, KeyError, ValueError, AttributeError) as exc:
         raise CheckpointError(f"{path}: the weights do not fit this code's generator ({first_line(exc)})") from None
     net.to(device).eval()
-    return GeneratorCheckpoint(net=net, meta=json.loads(doc["meta_json"]))
+    return GeneratorCheckpoint(net=net, meta=meta)
+
+
+def checkpoint_meta(path: Path, doc: dict[str, Any]) -> dict[str, Any]:
+    """The checked ``meta_json`` table of a loaded checkpoint dict (CheckpointError naming the key)."""
+    fix = "re-save it with `mmemp train generator`"
+    try:
+        meta = json.loads(doc["meta_json"])
+    except KeyError:
+        raise CheckpointError(f"{path}: [meta_json] missing; {fix}") from None
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: [meta_json] is not JSON ({first_line(exc)}); {fix}") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: [meta_json] is not a table; {fix}")
+    if not isinstance(meta.get("features"), str):
+        raise CheckpointError(f"{path}: [meta_json.features] missing or not a name; {fix}")
+    grid = meta.get("grid")
+    if not (isinstance(grid, list) and len(grid) == 2 and all(isinstance(g, int) and g > 0 for g in grid)):
+        raise CheckpointError(f"{path}: [meta_json.grid] missing or not [range bins, Doppler bins]; {fix}")
+    thr = meta.get("threshold", 0.5)
+    if isinstance(thr, bool) or not isinstance(thr, (int, float)) or not 0 <= thr <= 1:
+        raise CheckpointError(f"{path}: [meta_json.threshold] {thr!r} is not a probability; {fix}")
+    return meta

@@ -295,6 +295,21 @@ def _load_state(path: Path, device: torch.device) -> dict[str, Any]:
         raise CheckpointError(f"{path}: unreadable training state ({first_line(exc)})") from None
     if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT or "training" not in doc:
         raise CheckpointError(f"{path}: not a training state of this code")
+    fix = "start a new run (another RUN_DIR)"
+    tr = doc["training"]
+    kinds = {"config": dict, "opt_g": dict, "history_json": str, "epoch": int, "best_f1": (int, float),
+             "best_epoch": int, "train_stores": list, "val_stores": list}
+    if not isinstance(tr, dict) or not isinstance(doc.get("state_dict"), dict):
+        raise CheckpointError(f"{path}: [training] or [state_dict] missing or not a table; {fix}")
+    for key, kind in kinds.items():
+        if not isinstance(tr.get(key), kind) or isinstance(tr.get(key), bool):
+            raise CheckpointError(f"{path}: [training.{key}] missing or malformed; {fix}")
+    try:
+        history = json.loads(tr["history_json"])
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: [training.history_json] is not JSON ({first_line(exc)}); {fix}") from None
+    if not isinstance(history, list):
+        raise CheckpointError(f"{path}: [training.history_json] is not a list; {fix}")
     return doc
 
 
@@ -344,7 +359,11 @@ def train_generator(
         if not last_path.exists():
             raise MmempError(f"{run_dir}: nothing to resume (no last.pt)")
         state = _load_state(last_path, device)
-        saved = TrainConfig.from_dict(state["training"]["config"])
+        try:
+            saved = TrainConfig.from_dict(state["training"]["config"])
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{last_path}: [training.config] malformed ({first_line(exc)}); "
+                                  "start a new run (another RUN_DIR)") from None
         differs = [f.name for f in fields(TrainConfig) if f.name not in TrainConfig.RESUMABLE_CHANGES
                    and getattr(saved, f.name) != getattr(config, f.name)]
         if differs:
@@ -391,11 +410,15 @@ def train_generator(
     history: list[dict[str, Any]] = []
     start_epoch, best_f1, best_epoch = 0, -1.0, -1
     if state is not None:
-        gen.load_state_dict(state["state_dict"])
-        opt_g.load_state_dict(state["training"]["opt_g"])
-        if critic is not None:
-            critic.load_state_dict(state["training"]["critic"])
-            opt_d.load_state_dict(state["training"]["opt_d"])
+        try:
+            gen.load_state_dict(state["state_dict"])
+            opt_g.load_state_dict(state["training"]["opt_g"])
+            if critic is not None:
+                critic.load_state_dict(state["training"]["critic"])
+                opt_d.load_state_dict(state["training"]["opt_d"])
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+            raise CheckpointError(f"{last_path}: the saved weights do not fit this run ({first_line(exc)}); "
+                                  "start a new run (another RUN_DIR)") from None
         history = json.loads(state["training"]["history_json"])
         start_epoch = int(state["training"]["epoch"]) + 1
         best_f1, best_epoch = float(state["training"]["best_f1"]), int(state["training"]["best_epoch"])

@@ -1,4 +1,9 @@
-"""Save and load the small odometry networks: config, weights and training info in one file."""
+"""Save and load the small odometry networks: config, weights and training info in one file.
+
+A file is a ``torch.save`` dict ``{config, state, info}`` read with ``weights_only=True`` (no code
+runs from it); a damaged or foreign file, or missing and malformed entries, raise one-line
+:class:`~mmemp.errors.MmempError` naming the file.
+"""
 
 from __future__ import annotations
 
@@ -23,10 +28,32 @@ def load_model(cls, config_cls, path: str | Path, missing: str):
     from mmemp.errors import MmempError
 
     path = Path(path)
-    if not path.exists():
+    if not path.is_file():
         raise MmempError(f"{path}: {missing}")
-    blob = torch.load(path, map_location="cpu", weights_only=True)
-    model = cls(config_cls(**blob["config"]))
-    model.net.load_state_dict(blob["state"])
-    model.info = dict(blob.get("info", {}))
+    fix = f"retrain it, or use the shipped weights ({missing})"
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for damaged or unsafe files
+        text = str(exc).strip()
+        raise MmempError(f"{path}: unreadable weights ({type(exc).__name__}: "
+                         f"{text.splitlines()[0] if text else ''}); {fix}") from None
+    if not isinstance(blob, dict):
+        raise MmempError(f"{path}: not a weights file of this code (no table); {fix}")
+    for key in ("config", "state"):
+        if not isinstance(blob.get(key), dict):
+            raise MmempError(f"{path}: [{key}] missing or not a table; {fix}")
+    info = blob.get("info", {})
+    if not isinstance(info, dict):
+        raise MmempError(f"{path}: [info] is not a table; {fix}")
+    try:
+        model = cls(config_cls(**blob["config"]))
+    except (TypeError, ValueError) as exc:
+        raise MmempError(f"{path}: [config] does not fit {config_cls.__name__} ({str(exc).splitlines()[0]}); "
+                         f"{fix}") from None
+    try:
+        model.net.load_state_dict(blob["state"])
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+        raise MmempError(f"{path}: [state] does not fit the network ({type(exc).__name__}: "
+                         f"{str(exc).strip().splitlines()[0] if str(exc).strip() else ''}); {fix}") from None
+    model.info = dict(info)
     return model

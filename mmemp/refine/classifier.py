@@ -7,38 +7,195 @@ combine, instead of thresholding one of them. Gradient-boosted trees (scikit-lea
 ``HistGradientBoostingClassifier``: the standard tool for a few dozen tabular features, fast on a
 CPU) are fitted on training sequences with the exact labels, and scored on held-out sequences.
 
+Feature configuration
+---------------------
 The evidence is computed the way the refinement computes it at test time, with the same frame
 transforms (by default the radar scene-flow network's), so the classifier learns the errors of
-that alignment too. A retrained flow network calls for a retrained classifier.
+that alignment too (a retrained flow network calls for a retrained classifier). Everything that
+changes the features (:class:`FeatureConfig`: the feature list, F, d0, the reading of Delta t,
+whether the current frame counts, the object source, the jitter and Doppler figures, the
+transform source) is stored in the model file, and the refinement computes the features *from
+it*: ``mmemp refine`` takes these settings from the model, refuses an explicit setting that
+contradicts it, and :meth:`GhostClassifier.predict` refuses features computed otherwise.
 
-Operating point: :attr:`GhostClassifier.threshold` is chosen on out-of-fold predictions
-(sequences held out in turn), so the shipped threshold is not tuned on the data it is scored on:
-for each training sequence, the probability above which 5 % of its real points are marked; the
-threshold is the median of those. (One threshold for all sequences pooled was dominated by the
-sequences whose real points score high, and marked far fewer ghosts in the others.)
+The default feature set for new training is :attr:`FeatureSet.POSITION_FREE`: without the
+absolute range, azimuth and elevation, so that the classifier cannot learn *where* ghosts fall in
+the training streets. ``--features all`` keeps them (the shipped model was trained so).
 
-Train: ``python -m mmemp.refine.classifier STORE... [-o PATH]``.
+Operating point
+---------------
+:attr:`GhostClassifier.threshold` marks at most ``max_real_lost`` (5 %) of the real points:
+
+* with validation stores (``--validation``, sequences not trained on): the probability above
+  which 5 % of the validation real points, *pooled* over the validation sequences, score
+  (method ``validation-pooled``); the per-sequence real-point losses at that threshold are
+  recorded next to it;
+* otherwise (fallback) on out-of-fold predictions (sequences held out in turn): for each training
+  sequence the probability above which 5 % of its real points score, and the median of those
+  (method ``out-of-fold-median``; pooled, it was dominated by the sequences whose real points
+  score high);
+* with one training sequence and no validation: on the training points themselves
+  (``training-points``, a last resort the model file says it is).
+
+Model file
+----------
+A skops archive (no pickle): ``{"format", "format_version", "model", "meta_json"}`` with the
+fitted estimator and JSON metadata (feature configuration, threshold and its method, training
+stores, their radar presets, scikit-learn version). Loading accepts only the types of
+:data:`TRUSTED_TYPES`; anything else is refused before an object is built.
+
+Train: ``python -m mmemp.refine.classifier STORE... [--validation STORE...] [--features
+position-free|all] [-o PATH]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import enum
 import json
 import sys
 import time
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mmemp.errors import MmempError
 
-__all__ = ["DEFAULT_WEIGHTS", "FEATURES", "GhostClassifier", "point_features", "train_classifier"]
+__all__ = ["DEFAULT_WEIGHTS", "FEATURES", "FORMAT", "FeatureConfig", "FeatureSet", "GhostClassifier",
+           "TRUSTED_TYPES", "collect_training_set", "point_features", "threshold_at_real_loss", "train_classifier"]
 
-DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "ghost_classifier.joblib"
+DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "ghost_classifier.skops"
+FORMAT = "mmemp-ghost-classifier"
+FORMAT_VERSION = 1
 
+#: every feature :func:`point_features` computes, in its column order
 FEATURES = ("doppler_z", "doppler_residual_mps", "doppler_support", "speed_mps", "adaptive_count", "naive_count",
             "expected_count", "count_over_expected", "radius_m", "range_m", "azimuth_rad", "elevation_rad", "snr_db",
             "same_frame_neighbours_1m")
+#: the absolute-position features left out by default
+POSITION_FEATURES = ("range_m", "azimuth_rad", "elevation_rad")
+
+#: the only types a model file may hold beyond skops' own safe defaults (builtins, numpy arrays and
+#: dtypes); the list of ``skops.io.get_untrusted_types`` on a saved model: the estimator is already
+#: on skops' default list, its fitted trees are not
+TRUSTED_TYPES = (
+    "sklearn.ensemble._hist_gradient_boosting.gradient_boosting.HistGradientBoostingClassifier",
+    "sklearn.ensemble._hist_gradient_boosting.predictor.TreePredictor",
+)
+
+RETRAIN = "retrain it with `python -m mmemp.refine.classifier STORE...`"
+
+
+class FeatureSet(enum.Enum):
+    """Which of :data:`FEATURES` a new classifier learns from."""
+
+    POSITION_FREE = "position-free"  # no absolute range / azimuth / elevation (default)
+    ALL = "all"
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        if self is FeatureSet.ALL:
+            return FEATURES
+        return tuple(f for f in FEATURES if f not in POSITION_FEATURES)
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Everything that changes a classifier's features; stored in the model file.
+
+    Attributes:
+        features: names (a subset of :data:`FEATURES`, in that order) the model reads.
+        frames, d0_m, time_span, include_current: Algorithm 1's F, d0 [m], reading of Delta t and
+            whether the current frame's points count as neighbours (:class:`StabilityConfig`).
+        objects: per-object neighbourhoods (``none``, ``recon``, ``oracle``).
+        naive_radius_m: fixed-radius count radius [m].
+        angle_sigma_rad, range_sigma_m: point jitter of the expected counts and the Doppler sigma.
+        doppler_sigma_mps: radial-velocity error [m/s]; doppler_k: z above which a point is
+            inconsistent (its support count).
+        transforms: frame alignment the evidence was computed with (flow, pseudo-gt, truth, icp, doppler).
+    """
+
+    features: tuple[str, ...] = FeatureSet.POSITION_FREE.names
+    frames: int = 5
+    d0_m: float = 0.5
+    time_span: str = "span"
+    include_current: bool = False
+    objects: str = "none"
+    naive_radius_m: float = 0.5
+    angle_sigma_rad: float = 0.05
+    range_sigma_m: float = 0.1
+    doppler_sigma_mps: float = 0.2
+    doppler_k: float = 4.0
+    transforms: str = "flow"
+
+    def __post_init__(self) -> None:
+        from mmemp.refine.evaluate import ObjectSource, TransformSource
+        from mmemp.refine.stability import StabilityConfig
+
+        object.__setattr__(self, "features", tuple(self.features))
+        unknown = [f for f in self.features if f not in FEATURES]
+        if unknown or not self.features or len(set(self.features)) != len(self.features):
+            raise ValueError(f"features must be distinct names of {FEATURES}, got {list(self.features)}")
+        StabilityConfig(frames=self.frames, d0_m=self.d0_m, time_span=self.time_span,
+                        include_current=self.include_current)  # its own checks
+        ObjectSource(self.objects)
+        TransformSource(self.transforms)
+
+    def stability(self):
+        """The :class:`~mmemp.refine.stability.StabilityConfig` of the features."""
+        from mmemp.refine.stability import StabilityConfig, TimeSpan
+
+        return StabilityConfig(frames=self.frames, d0_m=self.d0_m, time_span=TimeSpan(self.time_span),
+                               include_current=self.include_current)
+
+    def refine_config(self, rule=None, threshold: float = 0.5):
+        """A :class:`~mmemp.refine.evaluate.RefineConfig` computing exactly these features (rule default LEARNED)."""
+        from mmemp.refine.evaluate import ObjectSource, RefineConfig
+        from mmemp.refine.stability import Rule
+
+        return RefineConfig(stability=self.stability(), rule=Rule.LEARNED if rule is None else Rule(rule),
+                            threshold=float(threshold), objects=ObjectSource(self.objects),
+                            naive_radius_m=self.naive_radius_m, angle_sigma_rad=self.angle_sigma_rad,
+                            range_sigma_m=self.range_sigma_m, doppler_sigma_mps=self.doppler_sigma_mps,
+                            doppler_k=self.doppler_k)
+
+    def conflicts(self, config) -> list[str]:
+        """``name: given vs model`` of every feature setting in which a RefineConfig differs from this."""
+        s = config.stability
+        given = {"frames": s.frames, "d0_m": s.d0_m, "time_span": s.time_span.value,
+                 "include_current": s.include_current, "objects": config.objects.value,
+                 "naive_radius_m": config.naive_radius_m, "angle_sigma_rad": config.angle_sigma_rad,
+                 "range_sigma_m": config.range_sigma_m, "doppler_sigma_mps": config.doppler_sigma_mps,
+                 "doppler_k": config.doppler_k}
+        return [f"{k} {v!r} (model: {getattr(self, k)!r})" for k, v in given.items() if v != getattr(self, k)]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["features"] = list(self.features)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Any) -> FeatureConfig:
+        """Strict: every field present, of its type, nothing else (ValueError naming the key)."""
+        if not isinstance(d, dict):
+            raise ValueError("feature_config is not a table")
+        names = {f.name: f for f in fields(cls)}
+        extra, missing = sorted(set(d) - set(names)), sorted(set(names) - set(d))
+        if extra or missing:
+            raise ValueError(f"feature_config: unknown keys {extra}, missing keys {missing}")
+        kinds = {"features": list, "frames": int, "time_span": str, "include_current": bool, "objects": str,
+                 "transforms": str}
+        for k, v in d.items():
+            want = kinds.get(k, float)
+            ok = isinstance(v, want) and not (want is int and isinstance(v, bool)) if want is not float else (
+                isinstance(v, (int, float)) and not isinstance(v, bool))
+            if not ok:
+                raise ValueError(f"[feature_config.{k}] expected {want.__name__}, got {v!r}")
+        if not all(isinstance(f, str) for f in d["features"]):
+            raise ValueError(f"[feature_config.features] expected names, got {d['features']!r}")
+        return cls(**d)
 
 
 def point_features(xyz_m: np.ndarray, snr_db: np.ndarray, *, doppler, adaptive: np.ndarray, naive: np.ndarray,
@@ -56,65 +213,149 @@ def point_features(xyz_m: np.ndarray, snr_db: np.ndarray, *, doppler, adaptive: 
 
     x = np.asarray(xyz_m, float).reshape(-1, 3)
     n = len(x)
+    out = np.empty((n, len(FEATURES)), np.float32)
+    if n == 0:
+        return out
     rng_m = np.linalg.norm(x, axis=1)
-    same = (cKDTree(x).query_ball_point(x, 1.0, return_length=True) - 1) if n else np.zeros(0)
     E = np.asarray(expected, float)
-    cols = [doppler.z, doppler.residual_mps, doppler.support, np.full(n, np.linalg.norm(doppler.v_radar_mps)),
-            adaptive, naive, E, np.asarray(adaptive, float) / np.maximum(E, 1e-3), radius_m, rng_m,
-            np.arctan2(x[:, 1], x[:, 0]), np.arcsin(np.clip(x[:, 2] / np.maximum(rng_m, 1e-9), -1, 1)), snr_db, same]
-    return np.column_stack([np.asarray(c, float).reshape(n) for c in cols]).astype(np.float32)
+    out[:, 0] = doppler.z
+    out[:, 1] = doppler.residual_mps
+    out[:, 2] = doppler.support
+    out[:, 3] = np.linalg.norm(doppler.v_radar_mps)
+    out[:, 4] = adaptive
+    out[:, 5] = naive
+    out[:, 6] = E
+    out[:, 7] = np.asarray(adaptive, float) / np.maximum(E, 1e-3)
+    out[:, 8] = radius_m
+    out[:, 9] = rng_m
+    out[:, 10] = np.arctan2(x[:, 1], x[:, 0])
+    out[:, 11] = np.arcsin(np.clip(x[:, 2] / np.maximum(rng_m, 1e-9), -1, 1))
+    out[:, 12] = snr_db
+    out[:, 13] = cKDTree(x).query_ball_point(x, 1.0, return_length=True) - 1
+    return out
 
 
 class GhostClassifier:
-    """Ghost probability of each point from :func:`point_features`."""
+    """Ghost probability of each point from :func:`point_features`, with its feature configuration.
 
-    def __init__(self, model=None, threshold: float = 0.5, info: dict | None = None):
+    Attributes:
+        model: the fitted scikit-learn estimator.
+        threshold: operating point on the ghost probability.
+        config: the :class:`FeatureConfig` the model was trained with.
+        info: training record (stores, threshold method and figures, versions).
+    """
+
+    def __init__(self, model, threshold: float, config: FeatureConfig, info: dict | None = None):
         self.model = model
         self.threshold = float(threshold)
+        self.config = config
         self.info = info or {}
+        self._columns = np.array([FEATURES.index(f) for f in config.features])
 
-    def predict(self, X: np.ndarray) -> np.ndarray:
-        """[N] ghost probability."""
+    def check_config(self, config) -> None:
+        """Raise MmempError when a RefineConfig computes other features than the model's."""
+        bad = self.config.conflicts(config)
+        if bad:
+            raise MmempError(f"ghost classifier: features computed with {', '.join(bad)}; use the model's "
+                             f"settings (leave them out) or {RETRAIN}")
+
+    def predict(self, X: np.ndarray, config=None) -> np.ndarray:
+        """[N] ghost probability from the full [N, len(FEATURES)] evidence of :func:`point_features`.
+
+        ``config``: the RefineConfig the evidence was computed with; refused when it differs from the
+        model's feature configuration.
+        """
+        if config is not None:
+            self.check_config(config)
         X = np.asarray(X, np.float32)
+        if X.ndim != 2 or X.shape[1] != len(FEATURES):
+            raise ValueError(f"expected [N, {len(FEATURES)}] features, got {X.shape}")
         if len(X) == 0:
             return np.zeros(0)
-        if X.shape[1] != len(FEATURES):
-            raise ValueError(f"expected {len(FEATURES)} features, got {X.shape[1]}")
-        return self.model.predict_proba(X)[:, 1]
+        return self.model.predict_proba(X[:, self._columns])[:, 1]
+
+    def meta(self) -> dict[str, Any]:
+        import sklearn
+
+        return {"feature_config": self.config.to_dict(), "threshold": self.threshold, "sklearn": sklearn.__version__,
+                "info": self.info}
 
     def save(self, path: str | Path) -> Path:
-        import joblib
-        import sklearn
+        """Write a skops archive (atomically)."""
+        import zipfile
+
+        import skops.io as sio
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        joblib.dump({"model": self.model, "threshold": self.threshold, "features": FEATURES,
-                     "sklearn": sklearn.__version__, "info": self.info}, tmp, compress=3)
+        doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "model": self.model,
+               "meta_json": json.dumps(self.meta(), allow_nan=False)}
+        tmp = path.with_name(path.name + ".tmp")
+        sio.dump(doc, tmp, compression=zipfile.ZIP_DEFLATED, compresslevel=9)
         tmp.replace(path)
         return path
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_WEIGHTS) -> GhostClassifier:
-        """Load a saved classifier.
+        """Load a saved classifier without running code from the file.
 
         Raises:
-            MmempError: no file, another scikit-learn release, or other features than this code's.
+            MmempError: no file, not a skops archive, types outside :data:`TRUSTED_TYPES`, missing or
+                malformed metadata, another scikit-learn release.
         """
-        import joblib
         import sklearn
+        import skops.io as sio
 
         path = Path(path)
-        retrain = "retrain it with `python -m mmemp.refine.classifier STORE...`"
-        if not path.exists():
-            raise MmempError(f"{path}: no ghost classifier; {retrain}")
-        doc = joblib.load(path)
-        if doc.get("sklearn", "").split(".")[:2] != sklearn.__version__.split(".")[:2]:
-            raise MmempError(f"{path}: saved with scikit-learn {doc.get('sklearn')}, this is "
-                             f"{sklearn.__version__}; install the pinned version (pip install -e .) or {retrain}")
-        if tuple(doc.get("features", ())) != FEATURES:
-            raise MmempError(f"{path}: made for other features {doc.get('features')}; {retrain}")
-        return cls(doc["model"], doc["threshold"], doc.get("info"))
+        if not path.is_file():
+            raise MmempError(f"{path}: no ghost classifier; {RETRAIN}")
+        try:
+            untrusted = sio.get_untrusted_types(file=path)
+        except Exception as exc:  # zipfile, json and skops raise many types for a foreign file
+            raise MmempError(f"{path}: not a skops ghost-classifier archive ({type(exc).__name__}); "
+                             f"{RETRAIN}") from None
+        refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
+        if refused:
+            raise MmempError(f"{path}: holds types that are not trusted ({', '.join(refused)}); use a classifier "
+                             f"made by this code or {RETRAIN}")
+        try:
+            doc = sio.load(path, trusted=list(TRUSTED_TYPES))
+        except Exception as exc:
+            raise MmempError(f"{path}: unreadable ghost-classifier archive ({type(exc).__name__}: "
+                             f"{str(exc).splitlines()[0] if str(exc) else ''}); {RETRAIN}") from None
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise MmempError(f"{path}: not a {FORMAT} file; {RETRAIN}")
+        if doc.get("format_version") != FORMAT_VERSION:
+            raise MmempError(f"{path}: format version {doc.get('format_version')!r}, this code reads "
+                             f"{FORMAT_VERSION}; {RETRAIN}")
+        from sklearn.ensemble import HistGradientBoostingClassifier
+
+        model = doc.get("model")
+        if not isinstance(model, HistGradientBoostingClassifier):
+            raise MmempError(f"{path}: [model] missing or not a HistGradientBoostingClassifier; {RETRAIN}")
+        try:
+            meta = json.loads(doc["meta_json"])
+            if not isinstance(meta, dict):
+                raise ValueError("meta_json is not a table")
+            config = FeatureConfig.from_dict(meta["feature_config"])
+            threshold = meta["threshold"]
+            if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not 0 <= threshold <= 1:
+                raise ValueError(f"[threshold] expected a probability, got {threshold!r}")
+            info = meta.get("info", {})
+            if not isinstance(info, dict):
+                raise ValueError("[info] is not a table")
+            version = str(meta["sklearn"])
+        except (KeyError, TypeError, ValueError) as exc:
+            what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc).splitlines()[0]
+            raise MmempError(f"{path}: malformed metadata ({what}); {RETRAIN}") from None
+        if version.split(".")[:2] != sklearn.__version__.split(".")[:2]:
+            raise MmempError(f"{path}: saved with scikit-learn {version}, this is {sklearn.__version__}; "
+                             f"install the pinned version (pip install -e .) or {RETRAIN}")
+        n_in = getattr(model, "n_features_in_", None)
+        if n_in != len(config.features):
+            raise MmempError(f"{path}: the model reads {n_in} features, its metadata lists "
+                             f"{len(config.features)}; {RETRAIN}")
+        return cls(model, threshold, config, info)
 
 
 def _estimator(seed: int):
@@ -125,47 +366,111 @@ def _estimator(seed: int):
 
 
 def threshold_at_real_loss(prob: np.ndarray, is_ghost: np.ndarray, max_real_lost: float = 0.05) -> float:
-    """The smallest probability threshold that marks at most ``max_real_lost`` of the real points."""
+    """The smallest probability threshold that marks (``prob > threshold``) at most ``max_real_lost`` of the real
+    points."""
     real = np.sort(np.asarray(prob, float)[~np.asarray(is_ghost, bool)])
     if len(real) == 0:
         return 0.5
     return float(np.quantile(real, 1.0 - max_real_lost, method="higher"))
 
 
-def train_classifier(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *, seed: int = 0,
-                     max_real_lost: float = 0.05) -> GhostClassifier:
-    """Fit on all points; the threshold from out-of-fold predictions, one sequence (group) out at a time.
+def _rates(prob: np.ndarray, y: np.ndarray, thr: float) -> dict[str, float]:
+    m = prob > thr
+    return {"recall": float((m & y).sum() / max(y.sum(), 1)), "real_lost": float((m & ~y).sum() / max((~y).sum(), 1))}
+
+
+def train_classifier(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *, config: FeatureConfig | None = None,
+                     seed: int = 0, max_real_lost: float = 0.05,
+                     validation: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> GhostClassifier:
+    """Fit on all training points; the threshold on validation points, else out of fold (module doc).
 
     Args:
-        X: [P, F] features; y: [P] bool ghost labels; groups: [P] sequence of each point.
+        X: [P, len(FEATURES)] evidence of :func:`point_features`; y: [P] bool ghost labels; groups: [P]
+            sequence of each point.
+        config: the feature configuration X was computed with (default :class:`FeatureConfig`); the
+            model learns from ``config.features``.
+        validation: (X, y, groups) of validation sequences, not trained on, for the threshold.
     """
-    from sklearn.model_selection import GroupKFold, cross_val_predict
-
+    config = config or FeatureConfig()
+    cols = [FEATURES.index(f) for f in config.features]
     X, y, groups = np.asarray(X, np.float32), np.asarray(y, bool), np.asarray(groups)
+    if X.ndim != 2 or X.shape[1] != len(FEATURES):
+        raise ValueError(f"expected [P, {len(FEATURES)}] features, got {X.shape}")
+    Xs = X[:, cols]
     n_groups = len(np.unique(groups))
-    info = {"points": int(len(y)), "ghost_fraction": float(y.mean()), "sequences": int(n_groups), "seed": seed,
-            "max_real_lost": max_real_lost}
-    if n_groups >= 2:
-        oof = cross_val_predict(_estimator(seed), X, y, groups=groups, cv=GroupKFold(min(n_groups, 5)),
+    info: dict[str, Any] = {"n_points": int(len(y)), "ghost_fraction": float(y.mean()) if len(y) else 0.0,
+                            "sequences": int(n_groups), "seed": seed, "max_real_lost": max_real_lost}
+    model = _estimator(seed).fit(Xs, y)
+    if validation is not None:
+        Xv, yv, gv = np.asarray(validation[0], np.float32), np.asarray(validation[1], bool), np.asarray(validation[2])
+        pv = model.predict_proba(Xv[:, cols])[:, 1]
+        thr = threshold_at_real_loss(pv, yv, max_real_lost)
+        info["threshold_method"] = "validation-pooled"
+        info["validation"] = {"threshold": thr, "n_points": int(len(yv)), **_rates(pv, yv, thr),
+                              "per_sequence": {str(g): _rates(pv[gv == g], yv[gv == g], thr) for g in np.unique(gv)}}
+    elif n_groups >= 2:
+        from sklearn.model_selection import GroupKFold, cross_val_predict
+
+        oof = cross_val_predict(_estimator(seed), Xs, y, groups=groups, cv=GroupKFold(min(n_groups, 5)),
                                 method="predict_proba")[:, 1]
         per_group = {str(g): threshold_at_real_loss(oof[groups == g], y[groups == g], max_real_lost)
                      for g in np.unique(groups)}
         thr = float(np.median(list(per_group.values())))
-        m = oof > thr
-        info["out_of_fold"] = {"threshold": thr, "per_sequence_thresholds": per_group,
-                               "recall": float((m & y).sum() / max(y.sum(), 1)),
-                               "real_lost": float((m & ~y).sum() / max((~y).sum(), 1))}
-    model = _estimator(seed).fit(X, y)
-    if n_groups < 2:
-        thr = threshold_at_real_loss(model.predict_proba(X)[:, 1], y, max_real_lost)
-        info["threshold_note"] = "one sequence only: threshold chosen on the training points themselves"
-    return GhostClassifier(model, thr, info)
+        info["threshold_method"] = "out-of-fold-median"
+        info["out_of_fold"] = {"threshold": thr, "per_sequence_thresholds": per_group, **_rates(oof, y, thr)}
+    else:
+        thr = threshold_at_real_loss(model.predict_proba(Xs)[:, 1], y, max_real_lost)
+        info["threshold_method"] = "training-points"
+        info["threshold_note"] = "one sequence, no validation: threshold chosen on the training points themselves"
+    return GhostClassifier(model, thr, config, info)
+
+
+def collect_training_set(stores, config: FeatureConfig, points=("ca-cfar", "os-cfar"), *, seed: int = 0,
+                         progress: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, str]]:
+    """The evidence of every checked frame of ``stores``, computed as ``mmemp refine`` computes it.
+
+    Args:
+        stores: sequence stores with exact labels.
+        config: the feature configuration (its transform source aligns the frames).
+        points: points directories DATA/points/NAME (ca-cfar / os-cfar are made when absent).
+        seed: seed of the VI drift draw (pseudo-gt transforms).
+
+    Returns:
+        (X [P, len(FEATURES)], y [P] ghost, groups [P] store position, {store: radar preset}).
+    """
+    from mmemp.refine.evaluate import collect_counts
+    from mmemp.refine.run import sequence_alignment
+    from mmemp.refine.sequence import load_sequence
+
+    rcfg = config.refine_config("expected")  # the rule only decides marks, which training does not use
+    Xs, ys, gs, presets = [], [], [], {}
+    for g, d in enumerate(stores):
+        for name in points:
+            seq = (load_sequence(d, cfar=name) if name in ("ca-cfar", "os-cfar")
+                   else load_sequence(d, Path(d) / "points" / name))
+            if not seq.clouds[0].labelled:
+                raise MmempError(f"{seq.points_dir}: points without multipath labels cannot train the classifier")
+            presets[Path(d).name] = str(getattr(getattr(seq.reader, "preset", None), "name", "unknown"))
+            T_rel, cov = sequence_alignment(seq, config.transforms, seed)
+            c = collect_counts(seq, T_rel, rcfg, T_rel_cov=cov)
+            Xs.append(c.features.reshape(-1, len(FEATURES)))
+            ys.append(c.is_ghost)
+            gs.append(np.full(len(c.is_ghost), g))  # one group per sequence: its clouds are held out together
+            if progress:
+                print(f"{Path(d).name}/{name}: {len(c.is_ghost)} points, {c.is_ghost.mean():.1%} ghosts",
+                      file=sys.stderr)
+    return np.concatenate(Xs), np.concatenate(ys), np.concatenate(gs), presets
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mmemp.refine.classifier",
                                  description="Train the ghost classifier on sequence stores with exact labels.")
     ap.add_argument("data", nargs="+", help="training sequence stores (radar + IMU)")
+    ap.add_argument("--validation", nargs="+", default=[], metavar="STORE",
+                    help="validation stores (not trained on): the threshold marks at most 5 %% of their real "
+                         "points, pooled (default: out of fold over the training stores)")
+    ap.add_argument("--features", choices=[f.value for f in FeatureSet], default=FeatureSet.POSITION_FREE.value,
+                    help="position-free (default: no absolute range / azimuth / elevation) or all")
     ap.add_argument("--transforms", choices=("flow", "pseudo-gt", "truth", "icp", "doppler"), default="flow",
                     help="frame alignment used for the evidence (default flow, as at test time)")
     ap.add_argument("--points", nargs="+", default=["ca-cfar", "os-cfar"], metavar="NAME",
@@ -175,33 +480,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-o", "--output", default=str(DEFAULT_WEIGHTS))
     args = ap.parse_args(argv)
 
-    from mmemp.refine.evaluate import RefineConfig, collect_counts, frame_transforms
-    from mmemp.refine.sequence import load_sequence
-    from mmemp.refine.stability import StabilityConfig
-
+    overlap = sorted({Path(d).resolve() for d in args.data} & {Path(d).resolve() for d in args.validation})
+    if overlap:
+        raise MmempError(f"{overlap[0]}: both a training and a validation store; validate on other sequences")
     t0 = time.time()
-    cfg = RefineConfig(stability=StabilityConfig(include_current=False))
-    Xs, ys, gs = [], [], []
-    for g, d in enumerate(args.data):
-        for name in args.points:
-            if name in ("ca-cfar", "os-cfar"):
-                seq = load_sequence(d, cfar=name)  # the baseline is made when absent
-            else:
-                seq = load_sequence(d, Path(d) / "points" / name)
-            if not seq.clouds[0].labelled:
-                raise MmempError(f"{seq.points_dir}: points without multipath labels cannot train the classifier")
-            c = collect_counts(seq, frame_transforms(seq, args.transforms), cfg)
-            Xs.append(c.features)
-            ys.append(c.is_ghost)
-            gs.append(np.full(len(c.is_ghost), g))  # one group per sequence: its clouds are held out together
-            print(f"{Path(d).name}/{name}: {len(c.is_ghost)} points, {c.is_ghost.mean():.1%} ghosts", file=sys.stderr)
-    clf = train_classifier(np.concatenate(Xs), np.concatenate(ys), np.concatenate(gs), seed=args.seed)
-    clf.info.update({"stores": [Path(d).name for d in args.data], "points": args.points, "transforms": args.transforms})
+    cfg = FeatureConfig(features=FeatureSet(args.features).names, transforms=args.transforms)
+    X, y, g, presets = collect_training_set(args.data, cfg, args.points, seed=args.seed)
+    val = None
+    if args.validation:
+        Xv, yv, gv, vpresets = collect_training_set(args.validation, cfg, args.points, seed=args.seed)
+        val = (Xv, yv, gv)
+    clf = train_classifier(X, y, g, config=cfg, seed=args.seed, validation=val)
+    clf.info.update({"stores": [Path(d).name for d in args.data], "validation_stores": [Path(d).name for d in
+                                                                                        args.validation],
+                     "radar_presets": presets if not val else {**presets, **vpresets},
+                     "points": list(args.points), "feature_set": args.features, "transforms": args.transforms})
     path = clf.save(args.output)
     print(json.dumps(clf.info, indent=1))
-    print(f"wrote {path} (threshold {clf.threshold:.3f}) in {time.time() - t0:.0f} s")
+    print(f"wrote {path} (threshold {clf.threshold:.3f}, {clf.info['threshold_method']}) in {time.time() - t0:.0f} s")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except MmempError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)

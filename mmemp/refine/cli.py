@@ -5,6 +5,7 @@ Wire into the main CLI with :func:`add_commands`; :func:`main` runs them on thei
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -24,7 +25,7 @@ def _cmd_refine(args) -> int:
                              time_span=args.time_span, previous_only=args.previous_only, rule=args.rule,
                              threshold=args.threshold, classifier=args.classifier, objects=args.objects,
                              transforms=args.transforms, seed=args.seed)
-    s = doc.get("scores")
+    s = doc.get("scores_checked_frames")
     msg = (f"; ghosts: precision {s['precision'] if s['precision'] is None else round(s['precision'], 3)}, "
            f"recall {round(s['recall'] or 0, 3)}, real points lost {round(100 * (s['real_lost'] or 0), 1)} %"
            if s else "")
@@ -75,8 +76,10 @@ def add_commands(subparsers) -> None:
     p.add_argument("data", metavar="DATA", help="sequence store")
     p.add_argument("--points", metavar="P", help="points directory (default DATA/points/ca-cfar, made if absent)")
     p.add_argument("-o", "--output", metavar="OUT", help="output points directory (default <P>_refined)")
-    p.add_argument("--frames", type=int, default=5, help="F, frames superimposed (default 5)")
-    p.add_argument("--d0", type=float, default=0.5, help="minimum neighbourhood radius d0 [m] (default 0.5)")
+    p.add_argument("--frames", type=int,
+                   help="F, frames superimposed (default 5; learned rule: its classifier's, which it must match)")
+    p.add_argument("--d0", type=float,
+                   help="minimum neighbourhood radius d0 [m] (default 0.5; learned rule: its classifier's)")
     p.add_argument("--rule", choices=RULES, default="learned",
                    help="decision rule (default learned: the ghost classifier over the stability and Doppler "
                         "evidence, the best measured; the paper's is percentile; expected: fewer neighbours than "
@@ -86,17 +89,20 @@ def add_commands(subparsers) -> None:
                    help="rule parameter: percentile q (default 5), count n_min (default 2), alpha (expected 0.75, "
                         "combined 0.25), Doppler z (default 4), ghost probability (default: the classifier's own)")
     p.add_argument("--classifier", metavar="PATH",
-                   help="ghost classifier for --rule learned (default: the shipped one)")
-    p.add_argument("--transforms", choices=("flow", "pseudo-gt", "truth", "icp", "doppler"), default="flow",
-                   help="frame alignment: radar scene-flow network (default), EKF pseudo ground truth, "
-                        "exact, ICP, Doppler translation")
+                   help="ghost classifier (.skops) for --rule learned (default: the shipped one); the features "
+                        "are computed with the settings stored in it")
+    p.add_argument("--transforms", choices=("flow", "pseudo-gt", "truth", "icp", "doppler"),
+                   help="frame alignment: radar scene-flow network (default; learned rule: its classifier's), EKF "
+                        "pseudo ground truth, exact, ICP, Doppler translation")
     p.add_argument("--objects", choices=("recon", "none", "oracle"),
                    help="per-object neighbourhoods: from the dynamic reconstruction (recon; the default when "
                         "DATA/recon/ground-plane exists and the rule is not learned, else none), none, or from the "
                         "truth (oracle: an upper bound for comparison, not the method)")
-    p.add_argument("--time-span", choices=("span", "sum-of-ages"), default="span",
-                   help="reading of Algorithm 1's time span (default: t0 - t_{F-1})")
-    p.add_argument("--previous-only", action="store_true", help="count neighbours in the F-1 earlier frames only")
+    p.add_argument("--time-span", choices=("span", "sum-of-ages"),
+                   help="reading of Algorithm 1's time span (default: t0 - t_{F-1}; learned rule: its classifier's)")
+    p.add_argument("--previous-only", action=argparse.BooleanOptionalAction,
+                   help="count neighbours in the F-1 earlier frames only (default: no, the current frame counts "
+                        "too; learned rule: as its classifier was trained)")
     p.add_argument("--seed", type=int, default=0, help="seed of the VI drift draw (pseudo-gt)")
     p.set_defaults(func=_cmd_refine)
 

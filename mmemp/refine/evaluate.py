@@ -7,9 +7,10 @@ pipeline), ``icp`` (Kabsch on raw points with nearest-neighbour correspondences)
 (the translation the previous cloud's Doppler ego velocity gives over the time step, no rotation:
 the prior the flow network refines, kept as a baseline).
 
-Scores use the exact multipath labels: a point is a ghost when ``is_multipath``; *real* points are
-all the others. precision = marked ghosts / marked, recall = marked ghosts / ghosts,
-real lost = marked real / real.
+Scores (:func:`score`) use the point classes of :mod:`mmemp.pipeline.truth` when the noise label is
+given (real / ghost / noise): precision = marked ghosts / marked, recall = marked ghosts / ghosts,
+real lost = marked real / real, noise marked apart. The counts' ``is_ghost`` (training and sweeps)
+is still the raw ``is_multipath`` label.
 """
 
 from __future__ import annotations
@@ -195,7 +196,7 @@ def refine_frame(seq: SequenceData, clouds, T_rel: np.ndarray, k: int, config: R
                            radius_m=res.radius_m)
     if config.rule is Rule.LEARNED and classifier is None:
         raise ValueError("the LEARNED rule needs a ghost classifier")
-    prob = classifier.predict(feats) if classifier is not None else None
+    prob = classifier.predict(feats, config) if classifier is not None else None  # refuses other features
     marks = decide(res.counts, config.rule, config.threshold, E, doppler=dop, doppler_k=config.doppler_k,
                    min_support=config.min_support, ghost_probability=prob)
     return {"adaptive": res, "naive": nv.counts, "expected": E, "doppler": dop, "features": feats,
@@ -231,13 +232,22 @@ def collect_counts(seq: SequenceData, T_rel: np.ndarray, config: RefineConfig, c
                   cat["prob"] if classifier is not None else None)
 
 
-def score(marks: np.ndarray, is_ghost: np.ndarray) -> dict:
-    """precision, recall, real_lost and counts of spurious marks [P] against ghost labels [P]."""
-    m, g = np.asarray(marks, bool), np.asarray(is_ghost, bool)
-    tp, fp = int((m & g).sum()), int((m & ~g).sum())
-    return {"precision": tp / (tp + fp) if tp + fp else None, "recall": tp / g.sum() if g.sum() else None,
-            "real_lost": fp / (~g).sum() if (~g).sum() else None, "n_marked": int(m.sum()), "n_ghost": int(g.sum()),
-            "n_real": int((~g).sum())}
+def score(marks: np.ndarray, is_ghost: np.ndarray, is_noise: np.ndarray | None = None) -> dict:
+    """Scores of spurious marks [P] against the point classes real / ghost / noise (:mod:`mmemp.pipeline.truth`).
+
+    ``is_ghost`` [P]: ghost labels (the raw ``is_multipath`` label may be given: noise points are taken out of it);
+    ``is_noise`` [P]: noise detections, None when unknown (then every non-ghost point is real). precision = ghosts
+    marked / all marked, recall = ghosts marked / ghosts, real_lost = real points marked / real points;
+    noise_marked is reported apart (:func:`mmemp.metrics.ghost_scores`).
+    """
+    from mmemp.metrics import ghost_scores
+
+    z = None if is_noise is None else np.asarray(is_noise, bool)
+    g = np.asarray(is_ghost, bool) if z is None else np.asarray(is_ghost, bool) & ~z
+    r = ghost_scores(np.asarray(marks, bool), g, z)
+    return {"precision": r.precision, "recall": r.recall, "real_lost": r.real_lost, "n_marked": r.n_marked,
+            "n_ghost": r.n_ghost, "n_real": r.n_real, "n_noise": None if z is None else r.n_noise,
+            "noise_marked": None if z is None else r.noise_marked}
 
 
 def per_frame_marks(counts: Counts, values: np.ndarray, rule: Rule, thr: float, expected: np.ndarray | None = None,

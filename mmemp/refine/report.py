@@ -282,7 +282,9 @@ def main(argv: list[str] | None = None) -> int:
     if classifier is not None:
         summary["ghost_classifier"] = classifier.info
     all_curves, trajs = {}, {}
-    cfg = RefineConfig(stability=StabilityConfig(include_current=False))
+    # with a classifier, every rule is scored on the evidence computed as the classifier was trained
+    cfg = classifier.config.refine_config() if classifier is not None else RefineConfig(
+        stability=StabilityConfig(include_current=False))
     for d in args.data:
         seq = load_sequence(d, cfar=args.points)
         name = Path(d).name
@@ -298,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         # radar odometry from raw CFAR points, refined points (EXPECTED rule) and the truth cloud
         refined = list(seq.clouds)
         if classifier is not None:  # the best rule when there is one, else the best threshold-free rule
-            rcfg = RefineConfig(stability=cfg.stability, rule=Rule.LEARNED, threshold=classifier.threshold)
+            rcfg = classifier.config.refine_config(Rule.LEARNED, classifier.threshold)
         else:
             rcfg = RefineConfig(stability=cfg.stability, rule=Rule.EXPECTED, threshold=args.threshold)
         sec["refined_rule"] = {"rule": rcfg.rule.value, "threshold": rcfg.threshold}
