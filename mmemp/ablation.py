@@ -104,7 +104,7 @@ def run_ablation(data: str | Path, models: dict[str, str | Path], out_dir: str |
         out, doc = refine_points(data, pts, base / f"{name}_refined", rule=rule, threshold=rule_threshold,
                                  transforms=transforms)
         rows.append({"model": name, "checkpoint": str(ckpt), "refinement": True, "rule": doc["parameters"]["rule"],
-                     "rule_threshold": doc["parameters"]["threshold"], "marks": doc.get("scores"),
+                     "rule_threshold": doc["parameters"]["threshold"], "marks": doc.get("scores_checked_frames"),
                      **_row(data, out / "refined", base)})
     # the moving-object truth of the store is read once for every row
     for r, moving in zip(rows, moving_coverage(data, base, rows, snr)):

@@ -8,6 +8,14 @@ positive for approaching points (positive Doppler), as in the simulator.
 A cloud is immutable: its arrays are read-only, and every operation returns a new cloud.
 Label fields are optional as a group: a cloud either carries per-point truth labels
 (``is_multipath``, ``multipath_fraction``, ``object_id``) or it does not (they are None).
+``is_noise`` joins the group when the labeller knew the noise power (it is None otherwise, and in
+files written before it existed).
+
+Point classes (one definition, :mod:`mmemp.pipeline.truth`): every labelled detection is exactly
+one of *real* (its cell's energy is mostly single-bounce), *ghost* (mostly multipath) or *noise*
+(its cell holds less path energy than the noise power: thermal noise or a side-lobe skirt, no
+path of its own). ``is_multipath`` is the raw cell label (multipath fraction >= threshold) and
+counts noise detections whose little energy happens to be multipath; ``is_ghost`` excludes them.
 """
 
 from __future__ import annotations
@@ -18,11 +26,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PointCloud", "label_from_cells"]
+__all__ = ["POINT_CLASSES", "PointCloud", "label_from_cells"]
 
 _FLOAT_FIELDS = ("range_m", "azimuth_rad", "elevation_rad", "radial_velocity_mps", "snr_db")
 _BIN_FIELDS = ("range_bin", "doppler_bin")
 _LABEL_FIELDS = ("is_multipath", "multipath_fraction", "object_id")
+#: optional member of the label group (None: the labeller did not know the noise power)
+_NOISE_FIELD = "is_noise"
+#: the values of :attr:`PointCloud.point_class`, in order
+POINT_CLASSES = ("real", "ghost", "noise")
 _FORMAT_VERSION = 1
 
 
@@ -51,6 +63,8 @@ class PointCloud:
         multipath_fraction: [N] float64 or None: fraction of the cell's energy over paths with
             >= 2 interactions.
         object_id: [N] int64 or None: id of the object that dominates the cell, -1 for none.
+        is_noise: [N] bool or None: the cell holds less path energy than the noise power (a noise
+            detection); None when unknown (and always None without the other labels).
     """
 
     xyz_m: np.ndarray
@@ -64,6 +78,7 @@ class PointCloud:
     is_multipath: np.ndarray | None = None
     multipath_fraction: np.ndarray | None = None
     object_id: np.ndarray | None = None
+    is_noise: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         xyz = _frozen(self.xyz_m, np.float64)
@@ -89,6 +104,10 @@ class PointCloud:
             put("is_multipath", np.bool_)
             put("multipath_fraction", np.float64)
             put("object_id", np.int64)
+        if self.is_noise is not None:
+            if not all(present):
+                raise ValueError("is_noise is a label field: give it with is_multipath, multipath_fraction, object_id")
+            put("is_noise", np.bool_)
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
@@ -130,6 +149,23 @@ class PointCloud:
         """True when the cloud carries truth labels."""
         return self.is_multipath is not None
 
+    @property
+    def is_ghost(self) -> np.ndarray | None:
+        """[N] bool ghosts: multipath-dominated and not noise (None without labels or without ``is_noise``)."""
+        return None if self.is_noise is None else self.is_multipath & ~self.is_noise
+
+    @property
+    def is_real(self) -> np.ndarray | None:
+        """[N] bool real detections: neither ghost nor noise (None without labels or without ``is_noise``)."""
+        return None if self.is_noise is None else ~self.is_multipath & ~self.is_noise
+
+    @property
+    def point_class(self) -> np.ndarray | None:
+        """[N] int8 index into :data:`POINT_CLASSES` (0 real, 1 ghost, 2 noise), None when unknown."""
+        if self.is_noise is None:
+            return None
+        return np.where(self.is_noise, 2, np.where(self.is_multipath, 1, 0)).astype(np.int8)
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The per-point fields by name (label fields only if present)."""
         return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
@@ -143,12 +179,13 @@ class PointCloud:
         return PointCloud(**{name: a[index] for name, a in self.arrays().items()})
 
     def with_labels(
-        self, is_multipath: np.ndarray, multipath_fraction: np.ndarray, object_id: np.ndarray
+        self, is_multipath: np.ndarray, multipath_fraction: np.ndarray, object_id: np.ndarray,
+        is_noise: np.ndarray | None = None,
     ) -> PointCloud:
-        """A copy of this cloud carrying the given truth labels (each [N])."""
-        base = {name: a for name, a in self.arrays().items() if name not in _LABEL_FIELDS}
+        """A copy of this cloud carrying the given truth labels (each [N]; ``is_noise`` may be None)."""
+        base = {name: a for name, a in self.arrays().items() if name not in (*_LABEL_FIELDS, _NOISE_FIELD)}
         return PointCloud(**base, is_multipath=is_multipath, multipath_fraction=multipath_fraction,
-                          object_id=object_id)
+                          object_id=object_id, is_noise=is_noise)
 
     @staticmethod
     def concatenate(clouds: Sequence[PointCloud]) -> PointCloud:
@@ -156,7 +193,9 @@ class PointCloud:
         if not clouds:
             return PointCloud.empty()
         keep = all(c.labelled for c in clouds)
-        names = [f.name for f in fields(PointCloud) if keep or f.name not in _LABEL_FIELDS]
+        noise = keep and all(c.is_noise is not None for c in clouds)
+        names = [f.name for f in fields(PointCloud)
+                 if (keep or f.name not in _LABEL_FIELDS) and (noise or f.name != _NOISE_FIELD)]
         return PointCloud(**{n: np.concatenate([getattr(c, n) for c in clouds]) for n in names})
 
     # -- files ----------------------------------------------------------------------------------
@@ -185,6 +224,7 @@ def label_from_cells(
     multipath_fraction: np.ndarray,
     object_id: np.ndarray,
     threshold: float = 0.5,
+    is_noise: np.ndarray | None = None,
 ) -> PointCloud:
     """Label each point from the RD-cell truth of its cell.
 
@@ -195,9 +235,11 @@ def label_from_cells(
         object_id: [n_range, n_doppler] int id of the object dominating each cell, -1 none.
         threshold: a point is multipath when its cell's fraction is at least this (NaN, a cell
             without path energy, is not multipath).
+        is_noise: [n_range, n_doppler] bool noise cells (path energy below the noise power), or
+            None when the noise power is unknown.
 
     Returns:
-        The cloud with ``is_multipath``, ``multipath_fraction`` and ``object_id`` set.
+        The cloud with ``is_multipath``, ``multipath_fraction``, ``object_id`` (and ``is_noise``) set.
     """
     frac = np.asarray(multipath_fraction)
     oid = np.asarray(object_id)
@@ -208,4 +250,10 @@ def label_from_cells(
     if len(cloud) and (r.min() < 0 or d.min() < 0 or r.max() >= frac.shape[0] or d.max() >= frac.shape[1]):
         raise ValueError("points have range/doppler bins outside the cell truth maps")
     f = frac[r, d].astype(np.float64)
-    return cloud.with_labels(is_multipath=f >= threshold, multipath_fraction=f, object_id=oid[r, d])
+    noise = None
+    if is_noise is not None:
+        noise_map = np.asarray(is_noise, dtype=bool)
+        if noise_map.shape != frac.shape:
+            raise ValueError(f"is_noise must be a {frac.shape} cell map, got {noise_map.shape}")
+        noise = noise_map[r, d]
+    return cloud.with_labels(is_multipath=f >= threshold, multipath_fraction=f, object_id=oid[r, d], is_noise=noise)

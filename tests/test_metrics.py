@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from mmemp.metrics import GeometryResult, GhostResult, evaluate_clouds, ghost_scores
+from mmemp.metrics import GeometryResult, GhostResult, evaluate_clouds, ghost_scores, median_over_frames
 from mmemp.pointcloud import PointCloud
 
 
@@ -131,14 +131,64 @@ def test_ghost_scores():
     marks = np.array([True, True, True, False, False, False, False])
     ghost = np.array([True, True, False, True, False, False, False])
     g = ghost_scores(marks, ghost)
-    assert (g.true_positive, g.false_positive, g.false_negative, g.true_negative) == (2, 1, 1, 3)
+    assert (g.ghost_marked, g.real_marked, g.noise_marked, g.n_ghost, g.n_real, g.n_noise) == (2, 1, 0, 3, 4, 0)
     assert g.precision == pytest.approx(2 / 3) and g.recall == pytest.approx(2 / 3)
-    assert g.f1 == pytest.approx(2 / 3)
+    assert g.f1 == pytest.approx(2 / 3) and g.real_lost == pytest.approx(1 / 4)
     nothing_marked = ghost_scores(np.zeros(7, bool), ghost)
     assert nothing_marked.precision is None and nothing_marked.recall == 0.0 and nothing_marked.f1 is None
     no_ghosts = ghost_scores(marks, np.zeros(7, bool))
     assert no_ghosts.recall is None and no_ghosts.precision == 0.0
     assert ghost_scores(ghost, ghost).f1 == 1.0
+
+
+def _ghost_scores_naive(marks, is_ghost, is_noise):
+    """Point-by-point twin of ghost_scores: classify each point, then count."""
+    tally = {(c, m): 0 for c in ("real", "ghost", "noise") for m in (True, False)}
+    for m, g, z in zip(marks, is_ghost, is_noise):
+        tally[("noise" if z else "ghost" if g else "real", bool(m))] += 1
+    marked = sum(tally[(c, True)] for c in ("real", "ghost", "noise"))
+    ghosts = tally[("ghost", True)] + tally[("ghost", False)]
+    real = tally[("real", True)] + tally[("real", False)]
+    return (tally[("ghost", True)] / marked if marked else None, tally[("ghost", True)] / ghosts if ghosts else None,
+            tally[("real", True)] / real if real else None, tally[("noise", True)])
+
+
+def test_ghost_scores_three_classes_against_naive_twin():
+    # noise points marked neither count as hits nor as real points lost, but they dilute precision
+    marks = np.array([True, True, False, True, False, True, False])
+    ghost = np.array([True, False, True, False, False, False, False])
+    noise = np.array([False, False, False, True, True, True, False])
+    g = ghost_scores(marks, ghost, noise)
+    assert (g.precision, g.recall, g.real_lost, g.noise_marked) == (0.25, 0.5, 0.5, 2)
+    assert (g.n_real, g.n_ghost, g.n_noise, g.n_marked) == (2, 2, 3, 4)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        n = int(rng.integers(0, 40))
+        z = rng.random(n) < 0.2
+        gh = (rng.random(n) < 0.4) & ~z
+        m = rng.random(n) < 0.5
+        r = ghost_scores(m, gh, z)
+        assert (r.precision, r.recall, r.real_lost, r.noise_marked) == _ghost_scores_naive(m, gh, z)
+    with pytest.raises(ValueError, match="both ghost and noise"):
+        ghost_scores(marks, ghost | noise, noise)
+
+
+def test_median_over_frames_counts_the_frames_it_leaves_out():
+    # a frame with no prediction has no Chamfer distance; the median skips it and says so
+    r = median_over_frames([1.0, None, 3.0, 0.0, None], n_pred=[5, 0, 4, 0, 7], n_truth=[3, 6, 2, 0, 0])
+    assert r == {"median": 1.0, "n_frames_used": 3, "n_empty_pred_frames": 1, "n_empty_truth_frames": 1,
+                 "n_empty_both_frames": 1}
+    assert median_over_frames([], [], [])["median"] is None
+
+
+def test_clutter_split_by_point_class():
+    pred = np.array([[0.0, 0, 0], [10.0, 0, 0], [20.0, 0, 0], [30.0, 0, 0]])
+    mp = np.array([False, True, True, False])
+    noise = np.array([False, False, True, True])
+    r = evaluate_clouds(pred, np.zeros((1, 3)), pred_is_multipath=mp, pred_is_noise=noise)
+    # points 1..3 are clutter: one ghost, two noise (one of them with the raw multipath label), no real
+    assert (r.n_clutter_real, r.n_clutter_ghost, r.n_clutter_noise) == (0, 1, 2)
+    assert (r.n_pred_ghost, r.n_pred_noise, r.n_clutter_multipath) == (1, 2, 2)
 
 
 def test_ghost_result_save_load(tmp_path):

@@ -15,15 +15,18 @@ from mmemp.baselines.cfar import CfarKind
 from mmemp.cli import METHODS, main
 from mmemp.errors import MmempError
 from mmemp.metrics import GeometryResult, GhostResult
+from mmemp.labels.truth import noise_floor_w
 from mmemp.pipeline import (
     PointsDirectory,
     PointsWriter,
     SequenceMetrics,
     SweepResult,
+    label_points,
     parse_sweep,
     visible_snr_db,
     visible_truth,
 )
+from mmemp.pipeline.evaluate import format_evaluation
 from mmemp.pointcloud import PointCloud
 from mmemp.report import find_sweeps
 from simtest.pipeline import simulate_radar
@@ -101,6 +104,7 @@ def test_evaluate_matches_recomputation(store, ca_points, capsys):
     assert main(["evaluate", str(store), "--points", str(ca_points), "--delta-m", "0.8", "-q"]) == 0
     out = capsys.readouterr().out
     assert "RPCDL" in out and "all" in out
+    assert "left out: 0 with no points, 0 with no truth" in out  # the empty frames beside the medians
     m = SequenceMetrics.load(ca_points)
     reader = open_sequence(store)
     assert m.delta_m == 0.8 and m.truth_snr_db == pytest.approx(visible_snr_db(12)) == pytest.approx(1.70, abs=0.01)
@@ -122,29 +126,72 @@ def test_evaluate_matches_recomputation(store, ca_points, capsys):
         saved = GeometryResult.load(ca_points / "metrics", f"{i:06d}")
         assert saved.chamfer_m == row["chamfer_m"] and len(saved.nn_pred_to_truth_m) == len(cloud)
         ghost = GhostResult.load(ca_points / "metrics", f"ghost_{i:06d}")
-        assert ghost.recall == 0.0 and ghost.precision is None  # a baseline marks nothing
+        assert ghost.precision is None and ghost.n_marked == 0  # a baseline marks nothing
+        assert ghost.recall == (0.0 if ghost.n_ghost else None)
+        # the three classes from the cell truth: noise below the expected noise power, ghost = multipath - noise
+        cells = reader.cells(i)
+        energy = (cells.energy_real_w + cells.energy_multipath_w).astype(float)[cloud.range_bin, cloud.doppler_bin]
+        noise = energy < noise_floor_w(reader.preset)
+        assert np.array_equal(ghost.is_noise, noise)
+        assert np.array_equal(ghost.is_ghost, cloud.is_multipath & ~noise)
+        assert row["n_real"] + row["n_ghost"] + row["n_noise"] == row["n_points"]
+        assert row["n_clutter_real"] + row["n_clutter_ghost"] + row["n_clutter_noise"] == row["clutter_count"]
     o = m.overall
     assert o["rpcdl_pct"] == pytest.approx(100 * covered / total)  # pooled
     assert o["chamfer_m"] == pytest.approx(np.median([r["chamfer_m"] for r in m.frames]))  # median over frames
+    assert o["n_frames_in_medians"] == 2 and o["n_empty_pred_frames"] == o["n_empty_truth_frames"] == 0
     assert o["n_multipath"] == n_mp and o["multipath_fraction"] == pytest.approx(n_mp / o["n_points"])
     assert o["n_ghost"] <= o["n_multipath"] and o["n_noise"] <= o["n_points"]
+    assert o["n_checked_frames"] == 0 and o["ghost_recall_checked_frames"] is None
 
 
-def test_evaluate_scores_spurious_marks(store, ca_points, tmp_path, capsys):
-    """A points directory from another method: a perfect ghost remover scores precision = recall = 1."""
+def test_evaluate_scores_spurious_marks(store, ca_points, tmp_path):
+    """Marks of another method, on frame 1 only: a remover marking exactly the ghosts scores precision =
+    recall = 1 and loses no real point on the checked frame; pooled over all frames, the unchecked frame's
+    ghosts count as missed."""
+    from mmemp.pipeline import evaluate_points
+
     reader = open_sequence(store)
     src = PointsDirectory.open(ca_points)
     writer = PointsWriter(tmp_path / "oracle", "oracle", {}, reader)
+    n_ghost = {}
     for i in src.frames:
         cloud, _ = src.load(i)
+        noise = label_points(cloud, reader.cells(i), noise_floor_w(reader.preset)).is_noise
+        ghost = cloud.is_multipath & ~noise
+        n_ghost[i] = int(ghost.sum())
         unlabelled = PointCloud(**{k: v for k, v in cloud.arrays().items()
-                                   if k not in ("is_multipath", "multipath_fraction", "object_id")})
-        writer.add(i, unlabelled, reader.time_s(i), spurious=cloud.is_multipath)
+                                   if k not in ("is_multipath", "multipath_fraction", "object_id", "is_noise")})
+        writer.add(i, unlabelled, reader.time_s(i), spurious=ghost if i == 1 else None)
     writer.close()
-    assert main(["evaluate", str(store), "--points", str(tmp_path / "oracle"), "-q"]) == 0
-    o = SequenceMetrics.load(tmp_path / "oracle").overall
-    assert o["ghost_precision"] == 1.0 and o["ghost_recall"] == 1.0
-    assert GhostResult.load(tmp_path / "oracle" / "metrics", "ghost_pooled").true_positive == o["n_multipath"] > 0
+    assert n_ghost[0] > 0 and n_ghost[1] > 0
+    o = evaluate_points(store, tmp_path / "oracle", progress=False).overall
+    assert o["n_checked_frames"] == 1
+    assert o["ghost_precision_checked_frames"] == 1.0 and o["ghost_recall_checked_frames"] == 1.0
+    assert o["real_lost_checked_frames"] == 0.0 and o["noise_marked_checked_frames"] == 0
+    assert o["ghost_recall_all_frames"] == pytest.approx(n_ghost[1] / (n_ghost[0] + n_ghost[1]))
+    assert o["ghost_precision_all_frames"] == 1.0
+    pooled = GhostResult.load(tmp_path / "oracle" / "metrics", "ghost_pooled_all_frames")
+    assert pooled.ghost_marked == n_ghost[1] and pooled.n_ghost == o["n_ghost"]
+    assert "ghost_precision" not in o and "ghost_recall" not in o  # no figure without its frames in its name
+
+
+def test_empty_prediction_frames_are_counted(store, ca_points, tmp_path):
+    """A method that outputs nothing on a frame must not improve its medians unseen."""
+    from mmemp.pipeline import evaluate_points
+
+    reader = open_sequence(store)
+    src = PointsDirectory.open(ca_points)
+    writer = PointsWriter(tmp_path / "gaps", "gaps", {}, reader)
+    for i in src.frames:
+        cloud, _ = src.load(i)
+        writer.add(i, cloud if i == 0 else PointCloud.empty(labelled=True), reader.time_s(i))
+    writer.close()
+    m = evaluate_points(store, tmp_path / "gaps", progress=False)
+    o = m.overall
+    assert o["n_empty_pred_frames"] == 1 and o["n_frames_in_medians"] == 1 and o["n_empty_truth_frames"] == 0
+    assert o["chamfer_m"] == m.frames[0]["chamfer_m"] and m.frames[1]["chamfer_m"] is None
+    assert "1 with no points" in format_evaluation(m)
 
 
 def test_sweep_writes_json_and_figures(store, tmp_path):

@@ -27,8 +27,21 @@ P empty       None                           0                 0.0
 T empty       None                           len(P)            None
 ============  =============================  ================  ===============
 
-Ghost removal: precision and recall of "spurious" marks against the exact multipath labels;
-precision is None when nothing is marked, recall None when nothing is multipath.
+Over a sequence (:mod:`mmemp.pipeline.evaluate`), CD, MHD and the medians are medians over frames
+of these per-frame values, and a frame where they are None does not enter the median. That
+would reward a method that outputs nothing on hard frames, so every such median is reported
+with the frames it left out: ``n_empty_pred_frames`` (P empty, T not: the distance is undefined,
+the frame is skipped), ``n_empty_truth_frames`` (T empty, P not: skipped) and
+``n_empty_both_frames`` (both empty: the frame enters with 0.0). A regression gate fails when
+``n_empty_pred_frames`` grows. Clutter and RPCDL need no such note: an empty prediction adds
+0 clutter and 0 covered truth points to the pooled counts (it lowers RPCDL as it should).
+
+Ghost removal: marks ("spurious") against the three point classes of
+:mod:`mmemp.pipeline.truth` -- real, ghost (multipath-dominated, not noise), noise (below the
+noise power). ``precision = ghosts marked / all marked`` (None when nothing is marked),
+``recall = ghosts marked / ghosts`` (None when there are no ghosts), ``real_lost = real points
+marked / real points`` (None without real points); noise points marked are counted apart
+(``noise_marked``): removing them is neither a hit nor a loss, but they do dilute precision.
 
 Results are objects with ``to_json()``, ``save(directory)`` (``<stem>.json`` plus the per-point
 arrays in ``<stem>.npz`` beside it) and ``load(directory)``, so reports read saved results
@@ -54,12 +67,13 @@ __all__ = [
     "GhostResult",
     "evaluate_clouds",
     "ghost_scores",
+    "median_over_frames",
     "nearest_neighbour_distances",
 ]
 
 RPCDL_DEFINITION = ("this project's reconstruction: 100 x fraction of truth points that have a radar point "
                     "within delta_m (the original definition, Cheng et al. T-RO 2022, is not public)")
-_FORMAT_VERSION = 1
+_FORMAT_VERSION = 2
 
 
 class _SavedResult:
@@ -135,12 +149,18 @@ class GeometryResult(_SavedResult):
     median_nn_truth_to_pred_m: float | None
     clutter_count: int
     rpcdl_pct: float | None
-    #: radar points labelled multipath, and those among the clutter; None without labels
+    #: radar points with the raw multipath label, and those among the clutter; None without labels
     n_pred_multipath: int | None
     n_clutter_multipath: int | None
     nn_pred_to_truth_m: np.ndarray
     nn_truth_to_pred_m: np.ndarray
     rpcdl_definition: str = RPCDL_DEFINITION
+    #: the clutter split by point class (real / ghost / noise); None without the noise label
+    n_pred_ghost: int | None = None
+    n_pred_noise: int | None = None
+    n_clutter_real: int | None = None
+    n_clutter_ghost: int | None = None
+    n_clutter_noise: int | None = None
 
     @property
     def is_clutter(self) -> np.ndarray:
@@ -155,26 +175,33 @@ class GeometryResult(_SavedResult):
 
 @dataclass(frozen=True, eq=False)
 class GhostResult(_SavedResult):
-    """Ghost-removal scores: marks ("spurious") against exact multipath labels, per point.
+    """Ghost-removal scores: marks ("spurious") against the point classes real / ghost / noise.
 
-    ``precision = tp / (tp + fp)`` (None if nothing is marked), ``recall = tp / (tp + fn)``
-    (None if nothing is multipath), ``f1`` their harmonic mean (None if either is None).
-    Arrays: ``marks`` and ``is_multipath``, both [N] bool.
+    ``precision = ghost_marked / n_marked`` (None if nothing is marked), ``recall = ghost_marked /
+    n_ghost`` (None without ghosts), ``real_lost = real_marked / n_real`` (None without real
+    points), ``f1`` the harmonic mean of precision and recall (None if either is None);
+    ``noise_marked`` of ``n_noise`` noise points were marked. Arrays: ``marks``, ``is_ghost``,
+    ``is_noise``, all [N] bool.
     """
 
     METRIC: ClassVar[str] = "ghost"
     DEFAULT_STEM: ClassVar[str] = "ghost"
 
     n_points: int
-    true_positive: int
-    false_positive: int
-    false_negative: int
-    true_negative: int
+    n_marked: int
+    n_real: int
+    n_ghost: int
+    n_noise: int
+    real_marked: int
+    ghost_marked: int
+    noise_marked: int
     precision: float | None
     recall: float | None
+    real_lost: float | None
     f1: float | None
     marks: np.ndarray
-    is_multipath: np.ndarray
+    is_ghost: np.ndarray
+    is_noise: np.ndarray
 
 
 def _xyz(cloud: np.ndarray | PointCloud, name: str) -> np.ndarray:
@@ -233,6 +260,7 @@ def evaluate_clouds(
     delta_m: float = 1.0,
     *,
     pred_is_multipath: np.ndarray | None = None,
+    pred_is_noise: np.ndarray | None = None,
     workers: int = 1,
 ) -> GeometryResult:
     """Compare a radar cloud with a truth cloud: CD, MHD, medians, clutter, RPCDL.
@@ -242,8 +270,10 @@ def evaluate_clouds(
         truth_xyz: [N_t, 3] truth points, or a PointCloud [m].
         delta_m: clutter / coverage radius delta [m].
         pred_is_multipath: [N_p] bool labels of the radar points; taken from ``pred_xyz`` when
-            it is a labelled PointCloud. With labels, the result counts ghosts overall and
-            among the clutter.
+            it is a labelled PointCloud. With labels, the result counts multipath points overall
+            and among the clutter.
+        pred_is_noise: [N_p] bool noise detections; taken from a PointCloud that carries them.
+            With both, the clutter is split into real, ghost and noise points.
         workers: threads for the KD-tree queries (-1: all).
 
     Returns:
@@ -253,6 +283,8 @@ def evaluate_clouds(
         raise ValueError(f"delta_m must be a positive distance, got {delta_m}")
     if pred_is_multipath is None and isinstance(pred_xyz, PointCloud) and pred_xyz.labelled:
         pred_is_multipath = pred_xyz.is_multipath
+    if pred_is_noise is None and isinstance(pred_xyz, PointCloud):
+        pred_is_noise = pred_xyz.is_noise
     p = _xyz(pred_xyz, "pred_xyz")
     t = _xyz(truth_xyz, "truth_xyz")
     d_pt, d_tp = _both_directions(p, t, workers)
@@ -275,33 +307,71 @@ def evaluate_clouds(
         if labels.shape != (n_p,):
             raise ValueError(f"pred_is_multipath must have shape [{n_p}], got {labels.shape}")
         n_mp, n_clutter_mp = int(labels.sum()), int((labels & clutter).sum())
+    split: dict[str, int] = {}
+    if pred_is_multipath is not None and pred_is_noise is not None:
+        noise = np.asarray(pred_is_noise, dtype=bool)
+        if noise.shape != (n_p,):
+            raise ValueError(f"pred_is_noise must have shape [{n_p}], got {noise.shape}")
+        ghost = labels & ~noise
+        real = ~labels & ~noise
+        split = {"n_pred_ghost": int(ghost.sum()), "n_pred_noise": int(noise.sum()),
+                 "n_clutter_real": int((real & clutter).sum()), "n_clutter_ghost": int((ghost & clutter).sum()),
+                 "n_clutter_noise": int((noise & clutter).sum())}
 
     return GeometryResult(
         delta_m=float(delta_m), n_pred=n_p, n_truth=n_t, chamfer_m=chamfer, modified_hausdorff_m=mhd,
         mean_nn_pred_to_truth_m=m_pt, mean_nn_truth_to_pred_m=m_tp,
         median_nn_pred_to_truth_m=med_pt, median_nn_truth_to_pred_m=med_tp,
         clutter_count=int(clutter.sum()), rpcdl_pct=rpcdl, n_pred_multipath=n_mp,
-        n_clutter_multipath=n_clutter_mp, nn_pred_to_truth_m=d_pt, nn_truth_to_pred_m=d_tp)
+        n_clutter_multipath=n_clutter_mp, nn_pred_to_truth_m=d_pt, nn_truth_to_pred_m=d_tp, **split)
 
 
-def ghost_scores(marks: np.ndarray, is_multipath: np.ndarray) -> GhostResult:
-    """Precision / recall of spurious-point marks against exact multipath labels.
+def ghost_scores(marks: np.ndarray, is_ghost: np.ndarray, is_noise: np.ndarray | None = None) -> GhostResult:
+    """Precision / recall / real points lost of spurious-point marks against the point classes.
 
     Args:
         marks: [N] bool, True where the method marks the point as spurious (to be removed).
-        is_multipath: [N] bool truth, True for multipath (ghost) points.
+        is_ghost: [N] bool truth ghosts (multipath-dominated, not noise).
+        is_noise: [N] bool truth noise detections; None: no point is noise (every unmarked-ghost
+            point is real). A point may not be both ghost and noise.
     """
     m = np.asarray(marks, dtype=bool)
-    g = np.asarray(is_multipath, dtype=bool)
-    if m.shape != g.shape or m.ndim != 1:
-        raise ValueError(f"marks and is_multipath must be equal [N] arrays, got {m.shape} and {g.shape}")
-    tp, fp = int(np.sum(m & g)), int(np.sum(m & ~g))
-    fn, tn = int(np.sum(~m & g)), int(np.sum(~m & ~g))
-    precision = tp / (tp + fp) if tp + fp else None
-    recall = tp / (tp + fn) if tp + fn else None
+    g = np.asarray(is_ghost, dtype=bool)
+    z = np.zeros(g.shape, bool) if is_noise is None else np.asarray(is_noise, dtype=bool)
+    if m.shape != g.shape or z.shape != g.shape or m.ndim != 1:
+        raise ValueError(f"marks, is_ghost and is_noise must be equal [N] arrays, got {m.shape}, {g.shape}, {z.shape}")
+    if np.any(g & z):
+        raise ValueError("a point cannot be both ghost and noise (ghost = multipath and not noise)")
+    real = ~g & ~z
+    n_marked, n_ghost, n_real = int(m.sum()), int(g.sum()), int(real.sum())
+    tp, real_marked, noise_marked = int((m & g).sum()), int((m & real).sum()), int((m & z).sum())
+    precision = tp / n_marked if n_marked else None
+    recall = tp / n_ghost if n_ghost else None
     if precision is None or recall is None:
         f1 = None
     else:
         f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
-    return GhostResult(n_points=len(m), true_positive=tp, false_positive=fp, false_negative=fn,
-                       true_negative=tn, precision=precision, recall=recall, f1=f1, marks=m, is_multipath=g)
+    return GhostResult(n_points=len(m), n_marked=n_marked, n_real=n_real, n_ghost=n_ghost, n_noise=int(z.sum()),
+                       real_marked=real_marked, ghost_marked=tp, noise_marked=noise_marked, precision=precision,
+                       recall=recall, real_lost=real_marked / n_real if n_real else None, f1=f1, marks=m,
+                       is_ghost=g, is_noise=z)
+
+
+def median_over_frames(per_frame: list[float | None], n_pred: list[int], n_truth: list[int]) -> dict[str, Any]:
+    """Median of a per-frame distance with the frames it could not use (module notes, "Over a sequence").
+
+    Args:
+        per_frame: the frame values (None where undefined: one cloud empty, the other not).
+        n_pred, n_truth: the frames' point counts.
+
+    Returns:
+        ``{"median": float | None, "n_frames_used": int, "n_empty_pred_frames": int,
+        "n_empty_truth_frames": int, "n_empty_both_frames": int}``.
+    """
+    if not len(per_frame) == len(n_pred) == len(n_truth):
+        raise ValueError("per_frame, n_pred and n_truth must have one entry per frame")
+    used = [v for v in per_frame if v is not None]
+    return {"median": float(np.median(used)) if used else None, "n_frames_used": len(used),
+            "n_empty_pred_frames": sum(1 for p, t in zip(n_pred, n_truth) if p == 0 and t > 0),
+            "n_empty_truth_frames": sum(1 for p, t in zip(n_pred, n_truth) if t == 0 and p > 0),
+            "n_empty_both_frames": sum(1 for p, t in zip(n_pred, n_truth) if p == 0 and t == 0)}

@@ -1,4 +1,20 @@
-"""Scoring points against the store's truth, per frame and over a sequence (``metrics.json``)."""
+"""Scoring points against the store's truth, per frame and over a sequence (``metrics.json``).
+
+Point classes: real / ghost / noise, one definition (:mod:`mmemp.pipeline.truth`), used by every
+figure here -- ghost and noise counts and fractions, the clutter split, and the scores of marks
+(``ghost_precision = ghosts marked / all marked``, ``ghost_recall = ghosts marked / ghosts``,
+``real_lost = real points marked / real points``, ``noise_marked`` apart).
+
+Frames checked and all frames: a ghost-removal method may mark only some frames (refinement
+cannot check the first F-1 frames of a sequence, which have no predecessors); a frame is
+*checked* when its points file carries ``spurious`` marks. Scores of marks come twice, named
+apart: ``*_checked_frames`` pooled over the checked frames only, ``*_all_frames`` pooled over every
+frame, unchecked frames counting as nothing marked. A plain detector has no checked frame.
+
+Empty frames: medians over frames (Chamfer, modified Hausdorff, median NN) skip frames where the
+figure is undefined (one cloud empty); ``overall`` reports ``n_empty_pred_frames``,
+``n_empty_truth_frames`` and ``n_empty_both_frames`` beside them (:mod:`mmemp.metrics.geometry`).
+"""
 
 from __future__ import annotations
 
@@ -16,7 +32,7 @@ from mmemp.pipeline.truth import (
     MULTIPATH_THRESHOLD,
     camera_truth,
     label_points,
-    noise_detections,
+    truth_noise_power_w,
     visible_snr_db,
     visible_truth,
 )
@@ -27,8 +43,11 @@ if TYPE_CHECKING:
     from simtest.store import SequenceReader
     from simtest.truth.radar import CellTruth
 
-__all__ = ["METRICS_FORMAT", "FrameEvaluation", "SequenceMetrics", "evaluate_frame", "evaluate_points",
-           "save_evaluation"]
+__all__ = ["MEDIAN_FIGURES", "METRICS_FORMAT", "FrameEvaluation", "SequenceMetrics", "evaluate_frame",
+           "evaluate_points", "format_evaluation", "save_evaluation"]
+
+#: per-frame distances aggregated as medians over frames (empty frames reported beside them)
+MEDIAN_FIGURES = ("chamfer_m", "modified_hausdorff_m", "median_nn_pred_to_truth_m", "median_nn_truth_to_pred_m")
 
 METRICS_FORMAT = "mmemp-sequence-metrics"
 
@@ -41,9 +60,10 @@ class FrameEvaluation:
         index: radar frame index.
         time_s: frame time [s].
         geometry: cloud against the radar-visible truth (radar frame).
-        ghost: spurious marks against the multipath labels; None when the cloud has no labels.
-        is_noise: [N] bool noise detections (:func:`~mmemp.pipeline.truth.noise_detections`);
-            None when the points have no RD bins or no cell truth was given.
+        ghost: marks against the point classes; None when the classes are unknown (no labels, or
+            no noise label: points without RD bins or no cell truth given).
+        checked: the method marked this frame (its points carry ``spurious`` marks).
+        is_noise: [N] bool noise detections, or None (as ``ghost``).
     """
 
     index: int
@@ -51,15 +71,11 @@ class FrameEvaluation:
     geometry: GeometryResult
     ghost: GhostResult | None
     is_noise: np.ndarray | None
+    checked: bool = False
 
     def row(self) -> dict[str, Any]:
         """The frame's scalar figures (a ``metrics.json`` ``frames`` entry)."""
-        g = self.geometry
-        n_ghost = n_noise = None
-        if self.is_noise is not None:
-            n_noise = int(self.is_noise.sum())
-            if self.ghost is not None:
-                n_ghost = int((self.ghost.is_multipath & ~self.is_noise).sum())
+        g, gh = self.geometry, self.ghost
         return {"index": self.index, "time_s": self.time_s, "n_points": g.n_pred, "n_truth": g.n_truth,
                 "chamfer_m": g.chamfer_m, "modified_hausdorff_m": g.modified_hausdorff_m,
                 "median_nn_pred_to_truth_m": g.median_nn_pred_to_truth_m,
@@ -67,9 +83,15 @@ class FrameEvaluation:
                 "clutter_count": g.clutter_count, "rpcdl_pct": g.rpcdl_pct,
                 "n_truth_covered": int(g.truth_covered.sum()),
                 "n_multipath": g.n_pred_multipath, "n_clutter_multipath": g.n_clutter_multipath,
-                "n_noise": n_noise, "n_ghost": n_ghost,
-                "ghost_precision": None if self.ghost is None else self.ghost.precision,
-                "ghost_recall": None if self.ghost is None else self.ghost.recall}
+                "n_real": None if gh is None else gh.n_real, "n_ghost": None if gh is None else gh.n_ghost,
+                "n_noise": None if gh is None else gh.n_noise,
+                "n_clutter_real": g.n_clutter_real, "n_clutter_ghost": g.n_clutter_ghost,
+                "n_clutter_noise": g.n_clutter_noise, "checked": self.checked,
+                "n_marked": None if gh is None else gh.n_marked,
+                "ghost_precision": None if gh is None else gh.precision,
+                "ghost_recall": None if gh is None else gh.recall,
+                "real_lost": None if gh is None else gh.real_lost,
+                "noise_marked": None if gh is None else gh.noise_marked}
 
 
 def evaluate_frame(
@@ -92,23 +114,23 @@ def evaluate_frame(
         delta_m: clutter / coverage radius [m].
         cells: the frame's cell truth; when given and the points have RD bins, labels come from it
             (replacing any the cloud carries).
-        noise_power_w: mean noise power of one integrated cell [W]; with ``cells``, flags noise detections.
-        spurious: [N] bool marks of a ghost-removal method; None marks nothing.
+        noise_power_w: noise power of one integrated cell [W] (:func:`~mmemp.pipeline.truth.truth_noise_power_w`);
+            with ``cells``, splits the points into real / ghost / noise. Without it the cloud's own
+            ``is_noise`` label is used, if it carries one.
+        spurious: [N] bool marks of a ghost-removal method; None: the frame is not checked (nothing marked).
     """
     from mmemp.metrics import evaluate_clouds, ghost_scores
 
     has_bins = len(cloud) == 0 or (cloud.range_bin.min() >= 0 and cloud.doppler_bin.min() >= 0)
-    is_noise = None
     if cells is not None and has_bins:
-        cloud = label_points(cloud, cells)
-        if noise_power_w is not None:
-            is_noise = noise_detections(cloud, cells, noise_power_w)
+        cloud = label_points(cloud, cells, noise_power_w)
     geometry = evaluate_clouds(cloud, truth_xyz_m, delta_m)
     ghost = None
-    if cloud.labelled:
+    if cloud.labelled and cloud.is_noise is not None:
         marks = np.zeros(len(cloud), dtype=bool) if spurious is None else np.asarray(spurious, dtype=bool)
-        ghost = ghost_scores(marks, cloud.is_multipath)
-    return FrameEvaluation(index=int(index), time_s=float(time_s), geometry=geometry, ghost=ghost, is_noise=is_noise)
+        ghost = ghost_scores(marks, cloud.is_ghost, cloud.is_noise)
+    return FrameEvaluation(index=int(index), time_s=float(time_s), geometry=geometry, ghost=ghost,
+                           is_noise=cloud.is_noise if cloud.labelled else None, checked=spurious is not None)
 
 
 def _median_of(rows: Sequence[dict], key: str) -> float | None:
@@ -125,13 +147,27 @@ def _share(count: int | None, total: int) -> float | None:
     return count / total if count is not None and total else None
 
 
-def _pooled_ghost(evaluations: Sequence[FrameEvaluation]) -> GhostResult | None:
+def _pooled_ghost(evaluations: Sequence[FrameEvaluation], checked_only: bool = False) -> GhostResult | None:
+    """Marks against the classes pooled over every frame (or the checked frames only); None when a
+    frame has no classes or no frame is left."""
     from mmemp.metrics import ghost_scores
 
     if not evaluations or any(e.ghost is None for e in evaluations):
         return None
-    return ghost_scores(np.concatenate([e.ghost.marks for e in evaluations]),
-                        np.concatenate([e.ghost.is_multipath for e in evaluations]))
+    use = [e for e in evaluations if e.checked or not checked_only]
+    if not use:
+        return None
+    return ghost_scores(np.concatenate([e.ghost.marks for e in use]), np.concatenate([e.ghost.is_ghost for e in use]),
+                        np.concatenate([e.ghost.is_noise for e in use]))
+
+
+def _mark_figures(ghost: GhostResult | None, suffix: str) -> dict[str, Any]:
+    keys = ("ghost_precision", "ghost_recall", "real_lost", "noise_marked", "n_marked")
+    if ghost is None:
+        return {f"{k}_{suffix}": None for k in keys}
+    return {f"ghost_precision_{suffix}": ghost.precision, f"ghost_recall_{suffix}": ghost.recall,
+            f"real_lost_{suffix}": ghost.real_lost, f"noise_marked_{suffix}": ghost.noise_marked,
+            f"n_marked_{suffix}": ghost.n_marked}
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,7 +180,8 @@ class SequenceMetrics:
         truth_snr_db: visibility threshold of the truth cloud, per-path SNR [dB].
         frames: per-frame rows (:meth:`FrameEvaluation.row`).
         overall: sequence figures; aggregation as in :mod:`mmemp.pipeline` (medians over frames for
-            the distances, pooled counts and fractions for clutter, RPCDL and ghosts).
+            the distances with the empty frames counted, pooled counts and fractions for clutter,
+            RPCDL, classes and mark scores; module notes).
         definitions: the rules behind the figures, in words.
     """
 
@@ -162,6 +199,8 @@ class SequenceMetrics:
         """Aggregate per-frame evaluations."""
         from mmemp.metrics import RPCDL_DEFINITION
 
+        from mmemp.metrics import median_over_frames
+
         rows = [e.row() for e in evaluations]
         n_frames = len(rows)
         n_points = sum(r["n_points"] for r in rows)
@@ -169,38 +208,52 @@ class SequenceMetrics:
         covered = sum(r["n_truth_covered"] for r in rows)
         clutter = sum(r["clutter_count"] for r in rows)
         n_mp, n_noise, n_ghost = _sum_of(rows, "n_multipath"), _sum_of(rows, "n_noise"), _sum_of(rows, "n_ghost")
-        ghost = _pooled_ghost(evaluations)
+        n_real = _sum_of(rows, "n_real")
+        n_checked = sum(1 for r in rows if r["checked"])
 
         def per_frame(x: int | None) -> float | None:
             return None if x is None or not n_frames else x / n_frames
 
+        medians = {k: median_over_frames([r[k] for r in rows], [r["n_points"] for r in rows],
+                                         [r["n_truth"] for r in rows]) for k in MEDIAN_FIGURES}
+        empty = medians["chamfer_m"]  # the same frames are empty for every distance
         overall = {
             "n_frames": n_frames, "n_points": n_points, "n_truth": n_truth,
             "points_per_frame": per_frame(n_points), "truth_per_frame": per_frame(n_truth),
-            "chamfer_m": _median_of(rows, "chamfer_m"),
-            "modified_hausdorff_m": _median_of(rows, "modified_hausdorff_m"),
-            "median_nn_pred_to_truth_m": _median_of(rows, "median_nn_pred_to_truth_m"),
-            "median_nn_truth_to_pred_m": _median_of(rows, "median_nn_truth_to_pred_m"),
+            **{k: medians[k]["median"] for k in MEDIAN_FIGURES},
+            "n_frames_in_medians": empty["n_frames_used"], "n_empty_pred_frames": empty["n_empty_pred_frames"],
+            "n_empty_truth_frames": empty["n_empty_truth_frames"], "n_empty_both_frames": empty["n_empty_both_frames"],
             "clutter_count": clutter, "clutter_per_frame": per_frame(clutter),
+            "n_clutter_real": _sum_of(rows, "n_clutter_real"), "n_clutter_ghost": _sum_of(rows, "n_clutter_ghost"),
+            "n_clutter_noise": _sum_of(rows, "n_clutter_noise"),
             "rpcdl_pct": 100.0 * covered / n_truth if n_truth else None,
             "rpcdl_pct_median_frames": _median_of(rows, "rpcdl_pct"),
             "n_multipath": n_mp, "multipath_fraction": _share(n_mp, n_points), "multipath_per_frame": per_frame(n_mp),
             "n_clutter_multipath": _sum_of(rows, "n_clutter_multipath"),
+            "n_real": n_real, "real_fraction": _share(n_real, n_points),
             "n_ghost": n_ghost, "ghost_fraction": _share(n_ghost, n_points), "ghost_per_frame": per_frame(n_ghost),
             "n_noise": n_noise, "noise_fraction": _share(n_noise, n_points),
-            "ghost_precision": None if ghost is None else ghost.precision,
-            "ghost_recall": None if ghost is None else ghost.recall,
+            "n_checked_frames": n_checked,
+            **_mark_figures(_pooled_ghost(evaluations, checked_only=True), "checked_frames"),
+            **_mark_figures(_pooled_ghost(evaluations), "all_frames"),
         }
         definitions = {
-            "aggregation": "chamfer, modified Hausdorff and median NN: median over frames; clutter: total and "
-                           "mean per frame; rpcdl, multipath, ghost, noise and ghost scores: pooled over all frames",
+            "aggregation": "chamfer, modified Hausdorff and median NN: median over frames, frames where the figure "
+                           "is undefined left out and counted (n_empty_pred_frames: no points but truth; "
+                           "n_empty_truth_frames: points but no truth; both empty: 0.0, included); clutter: total "
+                           "and mean per frame; rpcdl, class counts and mark scores: pooled over frames",
             "truth": (f"single-bounce first-interaction points, radar frame, per-path snr_db >= {truth_snr_db:.2f}"
                       if truth == "radar" else "camera features (Shi-Tomasi) lifted with the exact depth image, "
                       "radar frame, within the radar's maximum range"),
-            "multipath": f"point's RD cell multipath_fraction >= {MULTIPATH_THRESHOLD} (the label)",
-            "noise": "point's RD cell holds less path energy than its mean noise power",
-            "ghost": "multipath and not noise",
-            "ghost_precision_recall": "spurious marks (none for a baseline) against the multipath labels",
+            "multipath": f"raw label: point's RD cell multipath_fraction >= {MULTIPATH_THRESHOLD} (includes noise)",
+            "noise": "class noise: point's RD cell holds less path energy than the expected noise power of a cell",
+            "ghost": "class ghost: multipath and not noise",
+            "real": "class real: neither ghost nor noise",
+            "marks": "ghost_precision = ghosts marked / all marked; ghost_recall = ghosts marked / ghosts; "
+                     "real_lost = real points marked / real points; noise_marked: noise points marked",
+            "checked_frames": "frames whose points carry spurious marks (refinement cannot check the first F-1 "
+                              "frames of a sequence); *_checked_frames pool those, *_all_frames every frame "
+                              "(an unchecked frame counts as nothing marked)",
             "rpcdl": RPCDL_DEFINITION,
         }
         return cls(method=method, delta_m=float(delta_m), truth_snr_db=float(truth_snr_db), frames=rows,
@@ -234,9 +287,10 @@ def save_evaluation(directory: str | Path, metrics: SequenceMetrics, evaluations
         e.geometry.save(sub, stem=f"{e.index:06d}")
         if e.ghost is not None:
             e.ghost.save(sub, stem=f"ghost_{e.index:06d}")
-    pooled = _pooled_ghost(evaluations)
-    if pooled is not None:
-        pooled.save(sub, stem="ghost_pooled")
+    for stem, pooled in (("ghost_pooled_all_frames", _pooled_ghost(evaluations)),
+                         ("ghost_pooled_checked_frames", _pooled_ghost(evaluations, checked_only=True))):
+        if pooled is not None:
+            pooled.save(sub, stem=stem)
     return metrics.save(directory)
 
 
@@ -264,7 +318,6 @@ def evaluate_points(
         progress: show a progress bar (on a terminal).
         truth: ``radar`` (radar-visible truth cloud) or ``camera`` (paper-style camera feature cloud).
     """
-    from mmemp.pipeline.baseline import frame_power
     from simtest.store import open_sequence
 
     check_delta(delta_m)
@@ -272,13 +325,57 @@ def evaluate_points(
     pdir = PointsDirectory.open(points)
     pdir.check_store(reader)
     snr_min = truth_threshold(reader, truth_snr_db)
+    noise_w = truth_noise_power_w(reader.preset)
     evaluations = []
     for i in progress_bar(pdir.frames, len(pdir.frames), "evaluate", progress):
         cloud, marks = pdir.load(i)
-        _, noise_w = frame_power(reader, i)
         truth_xyz = (visible_truth(reader, i, snr_min) if truth == "radar" else camera_truth(reader, i))["xyz_m"]
         evaluations.append(evaluate_frame(cloud, truth_xyz, index=i, time_s=reader.time_s(i), delta_m=delta_m,
                                           cells=reader.cells(i), noise_power_w=noise_w, spurious=marks))
     metrics = SequenceMetrics.from_frames(pdir.method, evaluations, delta_m, snr_min, truth)
     save_evaluation(pdir.directory, metrics, evaluations)
     return metrics
+
+
+def _fmt(x: float | int | None, spec: str = ".3f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def format_evaluation(metrics: SequenceMetrics) -> str:
+    """The ``mmemp evaluate`` printout: a per-frame table, the sequence row and the accounting notes.
+
+    The sequence row's distances are medians over frames; the note under it says how many frames
+    had no points (or no truth) and were left out of those medians, and names the checked-frame and
+    all-frame mark scores apart.
+    """
+    header = ["frame", "points", "truth", "CD_m", "MHD_m", "medNN_p>t", "medNN_t>p", "clutter", "RPCDL_%",
+              "real", "ghosts", "noise"]
+
+    def cells(r: dict, name: str) -> list[str]:
+        return [name, str(r["n_points"]), str(r["n_truth"]), _fmt(r["chamfer_m"]), _fmt(r["modified_hausdorff_m"]),
+                _fmt(r["median_nn_pred_to_truth_m"]), _fmt(r["median_nn_truth_to_pred_m"]), str(r["clutter_count"]),
+                _fmt(r["rpcdl_pct"], ".1f"), _fmt(r["n_real"], "d"), _fmt(r["n_ghost"], "d"), _fmt(r["n_noise"], "d")]
+
+    rows = [cells(r, str(r["index"])) for r in metrics.frames]
+    rows.append(cells(metrics.overall, "all"))
+    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(header)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(header, widths))]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    o = metrics.overall
+    lines.append(f"all: CD, MHD, medNN = median over {o['n_frames_in_medians']} of {o['n_frames']} frames "
+                 f"(left out: {o['n_empty_pred_frames']} with no points, {o['n_empty_truth_frames']} with no truth; "
+                 f"{o['n_empty_both_frames']} with neither count as 0); clutter, RPCDL and counts pooled over frames. "
+                 f"delta {metrics.delta_m:g} m, truth SNR >= {metrics.truth_snr_db:.2f} dB")
+    if o.get("n_ghost") is None:
+        lines.append("classes: unknown (points without RD bins and labels with no noise class)")
+    elif o["n_checked_frames"]:
+        for suffix, what in (("checked_frames", f"{o['n_checked_frames']} checked frames"),
+                             ("all_frames", f"all {o['n_frames']} frames")):
+            lines.append(f"marks over {what}: ghost precision {_fmt(o[f'ghost_precision_{suffix}'])}, "
+                         f"recall {_fmt(o[f'ghost_recall_{suffix}'])}, real lost {_fmt(o[f'real_lost_{suffix}'])}, "
+                         f"noise marked {_fmt(o[f'noise_marked_{suffix}'], 'd')} of {o['n_marked_' + suffix]} marked")
+    else:
+        lines.append("marks: none (no frame carries spurious marks)")
+    lines.append("classes: ghost = RD cell mostly multipath and not noise; noise = cell path energy below the noise; "
+                 "real = the rest")
+    return "\n".join(lines)

@@ -22,7 +22,7 @@ from mmemp.pipeline.evaluate import (
     truth_threshold,
 )
 from mmemp.pipeline.points import FORMAT_VERSION, PointsWriter, progress_bar, read_format_json, write_json
-from mmemp.pipeline.truth import visible_truth
+from mmemp.pipeline.truth import truth_noise_power_w, visible_truth
 
 __all__ = ["SWEEP_FORMAT", "SweepResult", "parse_sweep", "run_sweep"]
 
@@ -30,9 +30,11 @@ SWEEP_FORMAT = "mmemp-sweep"
 MAX_THRESHOLDS = 200
 #: figures of SequenceMetrics.overall copied into each sweep row
 _ROW_KEYS = ("points_per_frame", "clutter_per_frame", "clutter_count", "rpcdl_pct", "chamfer_m",
-             "modified_hausdorff_m", "median_nn_pred_to_truth_m", "median_nn_truth_to_pred_m", "n_points",
+             "modified_hausdorff_m", "median_nn_pred_to_truth_m", "median_nn_truth_to_pred_m",
+             "n_empty_pred_frames", "n_empty_truth_frames", "n_empty_both_frames", "n_points",
              "n_multipath", "multipath_fraction", "multipath_per_frame", "n_clutter_multipath", "n_ghost",
-             "ghost_fraction", "ghost_per_frame", "n_noise", "noise_fraction")
+             "ghost_fraction", "ghost_per_frame", "n_noise", "noise_fraction", "n_real", "real_fraction",
+             "n_clutter_real", "n_clutter_ghost", "n_clutter_noise")
 
 
 def parse_sweep(spec: str) -> list[float]:
@@ -69,8 +71,11 @@ class SweepResult:
             Gamma(K) cells), ``points_dir`` (relative to the sweep directory) and the sequence figures
             of :class:`~mmemp.pipeline.evaluate.SequenceMetrics` ``overall``: points_per_frame,
             clutter_per_frame, clutter_count, rpcdl_pct, chamfer_m, modified_hausdorff_m, median NN
-            distances, n_points, n_multipath / multipath_fraction / multipath_per_frame (the label),
-            n_ghost / ghost_fraction / ghost_per_frame (multipath, not noise), n_noise, noise_fraction.
+            distances with the empty frames left out of them (n_empty_pred_frames, n_empty_truth_frames,
+            n_empty_both_frames), n_points, n_multipath / multipath_fraction / multipath_per_frame (the
+            raw label), the classes (:mod:`mmemp.pipeline.truth`): n_ghost / ghost_fraction /
+            ghost_per_frame, n_noise / noise_fraction, n_real / real_fraction, and the clutter split
+            n_clutter_real / n_clutter_ghost / n_clutter_noise.
         parameters: the detector's fixed parameters (guard, train, rank, n_channels, ...).
     """
 
@@ -145,6 +150,7 @@ def run_sweep(
     out = Path(out_dir) if out_dir is not None else Path(data) / "points" / f"{kind.value}_sweep"
     out.mkdir(parents=True, exist_ok=True)
     snr_min = truth_threshold(reader, truth_snr_db)
+    truth_noise_w = truth_noise_power_w(reader.preset)
 
     writers: list[PointsWriter] = []
     evaluations: list[list[FrameEvaluation]] = [[] for _ in thresholds]
@@ -160,7 +166,7 @@ def run_sweep(
             cloud = det.points(cube, power > (10.0 ** (t / 10.0)) * cfar.noise, noise_w, cells)
             writers[k].add(i, cloud, time_s)
             evaluations[k].append(evaluate_frame(cloud, truth, index=i, time_s=time_s, delta_m=delta_m,
-                                                 cells=cells, noise_power_w=noise_w))
+                                                 cells=cells, noise_power_w=truth_noise_w))
 
     rows = []
     for t, writer, evals in zip(thresholds, writers, evaluations):

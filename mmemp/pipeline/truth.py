@@ -1,4 +1,22 @@
-"""Truth for evaluation: detection-level labels from the cell truth, and the radar-visible truth cloud."""
+"""Truth for evaluation: detection-level labels from the cell truth, and the radar-visible truth cloud.
+
+Point classes (the one definition every figure uses: ghost fraction, ghost precision / recall,
+real points lost, the clutter split, refinement scores). A detection takes the truth of its RD
+cell (:class:`simtest.truth.radar.CellTruth`, noise-free energies) and is exactly one of
+
+- *noise*: the cell's path energy (real + multipath) is below the noise power of one cell of the
+  channel-integrated map, ``N0 = mmemp.labels.truth.noise_floor_w(preset)`` (the expected
+  thermal noise, the scale of the cell energies). Most of the detection's power is thermal noise
+  or a side-lobe skirt of a path in another cell; no path of its own put it there.
+- *ghost*: not noise, and at least ``MULTIPATH_THRESHOLD`` of the cell's path energy arrived over
+  paths with >= 2 interactions (multipath-dominated).
+- *real*: not noise, and mostly single-bounce energy.
+
+``is_multipath`` (the raw label, fraction >= threshold) stays on the cloud; it also counts noise
+detections whose small energy is mostly multipath, so it is not "ghost". Labels need the noise
+power for the three-way split; :func:`label_points` takes it, and without it a cloud carries
+``is_noise = None`` and its ghost figures are not computed.
+"""
 
 from __future__ import annotations
 
@@ -10,10 +28,12 @@ from mmemp.errors import MmempError
 from mmemp.pointcloud import PointCloud, label_from_cells
 
 if TYPE_CHECKING:
+    from simtest.radar.presets import RadarPreset
     from simtest.store import SequenceReader
     from simtest.truth.radar import CellTruth
 
-__all__ = ["MULTIPATH_THRESHOLD", "label_points", "noise_detections", "visible_snr_db", "visible_truth"]
+__all__ = ["MULTIPATH_THRESHOLD", "label_points", "noise_cells", "noise_detections", "truth_noise_power_w",
+           "visible_snr_db", "visible_truth"]
 
 #: a detection is multipath when at least this fraction of its cell's path energy is multipath
 MULTIPATH_THRESHOLD = 0.5
@@ -60,23 +80,43 @@ def visible_truth(reader: SequenceReader, index: int, min_snr_db: float) -> dict
             "object_id": np.asarray(cloud["object_id"], dtype=np.int64)[keep], "snr_db": snr[keep]}
 
 
-def label_points(cloud: PointCloud, cells: CellTruth) -> PointCloud:
-    """Detection-level truth from each point's RD cell.
+def truth_noise_power_w(preset: RadarPreset) -> float:
+    """Noise power of one cell of the channel-integrated RDM [W]: the noise class's reference.
+
+    The expected thermal noise from the preset (:func:`mmemp.labels.truth.noise_floor_w`), not an
+    estimate from the map, so the classes depend on the truth alone and not on the detections.
+    """
+    from mmemp.labels.truth import noise_floor_w
+
+    return noise_floor_w(preset)
+
+
+def noise_cells(cells: CellTruth, noise_power_w: float) -> np.ndarray:
+    """[R, D] bool: cells whose path energy (real + multipath) is below ``noise_power_w`` [W]."""
+    energy = np.asarray(cells.energy_real_w, np.float64) + np.asarray(cells.energy_multipath_w, np.float64)
+    return energy < noise_power_w
+
+
+def label_points(cloud: PointCloud, cells: CellTruth, noise_power_w: float | None = None) -> PointCloud:
+    """Detection-level truth from each point's RD cell (classes in the module notes).
 
     ``is_multipath = multipath_fraction >= MULTIPATH_THRESHOLD`` (False where the cell has no path
-    energy, fraction NaN), ``multipath_fraction`` the cell's, ``object_id = dominant_object``.
+    energy, fraction NaN), ``multipath_fraction`` the cell's, ``object_id = dominant_object``, and,
+    when ``noise_power_w`` [W] is given (:func:`truth_noise_power_w`), ``is_noise``; ghosts are then
+    ``cloud.is_ghost`` and real points ``cloud.is_real``.
     """
-    return label_from_cells(cloud, cells.multipath_fraction, cells.dominant_object, threshold=MULTIPATH_THRESHOLD)
+    noise = None if noise_power_w is None else noise_cells(cells, noise_power_w)
+    return label_from_cells(cloud, cells.multipath_fraction, cells.dominant_object, threshold=MULTIPATH_THRESHOLD,
+                            is_noise=noise)
 
 
 def noise_detections(cloud: PointCloud, cells: CellTruth, noise_power_w: float) -> np.ndarray:
     """[N] bool: the point's cell holds less path energy (real + multipath) than ``noise_power_w``.
 
     ``noise_power_w`` is the mean noise power of one cell of the channel-integrated map [W], the
-    scale of the cell truth's energies.
+    scale of the cell truth's energies (:func:`truth_noise_power_w`).
     """
-    energy = np.asarray(cells.energy_real_w, np.float64) + np.asarray(cells.energy_multipath_w, np.float64)
-    return energy[cloud.range_bin, cloud.doppler_bin] < noise_power_w
+    return noise_cells(cells, noise_power_w)[cloud.range_bin, cloud.doppler_bin]
 
 
 def camera_truth(reader: SequenceReader, index: int, max_features: int = 1000, quality: float = 0.005,
