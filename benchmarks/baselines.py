@@ -4,10 +4,13 @@ Median milliseconds over repeated runs:
 - CA-CFAR and OS-CFAR per 256 x 64 range-Doppler power map (12 channels summed, float32, as
   the simulator's ``integrate`` makes it; default window guard (2, 2), train (8, 4));
 - angle estimation: ``detections_to_pointcloud`` on a default-preset RD cube with 200
-  detected cells (gather, TDM compensation, 2-D FFT beamforming, refinement, SNR);
+  detected cells (gather, noise power from the map's median, TDM compensation and Doppler-fold
+  test over the three distinguishable folds -- on by default --, FFT beamforming, refinement,
+  SNR); also printed with de-aliasing off, for reference. Goal: <= 3 ms;
 - ``evaluate_clouds`` on a pair of 10^4-point clouds (both KD-tree directions and all scalars).
 
-The last line is ``ca_ms=A os_ms=B chamfer_ms=C``. Run: ``python benchmarks/baselines.py``.
+The last line is ``ca_ms=A os_ms=B chamfer_ms=C angle_ms=W`` (W with de-aliasing).
+Run: ``python benchmarks/baselines.py [--repeats N]``.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mmemp.baselines import CfarKind, detections_to_pointcloud, run_cfar
+from mmemp.baselines import CfarKind, FftBeamformer, detections_to_pointcloud, run_cfar
 from mmemp.metrics import evaluate_clouds
 from simtest.radar.presets import load_preset
 
@@ -54,7 +57,10 @@ def main() -> None:
 
     mask = np.zeros((n_r, n_d), dtype=bool)
     mask.ravel()[rng.choice(n_r * n_d, 200, replace=False)] = True
-    angle_ms = median_ms(lambda: detections_to_pointcloud(cube, mask, preset), args.repeats)
+    bf = FftBeamformer(preset)
+    bf_plain = FftBeamformer(preset, dealias=False)
+    angle_ms = median_ms(lambda: detections_to_pointcloud(cube, mask, preset, beamformer=bf), args.repeats)
+    plain_ms = median_ms(lambda: detections_to_pointcloud(cube, mask, preset, beamformer=bf_plain), args.repeats)
 
     pred = rng.uniform([0, -20, -2], [50, 20, 3], size=(10_000, 3))
     truth = rng.uniform([0, -20, -2], [50, 20, 3], size=(10_000, 3))
@@ -62,9 +68,11 @@ def main() -> None:
 
     print(f"ca-cfar      {ca_ms:8.2f} ms per {n_r}x{n_d} RDM")
     print(f"os-cfar      {os_ms:8.2f} ms per {n_r}x{n_d} RDM")
-    print(f"angle        {angle_ms:8.2f} ms per RDM with {int(mask.sum())} detections ({n_c} channels)")
+    print(f"angle        {angle_ms:8.2f} ms per RDM with {int(mask.sum())} detections ({n_c} channels), "
+          f"folds {bf.fold_hypotheses.tolist()}")
+    print(f"angle plain  {plain_ms:8.2f} ms per RDM, de-aliasing off")
     print(f"chamfer      {chamfer_ms:8.2f} ms per 10^4-point pair")
-    print(f"ca_ms={ca_ms:.2f} os_ms={os_ms:.2f} chamfer_ms={chamfer_ms:.2f}")
+    print(f"ca_ms={ca_ms:.2f} os_ms={os_ms:.2f} chamfer_ms={chamfer_ms:.2f} angle_ms={angle_ms:.2f}")
 
 
 if __name__ == "__main__":

@@ -127,9 +127,9 @@ def test_alias_resolution_cascade():
     v_true = 1.6 * preset.max_velocity_mps  # reads as v_true - 2 v_max
     az = math.radians(-15)
     target = (18.0, az, 0.0, v_true, 1.0)
-    plain = estimate_at_peak(preset, target)
-    resolved = estimate_at_peak(preset, target, beamformer=FftBeamformer(preset, resolve_alias=True))
-    assert resolved.alias[0] == 1
+    plain = estimate_at_peak(preset, target, beamformer=FftBeamformer(preset, dealias=False))
+    resolved = estimate_at_peak(preset, target, beamformer=FftBeamformer(preset, dealias=True))
+    assert resolved.fold[0] == 1
     assert abs(resolved.radial_velocity_mps[0] - v_true) < preset.velocity_resolution_mps
     assert abs(resolved.azimuth_rad[0] - az) < preset.azimuth_resolution_rad / 2
     v_read = v_true - 2 * preset.max_velocity_mps

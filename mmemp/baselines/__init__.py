@@ -16,6 +16,12 @@ from mmemp.baselines.cfar import (
     threshold_factor,
     window_bin_correlation,
 )
+from mmemp.baselines.dealias import (
+    choose_fold,
+    doppler_fold,
+    fold_candidates,
+    unfold_velocity,
+)
 
 __all__ = [
     "HANN_BIN_CORRELATION",
@@ -24,10 +30,14 @@ __all__ = [
     "CfarResult",
     "CfarWindow",
     "FftBeamformer",
+    "choose_fold",
     "detections_to_pointcloud",
+    "doppler_fold",
     "estimate_noise_power",
     "false_alarm_probability",
+    "fold_candidates",
     "run_cfar",
     "threshold_factor",
+    "unfold_velocity",
     "window_bin_correlation",
 ]

@@ -21,22 +21,37 @@ parabola through the log power of the peak and its two neighbours. Then ``az = a
 u_x)``, ``el = asin(u_z)`` with ``u_x = sqrt(1 - u_y^2 - u_z^2)``. An array with a single row
 has no elevation: el = 0 and only the azimuth FFT is done.
 
-Doppler aliasing. A true velocity ``v + q * 2 v_max`` (q integer) reads as v, and compensating
-with v leaves a phase ``exp(-j 2 pi q m / n_tx)`` on TX m, which biases the angle. With
-``resolve_alias=True`` all ``n_tx`` hypotheses are beamformed and the one with the highest
-peak wins; its velocity is reported. This is reliable only where a wrong hypothesis costs
-clearly more than the noise spread of the peak: about 2.1 dB for the cascade preset but only
-1.0 dB for the default one, whose TX rows do not overlap (and whose raised TX1 trades its
-alias phase against elevation). It is off by default: velocities are taken as unaliased.
+Doppler folds. A true velocity ``v + k 2 v_max`` (k integer) reads as v, and compensating
+with v leaves a phase ``exp(-j 2 pi k m / n_tx)`` on TX m, which biases the angle. The
+beamformer tests the distinguishable folds (``mmemp.baselines.dealias``): every hypothesis is
+compensated and beamformed, the one whose peak within +-30 deg elevation is highest wins
+(fold 0 unless another beats it by ``fold_margin_db``), the angle comes from its spectrum and
+its unfolded velocity is reported. It is on by default where a wrong fold costs at least
+3 dB at every azimuth (``FftBeamformer.fold_gap_db``: 3.6 dB ``default``, 3.2 dB ``cascade``).
+
+Speed: all snapshots and hypotheses go through one batched azimuth FFT in single precision.
+For one row, or two rows half a wavelength apart (``default``), the maximum over elevation
+has a closed form per azimuth bin (``FftBeamformer._profile``), so no elevation grid is
+formed; other arrays (``cascade``) take the elevation DFT as one matrix product. 200
+detections with three folds: ~2 ms (``python benchmarks/baselines.py``).
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mmemp.baselines.dealias import (
+    choose_fold,
+    fold_candidates,
+    fold_compensation,
+    tdm_compensation,
+    unfold_velocity,
+)
 from mmemp.pointcloud import PointCloud
 
 if TYPE_CHECKING:
@@ -56,21 +71,21 @@ class AngleEstimates:
     Attributes:
         azimuth_rad: from x towards y [rad].
         elevation_rad: from the x-y plane towards z [rad]; 0 for single-row arrays.
-        radial_velocity_mps: velocity used for the TDM compensation (the cell's, or the chosen
-            alias hypothesis), positive approaching [m/s].
-        alias: integer q of the chosen hypothesis, velocity = cell velocity + q * 2 v_max.
-        beam_power: |B|^2 at the peak grid point, in units of the input power.
+        radial_velocity_mps: unfolded radial velocity, the cell's plus ``fold * 2 v_max``; the
+            TDM compensation used it. Positive approaching [m/s].
+        fold: integer Doppler fold k of the chosen hypothesis (0 when de-aliasing is off).
+        beam_power: |B|^2 at the peak grid point of the chosen fold, in units of the input power.
     """
 
     azimuth_rad: np.ndarray
     elevation_rad: np.ndarray
     radial_velocity_mps: np.ndarray
-    alias: np.ndarray
+    fold: np.ndarray
     beam_power: np.ndarray
 
 
 class FftBeamformer:
-    """Zero-padded 2-D FFT beamformer for one radar preset.
+    """Zero-padded 2-D FFT beamformer for one radar preset, with TDM Doppler de-aliasing.
 
     Args:
         preset: a ``simtest.radar.presets.RadarPreset`` (only its wavelength, virtual positions,
@@ -78,11 +93,21 @@ class FftBeamformer:
         oversample: FFT bins per array element along each axis (before the power-of-two round-up);
             with the parabolic refinement 4 keeps the peak bias far below a resolution cell.
         min_bins: least FFT size along (azimuth, elevation).
-        resolve_alias: test every TDM Doppler-alias hypothesis (see module notes).
+        dealias: test the Doppler-fold hypotheses (:mod:`mmemp.baselines.dealias`). None (the
+            default) turns it on where the array tells folds apart: where a wrong fold costs at
+            least ``min_fold_gap_db`` of noise-free peak power at every azimuth in +-70 deg
+            (:attr:`fold_gap_db`; 3.6 dB for the ``default`` preset).
+        max_fold: folds ``-max_fold .. max_fold`` are tried (those equal modulo n_tx once).
+        fold_margin_db: a non-zero fold must beat fold 0's peak by this much, else fold 0 stays.
+        fold_elevation_limit_rad: the fold test scores each hypothesis by its peak within
+            ``|elevation| <= limit`` (targets near the radar horizon); the angle itself comes
+            from the whole visible spectrum of the chosen fold.
+        min_fold_gap_db: the array's worst-case wrong-fold loss below which ``dealias=None`` is off.
     """
 
     def __init__(self, preset: RadarPreset, oversample: int = 4, min_bins: tuple[int, int] = (64, 16),
-                 resolve_alias: bool = False) -> None:
+                 dealias: bool | None = None, max_fold: int = 2, fold_margin_db: float = 1.5,
+                 fold_elevation_limit_rad: float = math.radians(30.0), min_fold_gap_db: float = 3.0) -> None:
         lam = preset.wavelength_m
         half = preset.virtual_positions_m[:, 1:] / (lam / 2)  # [C, 2] (y, z) in half wavelengths
         grid = np.round(half)
@@ -90,6 +115,7 @@ class FftBeamformer:
             raise ValueError("virtual positions are not on a half-wavelength grid, "
                              "which the FFT beamformer needs")
         grid = (grid - grid.min(axis=0)).astype(np.int64)
+        self._channel_y = grid[:, 0].astype(np.float64)  # [C] half wavelengths
         self.wavelength_m = float(lam)
         self.n_virtual = int(len(grid))
         self.tx_index = np.repeat(np.arange(preset.n_tx), preset.n_rx)
@@ -97,51 +123,130 @@ class FftBeamformer:
             raise ValueError("n_tx * n_rx does not match the number of virtual positions")
         self.n_tx = int(preset.n_tx)
         self.chirp_period_s = float(preset.chirp_period_s)
-        # coincident virtual elements add coherently: [C, U] summing matrix onto unique positions
+        # v_max = lambda / (4 n_tx T_c): one fold is 2 v_max
+        self.max_velocity_mps = self.wavelength_m / (4 * self.n_tx * self.chirp_period_s)
         unique, inverse = np.unique(grid, axis=0, return_inverse=True)
-        self._combine = np.zeros((self.n_virtual, len(unique)))
-        self._combine[np.arange(self.n_virtual), inverse.ravel()] = 1.0
+        inverse = inverse.ravel()
+        # coincident virtual elements add coherently: [C, U] summing matrix, None when all distinct
+        self._combine = None
+        if len(unique) < self.n_virtual:
+            self._combine = np.zeros((self.n_virtual, len(unique)), dtype=np.complex64)
+            self._combine[np.arange(self.n_virtual), inverse] = 1.0
+        else:  # all distinct: scatter the channels in their own order
+            unique = grid
         self.grid_y, self.grid_z = unique[:, 0], unique[:, 1]
         n_y, n_z = int(grid[:, 0].max()) + 1, int(grid[:, 1].max()) + 1
         self.has_elevation = n_z > 1
         self.m_y = _next_pow2(max(min_bins[0], oversample * n_y))
         self.m_z = _next_pow2(max(min_bins[1], oversample * n_z)) if self.has_elevation else 1
-        self.resolve_alias = bool(resolve_alias)
-        # v_max = lambda / (4 n_tx T_c): one alias step is 2 v_max
-        self.alias_step_mps = self.wavelength_m / (2 * self.n_tx * self.chirp_period_s)
-        q = np.arange(self.n_tx) if self.resolve_alias else np.zeros(1, dtype=np.int64)
-        self.alias_hypotheses = np.where(q > self.n_tx // 2, q - self.n_tx, q)
         u_y = np.fft.fftfreq(self.m_y) * 2.0
-        u_z = np.fft.fftfreq(self.m_z) * 2.0 if self.has_elevation else np.zeros(1)
+        # elevation grid in ascending order (circular neighbours stay neighbours), so the fold
+        # test's elevation window is one contiguous block of rows
+        u_z = np.fft.fftshift(np.fft.fftfreq(self.m_z) * 2.0) if self.has_elevation else np.zeros(1)
         self._u_y, self._u_z = u_y, u_z
-        self._rows, self._row_of_z = np.unique(self.grid_z, return_inverse=True)
-        self._elev_dft = np.exp(1j * np.pi * u_z[:, None] * self._rows[None, :])  # [m_z, rows]
-        self._invisible = (u_z[:, None] ** 2 + u_y[None, :] ** 2) > 1.0  # [m_z, m_y]
+        self._rows, row_of_channel = np.unique(self.grid_z, return_inverse=True)
+        self._row_of_z = row_of_channel.ravel()
+        self._elev_dft = np.exp(1j * np.pi * u_z[:, None] * self._rows[None, :]).astype(np.complex64)  # [m_z, R]
+        self._visible = ((u_z[:, None] ** 2 + u_y[None, :] ** 2) <= 1.0).astype(np.float32)  # [m_z, m_y]
+        inside = np.flatnonzero(np.abs(u_z) <= math.sin(min(abs(fold_elevation_limit_rad), math.pi / 2)) + 1e-12)
+        self._window = slice(int(inside.min()), int(inside.max()) + 1)
+        # one row, or two rows half a wavelength apart: the elevation maximum has a closed form
+        self._closed_form = self._rows.size == 1 or (self._rows.size == 2 and self._rows[1] - self._rows[0] == 1)
+        self._visible_limit = np.sqrt(np.clip(1.0 - u_y**2, 0.0, None)).astype(np.float32)  # [m_y]
+        limit = math.sin(min(abs(fold_elevation_limit_rad), math.pi / 2))
+        self._window_limit = np.minimum(self._visible_limit, np.float32(limit))
+        self.max_fold = int(max_fold)
+        self.fold_margin_db = float(fold_margin_db)
+        self.fold_hypotheses = fold_candidates(self.max_fold, self.n_tx)
+        self.fold_gap_db = self._fold_gap_db()
+        self.dealias = bool(self.fold_gap_db >= min_fold_gap_db) if dealias is None else bool(dealias)
+        if not self.dealias:
+            self.fold_hypotheses = np.zeros(1, dtype=np.int64)
 
-    def _beam_power(self, x: np.ndarray) -> np.ndarray:
-        """[B, C] compensated snapshots -> [B, m_z, m_y] beam power, invisible region = -1.
+    def _fold_gap_db(self) -> float:
+        """Worst noise-free loss [dB] of a wrong fold's test score against the right one's.
 
-        B(u) = sum x exp(+j pi (u_y y + u_z z)): an inverse DFT on the grid, times its size. The
-        azimuth FFT runs only over the occupied rows and the elevation DFT is a small matrix
-        product (a 2-D FFT would transform mostly empty rows).
+        Over azimuth -70 .. 70 deg at elevation 0; infinite when only one fold is distinct.
         """
-        g = np.zeros((len(x), self._rows.size, self.m_y), dtype=np.complex128)
-        g[:, self._row_of_z, self.grid_y] = x @ self._combine
-        f = np.fft.ifft(g, axis=2) * self.m_y  # [B, rows, m_y]
-        b = np.einsum("lr,brk->blk", self._elev_dft, f) if self.has_elevation else f
-        p = b.real**2 + b.imag**2
-        p[:, self._invisible] = -1.0
+        folds = fold_candidates(self.max_fold, self.n_tx)
+        if len(folds) < 2:
+            return math.inf
+        az = np.radians(np.arange(-70.0, 70.5, 1.0))
+        steer = np.exp(-1j * np.pi * np.sin(az)[:, None] * self._channel_y[None, :])  # [A, C]
+        comp = fold_compensation(folds, self.tx_index, self.n_tx)  # [H, C]
+        score = self._fold_scores(self._row_beams((steer[:, None, :] * comp[None]).reshape(-1, self.n_virtual)))
+        score = score.reshape(len(az), len(folds))  # fold 0 first: the right hypothesis
+        return float(10 * np.log10(score[:, 0] / score[:, 1:].max(axis=1)).min())
+
+    def _row_beams(self, x: np.ndarray) -> np.ndarray:
+        """[B, C] compensated snapshots -> [R, B, m_y] complex64 azimuth beams of each array row.
+
+        ``F_r(u_y) = sum_{c in row r} x_c exp(+j pi u_y y_c)``: an unscaled inverse FFT of the
+        row's channels scattered onto the half-wavelength grid.
+        """
+        from scipy import fft
+
+        x = np.asarray(x, dtype=np.complex64)
+        if self._combine is not None:
+            x = x @ self._combine
+        g = np.zeros((self._rows.size, len(x), self.m_y), dtype=np.complex64)
+        g[self._row_of_z, :, self.grid_y] = x.T
+        return fft.ifft(g, axis=2, norm="forward")
+
+    def _beam_power(self, f: np.ndarray) -> np.ndarray:
+        """[R, B, m_y] row beams -> [m_z, B, m_y] float32 beam power on the grid, invisible region 0.
+
+        B(u) = sum_r F_r(u_y) exp(+j pi u_z z_r): the elevation DFT as one matrix product.
+        """
+        if self.has_elevation:
+            b = (self._elev_dft @ f.reshape(self._rows.size, -1)).reshape(self.m_z, f.shape[1], self.m_y)
+        else:
+            b = f
+        p = b.real**2
+        p += b.imag**2
+        p *= self._visible[:, None, :]
         return p
+
+    def _profile(self, f: np.ndarray, limit_uz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Row-pair arrays: max over ``|u_z| <= limit_uz(u_y)`` of the beam power, in closed form.
+
+        With rows at z = 0 and 1 half wavelength, ``|B|^2 = |F0|^2 + |F1|^2 + 2 |c| cos(phi - pi u_z)``,
+        ``c = F0 conj(F1)``, ``phi = arg c``: unimodal in u_z on the circle, so the best u_z is phi / pi
+        clipped to the limit. A single row has ``|B|^2 = |F0|^2`` and u_z = 0.
+
+        Args:
+            f: [R, B, m_y] row beams (R = 1 or 2).
+            limit_uz: [m_y] largest |u_z| allowed at each azimuth bin (<= sqrt(1 - u_y^2)).
+
+        Returns:
+            power [B, m_y] float32 and the u_z that attains it [B, m_y].
+        """
+        if f.shape[0] == 1:
+            return (f[0].real**2 + f[0].imag**2), np.zeros(f.shape[1:], dtype=np.float32)
+        f0, f1 = f[0], f[1]
+        c = f0 * f1.conj()
+        mag = np.abs(c)
+        u_free = np.angle(c) / np.float32(np.pi)
+        u_z = np.clip(u_free, -limit_uz, limit_uz)
+        p = f0.real**2 + f0.imag**2 + f1.real**2 + f1.imag**2
+        p += 2 * mag * np.cos(np.float32(np.pi) * (u_free - u_z))
+        return p, u_z
+
+    def _fold_scores(self, f: np.ndarray) -> np.ndarray:
+        """[R, B, m_y] row beams -> [B] fold-test score: peak power within the elevation window."""
+        if self._closed_form:
+            return self._profile(f, self._window_limit)[0].max(axis=1)
+        return self._beam_power(f)[self._window].max(axis=(0, 2))
 
     def __call__(
         self, snapshots: np.ndarray, velocity_mps: np.ndarray, chunk: int | None = None
     ) -> AngleEstimates:
-        """Estimate the direction of D detections.
+        """Estimate the direction (and Doppler fold) of D detections.
 
         Args:
             snapshots: [D, n_virtual] complex channel values of the detected cells.
             velocity_mps: [D] radial velocity of each cell (positive approaching) [m/s].
-            chunk: detections beamformed at once (bounds memory); default keeps ~32 MB.
+            chunk: detections beamformed at once (bounds memory); default keeps ~16 MB.
 
         Returns:
             AngleEstimates, arrays [D].
@@ -151,30 +256,39 @@ class FftBeamformer:
         if x.ndim != 2 or x.shape[1] != self.n_virtual or v.shape != (len(x),):
             raise ValueError(f"snapshots must be [D, {self.n_virtual}] with velocity [D], "
                              f"got {x.shape} and {v.shape}")
-        n_det, n_hyp = len(x), len(self.alias_hypotheses)
-        per = self.m_z * self.m_y * n_hyp
-        chunk = chunk or max(1, (1 << 21) // per)
+        n_det, n_hyp = len(x), len(self.fold_hypotheses)
+        chunk = chunk or max(1, (1 << 22) // (self.m_z * self.m_y * n_hyp))
         az = np.empty(n_det)
         el = np.empty(n_det)
-        alias = np.zeros(n_det, dtype=np.int64)
+        fold = np.zeros(n_det, dtype=np.int64)
         power = np.empty(n_det)
-        m = self.tx_index
         for s in range(0, n_det, chunk):
             xs, vs = x[s : s + chunk], v[s : s + chunk]
             n = len(xs)
-            v_hyp = vs[:, None] + self.alias_hypotheses[None, :] * self.alias_step_mps  # [n, H]
-            f_d = 2.0 * v_hyp / self.wavelength_m
-            comp = np.exp(2j * np.pi * f_d[:, :, None] * (m * self.chirp_period_s)[None, None, :])
-            p = self._beam_power((xs[:, None, :] * comp).reshape(n * n_hyp, -1))
-            p = p.reshape(n, n_hyp, self.m_z * self.m_y)
-            flat_peak = p.argmax(axis=2)  # [n, H]
-            peak = np.take_along_axis(p, flat_peak[:, :, None], axis=2)[:, :, 0]
-            h = peak.argmax(axis=1)
             rows = np.arange(n)
-            best = p[rows, h].reshape(n, self.m_z, self.m_y)
-            kz, ky = np.divmod(flat_peak[rows, h], self.m_y)
-            u_y = self._refine(best, kz, ky, axis=2, u=self._u_y)
-            u_z = self._refine(best, kz, ky, axis=1, u=self._u_z) if self.has_elevation else np.zeros(n)
+            comp = tdm_compensation(vs, self.fold_hypotheses, self.tx_index, wavelength_m=self.wavelength_m,
+                                    chirp_period_s=self.chirp_period_s, n_tx=self.n_tx)  # [n, H, C]
+            f = self._row_beams((xs[:, None, :] * comp).reshape(n * n_hyp, -1))  # [R, n H, m_y]
+            h = (choose_fold(self._fold_scores(f).reshape(n, n_hyp), self.fold_hypotheses, self.fold_margin_db)
+                 if n_hyp > 1 else np.zeros(n, dtype=np.int64))
+            f = f.reshape(self._rows.size, n, n_hyp, self.m_y)[:, rows, h, :]  # [R, n, m_y] chosen fold
+            if self._closed_form:
+                p, uz_at = self._profile(f, self._visible_limit)  # [n, m_y]
+                ky = p.argmax(axis=1)
+                delta = _parabola(p, ky)
+                u_y = self._u_y[ky] + delta * (2.0 / self.m_y)
+                # u_z of the peak, interpolated towards the neighbour on the side of the offset
+                side = np.where(delta >= 0, 1, -1)
+                u0, u1 = uz_at[rows, ky].astype(np.float64), uz_at[rows, (ky + side) % self.m_y]
+                du = np.mod(u1 - u0 + 1.0, 2.0) - 1.0  # phi / pi wraps with period 2
+                u_z = u0 + np.abs(delta) * du if self.has_elevation else np.zeros(n)
+                peak = p[rows, ky]
+            else:
+                best = self._beam_power(f).transpose(1, 0, 2)  # [n, m_z, m_y]
+                kz, ky = np.divmod(best.reshape(n, -1).argmax(axis=1), self.m_y)
+                u_y = self._u_y[ky] + _parabola(best[rows, kz, :], ky) * (2.0 / self.m_y)
+                u_z = self._u_z[kz] + _parabola(best[rows, :, ky], kz) * (2.0 / self.m_z)
+                peak = best[rows, kz, ky]
             norm = np.hypot(u_y, u_z)
             over = norm > 1.0
             u_y[over] /= norm[over]
@@ -182,30 +296,28 @@ class FftBeamformer:
             u_x = np.sqrt(np.clip(1.0 - u_y**2 - u_z**2, 0.0, None))
             az[s : s + n] = np.arctan2(u_y, u_x)
             el[s : s + n] = np.arcsin(np.clip(u_z, -1.0, 1.0))
-            alias[s : s + n] = self.alias_hypotheses[h]
-            power[s : s + n] = peak[rows, h]
+            fold[s : s + n] = self.fold_hypotheses[h]
+            power[s : s + n] = peak
         return AngleEstimates(azimuth_rad=az, elevation_rad=el,
-                              radial_velocity_mps=v + alias * self.alias_step_mps,
-                              alias=alias, beam_power=power)
+                              radial_velocity_mps=unfold_velocity(v, fold, self.max_velocity_mps),
+                              fold=fold, beam_power=power)
 
-    @staticmethod
-    def _refine(p: np.ndarray, kz: np.ndarray, ky: np.ndarray, axis: int, u: np.ndarray) -> np.ndarray:
-        """Parabolic peak interpolation on log power along one grid axis (circular neighbours)."""
-        n = p.shape[axis]
-        rows = np.arange(len(p))
-        k = ky if axis == 2 else kz
 
-        def at(offset: int) -> np.ndarray:
-            kk = (k + offset) % n
-            return p[rows, kz, kk] if axis == 2 else p[rows, kk, ky]
+def _parabola(p: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """[D] sub-bin offset in (-0.5, 0.5) of the peak ``k`` [D] of each profile p [D, M].
 
-        tiny = 1e-300
-        left, mid, right = (np.log(np.maximum(at(o), tiny)) for o in (-1, 0, 1))
-        denom = left - 2 * mid + right
-        ok = (denom < 0) & (at(-1) > 0) & (at(1) > 0)  # a true maximum with visible neighbours
-        delta = np.where(ok, 0.5 * (left - right) / np.where(ok, denom, 1.0), 0.0)
-        delta = np.clip(delta, -0.5, 0.5)
-        return u[k] + delta * (2.0 / n)
+    A parabola through the log power of the peak and its circular neighbours; 0 where that is
+    not a maximum or a neighbour lies in the invisible region (power 0).
+    """
+    n = p.shape[1]
+    rows = np.arange(len(p))
+    lo, mid, hi = p[rows, (k - 1) % n], p[rows, k], p[rows, (k + 1) % n]
+    tiny = 1e-30
+    left, centre, right = (np.log(np.maximum(a.astype(np.float64), tiny)) for a in (lo, mid, hi))
+    denom = left - 2 * centre + right
+    ok = (denom < 0) & (lo > 0) & (hi > 0)
+    delta = np.where(ok, 0.5 * (left - right) / np.where(ok, denom, 1.0), 0.0)
+    return np.clip(delta, -0.5, 0.5)
 
 
 def estimate_noise_power(power_map: np.ndarray, n_channels: int) -> float:
@@ -214,9 +326,14 @@ def estimate_noise_power(power_map: np.ndarray, n_channels: int) -> float:
     A sum of K unit-mean exponential cells is Gamma(K), whose median is known; the map's median
     over that gives the mean per cell.
     """
+    return float(np.median(power_map) / _gamma_median(int(n_channels)) * n_channels)
+
+
+@functools.lru_cache(maxsize=16)
+def _gamma_median(n: int) -> float:
     from scipy import stats
 
-    return float(np.median(power_map) / stats.gamma(n_channels).median() * n_channels)
+    return float(stats.gamma(n).median())
 
 
 def detections_to_pointcloud(
@@ -237,11 +354,14 @@ def detections_to_pointcloud(
             an [n_range, n_doppler] map; estimated from the map's median when None. A CA-CFAR
             result's ``noise`` is such a map; an OS-CFAR result's is an order statistic (biased
             high), not a mean.
-        beamformer: reuse a beamformer (e.g. one with ``resolve_alias=True``); built from the
+        beamformer: reuse a beamformer (e.g. one with ``dealias=False``); built from the
             preset when None.
 
     Returns:
         PointCloud in the radar frame, one point per detected cell, at the range-bin centre.
+        ``radial_velocity_mps`` is the unfolded velocity (cell velocity + fold * 2 v_max, the
+        fold from the beamformer's test); the fold is read back from it and ``doppler_bin`` by
+        ``mmemp.baselines.dealias.doppler_fold``.
         ``snr_db`` is the cell's per-channel SNR estimate ``10 log10((P - N) / N)`` with P the
         channel-summed power and N its noise power (floored at -30 dB). Labels are not set.
     """
@@ -257,7 +377,7 @@ def detections_to_pointcloud(
     est = bf(snap, velocity)
     cell_power = np.sum(np.abs(snap) ** 2, axis=1)
     if noise_power is None:
-        power_map = np.einsum("crd,crd->rd", cube, cube.conj()).real
+        power_map = (cube.real**2 + cube.imag**2).sum(axis=0)
         noise = np.full(len(r_bin), estimate_noise_power(power_map, n_c))
     else:
         noise_arr = np.asarray(noise_power, dtype=np.float64)

@@ -1,0 +1,155 @@
+"""Doppler de-aliasing for TDM-MIMO: which velocity fold a detection's snapshot belongs to.
+
+Definition. A TDM-MIMO radar with ``n_tx`` transmitters fires TX m in slot m of every
+repetition (slot length ``T_c``, repetition ``n_tx T_c``), so its Doppler FFT is unambiguous
+over ``[-v_max, v_max)`` with ``v_max = lambda / (4 n_tx T_c)``. A target at
+``v = v_cell + k 2 v_max`` (fold k, integer) lands in the cell of ``v_cell``. Its channels of
+TX m carry the slot phase ``exp(-j 2 pi f_D m T_c)``, ``f_D = 2 v / lambda``; compensating with
+the cell's velocity leaves
+
+    exp(-j 2 pi k m / n_tx)          on every channel of TX m,
+
+a phase known for each fold hypothesis k. The right k makes the virtual array coherent again;
+a wrong one leaves a phase step between the TX sub-arrays that no single direction explains.
+The test: compensate the snapshot with each hypothesis, beamform, and keep the k whose angle
+spectrum peaks highest (a generalised likelihood ratio test for one target in white noise).
+
+What this can and cannot tell apart:
+
+- Folds equal modulo ``n_tx`` give identical phases, so only ``n_tx`` folds are distinct; of
+  ``-K..K`` the smallest ``|k|`` of each residue is kept (:func:`fold_candidates`). With the
+  ``default`` preset's 3 TX that is ``k in {-1, 0, 1}``: velocities within ``+-3 v_max``
+  (+-54 m/s), which covers highway traffic; ``k = +-2`` read as ``-+1``.
+- In the ``default`` array TX1 is raised half a wavelength: its alias phase is exactly an
+  elevation offset, and TX0/TX2 do not overlap, so with free elevation a wrong fold costs only
+  ~1.0 dB of peak power (worst azimuth). Road targets lie within a few degrees of the radar's
+  horizon and the array resolves elevation only to ~57 deg, so the test scores each hypothesis
+  by its peak within ``|elevation| <= elevation_limit_rad`` (30 deg by default); there a wrong
+  fold costs >= 3.6 dB at every azimuth in +-70 deg (``FftBeamformer.fold_gap_db``; 3.2 dB for
+  ``cascade``). The angle itself is still taken from the full spectrum of the chosen fold.
+- Noise: a fold other than 0 is accepted only when its score beats fold 0's by
+  ``margin_db`` (1.5 dB by default); an ambiguous test keeps k = 0, the unaliased reading.
+
+Measured with ``python benchmarks/dealias.py`` (snapshots synthesised with the simulator's
+phase model -- array phase ``exp(-j 2 pi u.p / lambda)``, TDM slot phase of the true velocity,
+complex white noise per channel; the cell velocity is the folded velocity's Doppler bin;
+azimuth uniform in +-60 deg, elevation in +-5 deg; ``default`` preset, 2000 trials per entry).
+Fraction of trials whose fold is right, by per-channel SNR of the cell:
+
+    SNR dB   v in [-15, 15] m/s (k=0)   v in [20, 30] (k=+1)   v in [-30, -20] (k=-1)   az err (k=+-1)
+       0            0.998                    0.612                   0.624                3.2 deg
+       3            1.000                    0.871                   0.865                1.4 deg
+       5            1.000                    0.952                   0.953                1.0 deg
+       8            1.000                    0.995                   0.995                0.7 deg
+      10+           1.000                    1.000                   1.000               <0.5 deg
+
+(median azimuth error of the aliased bands). Margin 0 dB would unfold 8 % of unaliased
+targets wrongly at 0 dB SNR (k=0 right 0.920) for 0.92 on the aliased ones; 3 dB keeps every
+k=0 but finds only 0.47 of the aliased folds at 8 dB. So unaliased targets are not hurt at
+CFAR-level SNRs, and aliased ones are right from ~5 dB per channel up.
+
+Shapes: D detections, C virtual channels (``c = tx n_rx + rx``), H fold hypotheses.
+Velocities in m/s, positive approaching (the simulator's convention).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "choose_fold",
+    "doppler_fold",
+    "fold_candidates",
+    "fold_compensation",
+    "tdm_compensation",
+    "unfold_velocity",
+]
+
+
+def fold_candidates(max_fold: int, n_tx: int) -> np.ndarray:
+    """The distinguishable folds of ``-max_fold .. max_fold`` [H] int64, 0 first.
+
+    Folds equal modulo ``n_tx`` have the same TX phases; the one of smallest ``|k|`` is kept
+    (the positive one on a tie, which happens only for even ``n_tx``).
+    """
+    if max_fold < 0 or n_tx < 1:
+        raise ValueError(f"max_fold must be >= 0 and n_tx >= 1, got {max_fold} and {n_tx}")
+    ks = sorted(range(-max_fold, max_fold + 1), key=lambda k: (abs(k), -k))
+    seen: set[int] = set()
+    out = []
+    for k in ks:
+        if k % n_tx not in seen:
+            seen.add(k % n_tx)
+            out.append(k)
+    return np.asarray(out, dtype=np.int64)
+
+
+def fold_compensation(folds: np.ndarray, tx_index: np.ndarray, n_tx: int) -> np.ndarray:
+    """[H, C] complex factors ``exp(+j 2 pi k m / n_tx)`` that remove fold k's residual TDM phase.
+
+    Args:
+        folds: [H] fold hypotheses k (integers).
+        tx_index: [C] TX slot m of each virtual channel.
+        n_tx: number of TDM slots per repetition.
+    """
+    k = np.asarray(folds, dtype=np.float64)[:, None]
+    m = np.asarray(tx_index, dtype=np.float64)[None, :]
+    return np.exp(2j * np.pi * k * m / n_tx)
+
+
+def tdm_compensation(velocity_mps: np.ndarray, folds: np.ndarray, tx_index: np.ndarray, *,
+                     wavelength_m: float, chirp_period_s: float, n_tx: int) -> np.ndarray:
+    """[D, H, C] complex factors undoing the TDM slot phase of ``velocity + k 2 v_max``.
+
+    ``exp(+j 2 pi f_D m T_c)`` with ``f_D = 2 (v + k 2 v_max) / lambda``; equal to the cell
+    velocity's compensation times :func:`fold_compensation`.
+
+    Args:
+        velocity_mps: [D] velocity of each detected cell [m/s].
+        folds: [H] fold hypotheses.
+        tx_index: [C] TX slot of each channel.
+        wavelength_m: carrier wavelength [m]; chirp_period_s: one TDM slot [s].
+    """
+    v = np.asarray(velocity_mps, dtype=np.float64)
+    m = np.asarray(tx_index, dtype=np.float64)
+    cell = np.exp(2j * np.pi * (2.0 * v / wavelength_m)[:, None] * (m * chirp_period_s)[None, :])  # [D, C]
+    return cell[:, None, :] * fold_compensation(folds, tx_index, n_tx)[None, :, :]
+
+
+def choose_fold(scores: np.ndarray, folds: np.ndarray, margin_db: float) -> np.ndarray:
+    """Index [D] into ``folds`` of the chosen hypothesis per detection.
+
+    The highest score wins if it is fold 0's, or if it beats fold 0's by at least ``margin_db``;
+    otherwise (an ambiguous test) fold 0 is kept.
+
+    Args:
+        scores: [D, H] non-negative test scores (peak beam power of each hypothesis).
+        folds: [H] fold hypotheses; must contain 0.
+        margin_db: how much a non-zero fold must beat fold 0 by [dB].
+    """
+    s = np.asarray(scores, dtype=np.float64)
+    zero = np.flatnonzero(np.asarray(folds) == 0)
+    if zero.size != 1:
+        raise ValueError("folds must contain 0 exactly once")
+    i0 = int(zero[0])
+    best = np.argmax(s, axis=1)
+    rows = np.arange(len(s))
+    clear = s[rows, best] >= s[:, i0] * 10.0 ** (margin_db / 10.0)
+    return np.where(clear, best, i0)
+
+
+def unfold_velocity(velocity_mps: np.ndarray, fold: np.ndarray, max_velocity_mps: float) -> np.ndarray:
+    """[D] unfolded radial velocity ``v + k 2 v_max`` [m/s]."""
+    return np.asarray(velocity_mps, dtype=np.float64) + 2.0 * max_velocity_mps * np.asarray(fold)
+
+
+def doppler_fold(radial_velocity_mps: np.ndarray, doppler_bin: np.ndarray, *, n_doppler: int,
+                 velocity_resolution_mps: float, max_velocity_mps: float) -> np.ndarray:
+    """[N] int64 fold of points whose radial velocity was unfolded from their Doppler bin.
+
+    A point cloud records the fold implicitly: its ``radial_velocity_mps`` is the cell
+    velocity ``(doppler_bin - n_doppler // 2) dv`` plus ``k 2 v_max``; this reads k back.
+    """
+    cell = (np.asarray(doppler_bin) - n_doppler // 2) * velocity_resolution_mps
+    k = (np.asarray(radial_velocity_mps, dtype=np.float64) - cell) / (2.0 * max_velocity_mps)
+    return np.rint(k).astype(np.int64)
