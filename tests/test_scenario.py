@@ -42,7 +42,7 @@ def test_objects_parse_with_units(write_scene):
      "[objects[0].file] mesh file 'nope.ply' not found"),
     ([BOX], {"preset": "defualt"}, "[radar.preset] unknown radar preset 'defualt'"),
     ([BOX], {"position_m": [0, 0]}, "[radar.position_m] must be a list of 3 numbers"),
-    ([dict(BOX, scattering_coefficient=2.0)], None, "[objects[0].scattering_coefficient] must be <= 1.0"),
+    ([dict(BOX, scattering_coefficient=2.0)], None, "[objects[0].scattering_coefficient] must be <= 1, got 2"),
 ])
 def test_bad_input_is_one_line_naming_the_key(write_scene, objects, radar, message):
     path = write_scene(objects, radar=radar)

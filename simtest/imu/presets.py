@@ -19,6 +19,7 @@ from simtest.config import Table, preset_names, preset_path, read_toml
 __all__ = ["ImuPreset", "available_presets", "load_preset"]
 
 PRESET_DIR = Path(__file__).with_name("presets")
+MAX_RATE_HZ = 10_000.0
 
 
 @dataclass(frozen=True)
@@ -67,14 +68,15 @@ def load_preset(name_or_path: str | Path) -> ImuPreset:
     gyro = top.table("gyro", required=True)
     accel = top.table("accel", required=True)
     preset = ImuPreset(
-        name=top.str("name"), description=top.str("description", ""),
-        rate_hz=top.float("rate_hz", 200.0, positive=True),
-        gyro_noise_density_rad_s_rthz=gyro.float("noise_density_rad_s_rthz", min=0.0),
-        gyro_bias_rw_rad_s2_rthz=gyro.float("bias_rw_rad_s2_rthz", min=0.0),
-        gyro_bias_sigma_rad_s=gyro.float("bias_sigma_rad_s", min=0.0),
-        accel_noise_density_m_s2_rthz=accel.float("noise_density_m_s2_rthz", min=0.0),
-        accel_bias_rw_m_s3_rthz=accel.float("bias_rw_m_s3_rthz", min=0.0),
-        accel_bias_sigma_m_s2=accel.float("bias_sigma_m_s2", min=0.0),
+        name=top.name("name"), description=top.str("description", ""),
+        rate_hz=top.float("rate_hz", 200.0, positive=True, max=MAX_RATE_HZ, unit="Hz"),
+        # bounds far above any real IMU, low enough that the noise stays a noise model
+        gyro_noise_density_rad_s_rthz=gyro.float("noise_density_rad_s_rthz", min=0.0, max=1.0),
+        gyro_bias_rw_rad_s2_rthz=gyro.float("bias_rw_rad_s2_rthz", min=0.0, max=1.0),
+        gyro_bias_sigma_rad_s=gyro.float("bias_sigma_rad_s", min=0.0, max=10.0),
+        accel_noise_density_m_s2_rthz=accel.float("noise_density_m_s2_rthz", min=0.0, max=10.0),
+        accel_bias_rw_m_s3_rthz=accel.float("bias_rw_m_s3_rthz", min=0.0, max=10.0),
+        accel_bias_sigma_m_s2=accel.float("bias_sigma_m_s2", min=0.0, max=100.0),
     )
     for t in (top, gyro, accel):
         t.done()

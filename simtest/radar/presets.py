@@ -17,6 +17,8 @@ from scipy.constants import Boltzmann, speed_of_light
 from simtest.config import Table, preset_names, preset_path, read_toml
 
 PRESET_DIR = Path(__file__).with_name("presets")
+MAX_ELEMENTS = 64             # TX or RX antennas of one preset
+MAX_FRAME_SAMPLES = 1 << 26   # complex ADC samples of one frame (1 GiB as complex128)
 
 
 @dataclass(frozen=True)
@@ -162,33 +164,38 @@ def load_preset(name_or_path: str | Path) -> RadarPreset:
     """Load a preset by name (``default``, ``cascade``) or from a TOML file path."""
     path = preset_path(name_or_path, PRESET_DIR, "radar")
     top = Table(read_toml(path), path)
-    name = top.str("name")
-    description = top.str("description", "")
     rf = top.table("rf", required=True)
     pw = top.table("power", required=True)
     arr = top.table("array", required=True)
-    lam = speed_of_light / rf.float("fc_hz", positive=True)
 
     def positions(key: str) -> np.ndarray:
         raw = arr.raw(key)
         if (not isinstance(raw, list) or not raw
                 or any(not isinstance(p, list) or len(p) != 2 for p in raw)):
             arr.fail("must be a non-empty list of [y, z] pairs in half wavelengths", key)
-        yz = np.asarray(raw, dtype=float) * lam / 2
-        return np.column_stack([np.zeros(len(yz)), yz])
+        if len(raw) > MAX_ELEMENTS:
+            arr.fail(f"has {len(raw)} elements, more than the limit of {MAX_ELEMENTS}", key)
+        yz = np.asarray([[arr._number(v, f"{key}[{i}]", "a [y, z] pair of numbers") for v in p]
+                         for i, p in enumerate(raw)], dtype=float)
+        if np.any(np.abs(yz) > 1000):
+            arr.fail("element positions must lie within +-1000 half wavelengths", key)
+        return np.column_stack([np.zeros(len(yz)), yz * lam / 2])
 
+    fc_hz = rf.float("fc_hz", min=1e9, max=300e9, unit="Hz")
+    lam = speed_of_light / fc_hz
     preset = RadarPreset(
-        name=name, description=description, fc_hz=rf.float("fc_hz"),
-        slope_hz_per_s=rf.float("slope_hz_per_s", positive=True),
-        sample_rate_hz=rf.float("sample_rate_hz", positive=True),
-        samples_per_chirp=rf.int("samples_per_chirp", min=8),
-        chirps_per_tx=rf.int("chirps_per_tx", min=2),
-        chirp_period_s=rf.float("chirp_period_s", positive=True),
-        tx_power_dbm=pw.float("tx_power_dbm"), tx_gain_dbi=pw.float("tx_gain_dbi"),
-        rx_gain_dbi=pw.float("rx_gain_dbi"),
-        beamwidth_deg=pw.float("beamwidth_deg", min=1.0, max=179.0),
-        noise_figure_db=pw.float("noise_figure_db", min=0.0),
-        temperature_k=pw.float("temperature_k", positive=True),
+        name=top.name("name"), description=top.str("description", ""), fc_hz=fc_hz,
+        slope_hz_per_s=rf.float("slope_hz_per_s", positive=True, max=1e16, unit="Hz/s"),
+        sample_rate_hz=rf.float("sample_rate_hz", positive=True, max=1e10, unit="Hz"),
+        samples_per_chirp=rf.int("samples_per_chirp", min=8, max=8192),
+        chirps_per_tx=rf.int("chirps_per_tx", min=2, max=4096),
+        chirp_period_s=rf.float("chirp_period_s", positive=True, max=0.01, unit="s"),
+        tx_power_dbm=pw.float("tx_power_dbm", min=-50.0, max=50.0, unit="dBm"),
+        tx_gain_dbi=pw.float("tx_gain_dbi", min=-30.0, max=50.0, unit="dBi"),
+        rx_gain_dbi=pw.float("rx_gain_dbi", min=-30.0, max=50.0, unit="dBi"),
+        beamwidth_deg=pw.float("beamwidth_deg", min=1.0, max=179.0, unit="deg"),
+        noise_figure_db=pw.float("noise_figure_db", min=0.0, max=50.0, unit="dB"),
+        temperature_k=pw.float("temperature_k", positive=True, max=1000.0, unit="K"),
         tx_positions_m=positions("tx"), rx_positions_m=positions("rx"),
     )
     for t in (top, rf, pw, arr):
@@ -198,4 +205,9 @@ def load_preset(name_or_path: str | Path) -> RadarPreset:
         rf.fail(f"sampling takes {ramp * 1e6:.1f} us, longer than the chirp period "
                 f"({preset.chirp_period_s * 1e6:.1f} us): raise chirp_period_s or sample_rate_hz",
                 "chirp_period_s")
+    n = preset.samples_per_chirp * preset.chirps_per_tx * preset.n_virtual
+    if n > MAX_FRAME_SAMPLES:
+        rf.fail(f"a frame of {preset.samples_per_chirp} samples x {preset.chirps_per_tx} chirps x "
+                f"{preset.n_virtual} channels has {n} samples, above the limit of {MAX_FRAME_SAMPLES}; "
+                "use fewer samples, chirps or antennas", "samples_per_chirp")
     return preset

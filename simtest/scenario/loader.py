@@ -18,9 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from simtest.config import Table, read_toml
+from simtest.config import Table, read_toml_bytes
+from simtest.errors import ScenarioError
 from simtest.radar.presets import RadarPreset, load_preset
-from simtest.scenario.materials import itu_ranges_ghz, materials_at
+from simtest.scenario import limits as L
+from simtest.scenario.materials import read_material
 from simtest.scenario.rig import (
     ActorConfig,
     CameraConfig,
@@ -28,11 +30,15 @@ from simtest.scenario.rig import (
     MotionConfig,
     MotionKind,
     TrafficConfig,
+    _rpy,
+    motion_trajectory,
     read_actor,
     read_camera,
     read_imu,
     read_motion,
+    read_position,
     read_traffic,
+    read_velocity,
 )
 
 
@@ -133,60 +139,76 @@ _SHAPE_KEYS = {
     Shape.BOX: ("size_m",), Shape.PLANE: ("size_m",), Shape.CYLINDER: ("radius_m", "height_m"),
     Shape.MESH: ("file",), Shape.POINT: ("rcs_m2",),
 }
+_MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
+
+
+def _size(t: Table, key: str, n: int | None = None):
+    """A strictly positive length (or ``n`` of them) in metres, at most MAX_SIZE_M."""
+    if n is None:
+        return t.float(key, positive=True, max=L.MAX_SIZE_M, unit="m")
+    return t.vec(key, n, positive=True, max=L.MAX_SIZE_M, unit="m")
 
 
 def _read_object(t: Table, object_id: int, fc_hz: float, base_dir: Path) -> ObjectConfig:
-    name = t.str("name")
+    name = t.name("name")
     shape = Shape(t.str("shape", choices=tuple(s.value for s in Shape)))
     kw: dict = dict(
-        object_id=object_id, name=name, shape=shape,
-        position_m=t.vec("position_m", 3), rpy_rad=tuple(math.radians(a) for a in t.vec("rpy_deg", 3, [0, 0, 0])),
-        velocity_mps=t.vec("velocity_mps", 3, [0, 0, 0]),
+        object_id=object_id, name=name, shape=shape, position_m=read_position(t), rpy_rad=_rpy(t),
+        velocity_mps=read_velocity(t),
     )
     for key in _SHAPE_KEYS[shape]:
         if not t.has(key):
             t.fail(f"a '{shape.value}' object needs '{key}'", key)
     if shape is Shape.BOX:
-        kw["size_m"] = t.vec("size_m", 3)
+        kw["size_m"] = _size(t, "size_m", 3)
     elif shape is Shape.PLANE:
-        kw["size_m"] = t.vec("size_m", 2)
+        kw["size_m"] = _size(t, "size_m", 2)
     elif shape is Shape.CYLINDER:
-        kw["radius_m"] = t.float("radius_m", positive=True)
-        kw["height_m"] = t.float("height_m", positive=True)
+        kw["radius_m"] = _size(t, "radius_m")
+        kw["height_m"] = _size(t, "height_m")
     elif shape is Shape.MESH:
         rel = t.str("file")
         path = (base_dir / rel).resolve()
-        if not path.exists():
+        if not path.is_file():
             t.fail(f"mesh file '{rel}' not found (looked in {path.parent}); fix the path, "
                    "which is relative to the scene file", "file")
-        if path.suffix.lower() not in (".ply", ".obj", ".stl", ".off", ".glb", ".gltf"):
+        if path.suffix.lower() not in _MESH_SUFFIXES:
             t.fail(f"mesh file '{rel}' has an unsupported type; use .ply, .obj, .stl, .off or .glb", "file")
         kw["mesh_file"] = path
-        kw["scale"] = t.float("scale", 1.0, positive=True)
+        kw["scale"] = t.float("scale", 1.0, positive=True, max=L.MAX_MESH_SCALE)
     if shape is Shape.POINT:
-        kw["rcs_m2"] = t.float("rcs_m2", positive=True)
+        kw["rcs_m2"] = t.float("rcs_m2", positive=True, max=L.MAX_RCS_M2, unit="m^2")
     else:
-        known = materials_at(fc_hz)
-        mat = t.str("material")
-        if mat not in known:
-            if mat in itu_ranges_ghz():
-                ranges = ", ".join(f"{lo:g}-{hi:g}" for lo, hi in itu_ranges_ghz()[mat])
-                t.fail(f"material '{mat}' has no ITU parameters at {fc_hz / 1e9:g} GHz (only {ranges} GHz); "
-                       f"use one of {', '.join(known)}", "material")
-            t.str("material", choices=tuple(known))
-        kw["material"] = mat
+        kw["material"] = read_material(t, "material", fc_hz)
         kw["scattering_coefficient"] = t.float("scattering_coefficient", 0.3, min=0.0, max=1.0)
-        kw["thickness_m"] = t.float("thickness_m", 0.1, positive=True)
+        kw["thickness_m"] = t.float("thickness_m", 0.1, positive=True, max=L.MAX_THICKNESS_M, unit="m")
     t.done()
     return ObjectConfig(**kw)
 
 
+def _check_name(t: Table, name: str, names: set[str], what: str) -> None:
+    if L.RESERVED_NAME_RE.fullmatch(name):
+        t.fail(f"{what} name '{name}' is one the simulator gives its own devices and meshes "
+               "(radar_tx, radar_rx, obj<N>, vehicle_<N>); choose another", "name")
+    if name in names:
+        t.fail(f"duplicate {what} name '{name}'; object and actor names must be unique", "name")
+    names.add(name)
+
+
 def load_scene(path: str | Path) -> Scenario:
-    """Read ``path`` into a :class:`Scenario`; raises ScenarioError, warns ScenarioWarning."""
+    """Read ``path`` into a :class:`Scenario`; raises ScenarioError, warns ScenarioWarning.
+
+    Total: for any file this returns a valid scenario or raises one ScenarioError line
+    naming the file, the key path and the fix (see :mod:`simtest.scenario.limits` for the
+    bounds). Warnings are issued only once the whole file has been validated.
+    """
     path = Path(path)
-    raw = read_toml(path)
+    raw, data = read_toml_bytes(path)
     top = Table(raw, path)
     s = top.table("scene", required=True)
+    scene_name = s.name("name")
+    description = s.str("description", "")
+    seed = s.int("seed", 0, min=0, max=L.MAX_SEED)
     fr = top.table("frames", required=True)
     so = top.table("solver")
     rig = top.has("ego") or top.has("sensors")
@@ -200,90 +222,306 @@ def load_scene(path: str | Path) -> Scenario:
         rd = top.table("radar", required=True)
 
     preset_name = rd.str("preset", "default")
-    preset_path = (path.parent / preset_name) if preset_name.endswith(".toml") else preset_name
+    preset_file = (path.parent / preset_name) if preset_name.endswith(".toml") else preset_name
     try:
-        preset = load_preset(preset_path)
-    except Exception as exc:  # re-anchor the message at the scene key
+        preset = load_preset(preset_file)
+    except ScenarioError as exc:  # re-anchor the message at the scene key
         rd.fail(str(exc), "preset")
+    frames = FramesConfig(count=fr.int("count", min=1, max=L.MAX_FRAMES),
+                          period_s=fr.float("period_s", positive=True, max=L.MAX_PERIOD_S, unit="s"),
+                          start_s=fr.float("start_s", 0.0, min=-L.MAX_DURATION_S, max=L.MAX_DURATION_S, unit="s"))
+    duration_s = frames.count * frames.period_s
     rig_kw: dict = {}
     if rig:
-        radar = RadarMount(preset=preset, position_m=rd.vec("position_m", 3, [0, 0, 0]),
-                           rpy_rad=tuple(math.radians(a) for a in rd.vec("rpy_deg", 3, [0, 0, 0])))
+        radar = RadarMount(preset=preset, position_m=read_position(rd, default=[0, 0, 0]), rpy_rad=_rpy(rd))
         rig_kw["ego"] = read_motion(ego_t, allow_traffic=True)
         if sensors.has("camera"):
-            rig_kw["camera"] = read_camera(sensors.table("camera"))
+            cam_t = sensors.table("camera")
+            rig_kw["camera"] = cam = read_camera(cam_t)
+            if duration_s * cam.rate_hz > L.MAX_FRAMES:
+                cam_t.fail(f"{duration_s:g} s at {cam.rate_hz:g} Hz are {duration_s * cam.rate_hz:.0f} camera "
+                           f"frames, more than the limit of {L.MAX_FRAMES}; lower rate_hz", "rate_hz")
         if sensors.has("imu"):
-            rig_kw["imu"] = read_imu(sensors.table("imu"))
+            imu_t = sensors.table("imu")
+            rig_kw["imu"] = imu = read_imu(imu_t, path.parent)
+            if duration_s * imu.rate_hz > L.MAX_IMU_SAMPLES:
+                imu_t.fail(f"{duration_s:g} s at {imu.rate_hz:g} Hz are {duration_s * imu.rate_hz:.0f} IMU "
+                           f"samples, more than the limit of {L.MAX_IMU_SAMPLES}; lower rate_hz", "rate_hz")
         tables_done = [ego_t, sensors]
     else:
         # a radar on its own: it is the ego, mounted at the ego's origin
-        rig_kw["ego"] = MotionConfig(
-            MotionKind.CONSTANT, position_m=rd.vec("position_m", 3),
-            rpy_rad=tuple(math.radians(a) for a in rd.vec("rpy_deg", 3, [0, 0, 0])),
-            velocity_mps=rd.vec("velocity_mps", 3, [0, 0, 0]))
+        rig_kw["ego"] = MotionConfig(MotionKind.CONSTANT, position_m=read_position(rd), rpy_rad=_rpy(rd),
+                                     velocity_mps=read_velocity(rd))
         radar = RadarMount(preset=preset)
         tables_done = []
     if top.has("traffic"):
-        rig_kw["traffic"] = read_traffic(top.table("traffic"))
+        tr_t = top.table("traffic")
+        rig_kw["traffic"] = tr = read_traffic(tr_t)
+        last = frames.start_s + (frames.count - 1) * frames.period_s
+        if frames.start_s < 0 or last > tr.duration_s:
+            tr_t.fail(f"the traffic covers 0 to {tr.duration_s:g} s but the radar frames run from "
+                      f"{frames.start_s:g} to {last:g} s; raise duration_s or use fewer frames", "duration_s")
     if rig_kw["ego"].kind is MotionKind.TRAFFIC and "traffic" not in rig_kw:
         top.fail("[ego] source = \"traffic\" needs a [traffic] table")
-    rig_kw["actors"] = tuple(read_actor(t) for t in top.tables("actors"))
-    frames = FramesConfig(count=fr.int("count", min=1), period_s=fr.float("period_s", positive=True),
-                          start_s=fr.float("start_s", 0.0))
-    solver = SolverConfig(max_depth=so.int("max_depth", 3, min=1),
-                          samples_per_src=so.int("samples_per_src", 1_000_000, min=1000),
+    names: set[str] = set()
+    objects = []
+    for i, ot in enumerate(top.tables("objects", max_count=L.MAX_OBJECTS)):
+        obj = _read_object(ot, i, preset.fc_hz, path.parent)
+        _check_name(ot, obj.name, names, "object")
+        objects.append(obj)
+    actors = []
+    tracks: dict[str, object] = {}  # "ego" or actor name -> Trajectory of waypoint motions
+    if rig_kw["ego"].kind is MotionKind.WAYPOINTS:
+        tracks["ego"] = motion_trajectory(ego_t, rig_kw["ego"])
+    for at in top.tables("actors", max_count=L.MAX_OBJECTS):
+        actors.append(read_actor(at, preset.fc_hz))
+        _check_name(at, actors[-1].name, names, "actor")
+        if actors[-1].motion.kind is MotionKind.WAYPOINTS:
+            tracks[actors[-1].name] = motion_trajectory(at, actors[-1].motion)
+    rig_kw["actors"] = tuple(actors)
+    solver = SolverConfig(max_depth=so.int("max_depth", 3, min=1, max=L.MAX_DEPTH),
+                          samples_per_src=so.int("samples_per_src", 1_000_000, min=1000, max=L.MAX_SAMPLES),
                           specular=so.bool("specular", True), diffuse=so.bool("diffuse", True),
                           refraction=so.bool("refraction", False),
-                          rcs_samples=so.int("rcs_samples", 100_000, min=1000),
-                          scatterer_cell_m=so.float("scatterer_cell_m", 0.2, min=0.0))
+                          rcs_samples=so.int("rcs_samples", 100_000, min=1000, max=L.MAX_SAMPLES),
+                          scatterer_cell_m=so.float("scatterer_cell_m", 0.2, min=0.0, max=L.MAX_CELL_M, unit="m"))
+    if not objects and not rig_kw["actors"] and "traffic" not in rig_kw:
+        top.fail("the scene has no [[objects]], [[actors]] or [traffic]")
+    scenario = Scenario(name=scene_name, description=description, seed=seed,
+                        frames=frames, radar=radar, solver=solver, objects=tuple(objects), source=path.resolve(),
+                        sha256=hashlib.sha256(data).hexdigest(), **rig_kw)
+    for t in (top, s, fr, rd, so, *tables_done):
+        t.done()
+    _check_radar_clear(scenario, top.tables("objects"))
     if not solver.diffuse:
         warnings.warn(f"{path}: [solver] diffuse = false: flat faces return nothing to a monostatic "
                       "radar under specular reflection alone", ScenarioWarning, stacklevel=2)
-    objects = []
-    names: set[str] = set()
-    for i, ot in enumerate(top.tables("objects")):
-        obj = _read_object(ot, i, preset.fc_hz, path.parent)
-        if obj.name in names:
-            ot.fail(f"duplicate object name '{obj.name}'; names must be unique", "name")
-        names.add(obj.name)
-        objects.append(obj)
-    for a in rig_kw["actors"]:
-        if a.name in names:
-            top.fail(f"[actors] duplicate name '{a.name}'; object and actor names must be unique")
-        names.add(a.name)
-    if not objects and not rig_kw["actors"] and "traffic" not in rig_kw:
-        top.fail("the scene has no [[objects]], [[actors]] or [traffic]")
-    scenario = Scenario(name=s.str("name"), description=s.str("description", ""), seed=s.int("seed", 0, min=0),
-                        frames=frames, radar=radar, solver=solver, objects=tuple(objects), source=path.resolve(),
-                        sha256=hashlib.sha256(path.read_bytes()).hexdigest(), **rig_kw)
-    for t in (top, s, fr, rd, so, *tables_done):
-        t.done()
-    _warn_ambiguities(scenario)
+    _warn_ambiguities(scenario, tracks)
     return scenario
 
 
-def _warn_ambiguities(sc: Scenario) -> None:
-    """Warn of compact objects beyond the unambiguous range or speed (fixed/constant egos only)."""
-    p = sc.radar.preset
+# -- consistency of the geometry ------------------------------------------------------------
+def _radar_track(sc: Scenario) -> tuple[np.ndarray, np.ndarray] | None:
+    """(position at t = 0, velocity) of the radar in the world, or None for a non-linear ego."""
+    from simtest.frames import rotation_from_rpy
+
     if sc.ego.kind not in (MotionKind.FIXED, MotionKind.CONSTANT):
+        return None
+    R = rotation_from_rpy(*sc.ego.rpy_rad)
+    p0 = np.asarray(sc.ego.position_m) + R @ np.asarray(sc.radar.position_m)
+    return p0, np.asarray(sc.ego.velocity_mps, dtype=float)
+
+
+def _frame_span(sc: Scenario) -> tuple[float, float]:
+    fr = sc.frames
+    return fr.start_s, fr.start_s + (fr.count - 1) * fr.period_s
+
+
+def segment_enters(a: np.ndarray, d: np.ndarray, shape: Shape, dims: tuple[float, ...]) -> float | None:
+    """First s in [0, 1] where the point a + s d lies inside a centred solid, else None.
+
+    a, d: [3] in the solid's frame, m. ``shape`` BOX (dims = edges [3]) or CYLINDER
+    (dims = (radius, height), axis z). Closed solids; the boundary counts as inside.
+    """
+    lo, hi = 0.0, 1.0
+    half = np.asarray(dims if shape is Shape.BOX else (np.inf, np.inf, dims[1]), dtype=float) / 2
+    for k in range(3):  # slabs
+        if not np.isfinite(half[k]):
+            continue
+        if d[k] == 0:
+            if abs(a[k]) > half[k]:
+                return None
+            continue
+        s0, s1 = sorted(((-half[k] - a[k]) / d[k], (half[k] - a[k]) / d[k]))
+        lo, hi = max(lo, s0), min(hi, s1)
+    if shape is Shape.CYLINDER:  # |a_xy + s d_xy|^2 <= r^2
+        qa, qb, qc = d[:2] @ d[:2], 2 * a[:2] @ d[:2], a[:2] @ a[:2] - dims[0] ** 2
+        if qa == 0:
+            if qc > 0:
+                return None
+        else:
+            disc = qb * qb - 4 * qa * qc
+            if disc < 0:
+                return None
+            root = math.sqrt(disc)
+            lo, hi = max(lo, (-qb - root) / (2 * qa)), min(hi, (-qb + root) / (2 * qa))
+    return lo if lo <= hi else None
+
+
+def _check_radar_clear(sc: Scenario, tables: list[Table]) -> None:
+    """No box, cylinder or point-target occluder may contain the radar during the frames."""
+    from simtest.frames import rotation_from_rpy
+
+    track = _radar_track(sc)
+    if track is None:
         return
-    for obj in sc.objects:
+    p_radar0, v_radar = track
+    t0, t1 = _frame_span(sc)
+    for obj, t in zip(sc.objects, tables):
         if obj.shape in (Shape.PLANE, Shape.MESH):
-            continue  # extended surfaces always reach beyond some range
-        for t in sc.frames.times_s():
-            T = sc.ego.pose_at(t)
-            radar_pos = T[:3, :3] @ np.asarray(sc.radar.position_m) + T[:3, 3]
-            rel = obj.position_at(t) - radar_pos
-            dist = float(np.linalg.norm(rel))
-            v_rad = -float(np.dot(np.asarray(obj.velocity_mps) - np.asarray(sc.ego.velocity_mps),
-                                  rel / max(dist, 1e-9)))
-            if dist > p.max_range_m:
-                warnings.warn(f"{sc.source.name}: [objects] '{obj.name}' is {dist:.1f} m from the radar at "
-                              f"t={t:.2f} s, beyond the unambiguous range {p.max_range_m:.1f} m: "
-                              "the IF filter removes it", ScenarioWarning, stacklevel=3)
-                break
-            if abs(v_rad) > p.max_velocity_mps:
-                warnings.warn(f"{sc.source.name}: [objects] '{obj.name}' has radial speed {v_rad:.1f} m/s, "
-                              f"beyond the unambiguous {p.max_velocity_mps:.1f} m/s: its Doppler aliases",
+            continue
+        R = rotation_from_rpy(*obj.rpy_rad)
+        dv = v_radar - np.asarray(obj.velocity_mps)
+        # radar relative to the object, in the object's frame, from t0 to t1
+        a = R.T @ (p_radar0 + v_radar * t0 - obj.position_at(t0))
+        d = R.T @ (dv * (t1 - t0))
+        if obj.shape is Shape.POINT:
+            s = segment_enters(a, d, Shape.BOX, (L.POINT_OCCLUDER_M,) * 3)
+            what = (f"point target '{obj.name}' is closer to the radar than its {L.POINT_OCCLUDER_M:g} m "
+                    "occluder cube (which would enclose the radar)")
+            fix = f"move it at least {L.POINT_OCCLUDER_M:g} m away from the radar"
+        else:
+            dims = obj.size_m if obj.shape is Shape.BOX else (obj.radius_m, obj.height_m)
+            s = segment_enters(a, d, obj.shape, dims)
+            what = f"the radar is inside {obj.shape.value} '{obj.name}'"
+            fix = "move the object or the radar"
+        if s is not None:
+            t.fail(f"{what} at t = {t0 + s * (t1 - t0):.3g} s; {fix}", "position_m")
+
+
+# -- ambiguities (warnings) ------------------------------------------------------------------
+def first_frame_outside(t0: float, period: float, n: int, lo: float, hi: float, inside) -> int | None:
+    """First k in [0, n) with t0 + k period outside [lo, hi] (the set where ``inside(t)``), else None."""
+    if t0 < lo or t0 > hi:
+        return 0
+    if not math.isfinite(hi):
+        return None
+    k = int(math.floor((hi - t0) / period)) + 1
+    while k < n and inside(t0 + k * period):  # rounding at the edge
+        k += 1
+    return k if k < n else None
+
+
+def _interval(qa: float, qb: float, qc: float) -> tuple[float, float]:
+    """{t : qa t^2 + qb t + qc <= 0} for qa > 0 as [lo, hi] (empty as lo > hi)."""
+    disc = qb * qb - 4 * qa * qc
+    if disc < 0:
+        return math.inf, -math.inf
+    root = math.sqrt(disc)
+    return (-qb - root) / (2 * qa), (-qb + root) / (2 * qa)
+
+
+def ambiguity(r0: np.ndarray, dv: np.ndarray, t0: float, period: float, n: int, max_range_m: float,
+              max_velocity_mps: float) -> tuple[str, int, float] | None:
+    """The first radar frame where a target moving linearly relative to the radar is ambiguous.
+
+    r0: [3] target minus radar at t = 0 (m); dv: [3] their relative velocity (m/s); frames at
+    t0 + k period, k < n. Returns ("range" | "velocity", k, value at frame k) for the first
+    frame beyond the unambiguous range (distance, m) or speed (radial speed, m/s; range wins a
+    tie), or None. Closed form: both sets of good times are intervals (the distance is convex
+    in t, the radial speed |dv . r/|r|| grows monotonically away from the closest approach).
+    """
+    q, p, c = float(dv @ dv), float(r0 @ dv), float(r0 @ r0)
+
+    def dist(t):
+        return float(np.linalg.norm(r0 + dv * t))
+
+    def v_rad(t):
+        rel = r0 + dv * t
+        return -float(dv @ (rel / max(float(np.linalg.norm(rel)), 1e-9)))
+
+    if q == 0:
+        r_lo, r_hi = (-math.inf, math.inf) if c <= max_range_m ** 2 else (math.inf, -math.inf)
+    else:
+        r_lo, r_hi = _interval(q, 2 * p, c - max_range_m ** 2)
+    v2 = max_velocity_mps ** 2
+    if q <= v2:
+        v_lo, v_hi = -math.inf, math.inf
+    else:  # (p + q t)^2 <= v^2 |r0 + dv t|^2, divided by q (q - v^2) > 0
+        v_lo, v_hi = _interval(q, 2 * p, (p * p - v2 * c) / (q - v2))
+    k_r = first_frame_outside(t0, period, n, r_lo, r_hi, lambda t: dist(t) <= max_range_m)
+    k_v = first_frame_outside(t0, period, n, v_lo, v_hi, lambda t: abs(v_rad(t)) <= max_velocity_mps)
+    if k_r is not None and (k_v is None or k_r <= k_v):
+        return "range", k_r, dist(t0 + k_r * period)
+    if k_v is not None:
+        return "velocity", k_v, v_rad(t0 + k_v * period)
+    return None
+
+
+def _dealiasing(p: RadarPreset) -> str:
+    return f"preset '{p.name}' declares no Doppler de-aliasing"
+
+
+def _warn_ambiguities(sc: Scenario, tracks: dict) -> None:
+    """Warn of compact objects beyond the unambiguous range or speed, and of fast moving rigs."""
+    p = sc.radar.preset
+    vmax = p.max_velocity_mps
+    src = sc.source.name
+    track = _radar_track(sc)
+    fr = sc.frames
+    if track is not None:
+        p_radar0, v_radar = track
+        for obj in sc.objects:
+            if obj.shape in (Shape.PLANE, Shape.MESH):
+                continue  # extended surfaces always reach beyond some range
+            hit = ambiguity(np.asarray(obj.position_m) - p_radar0, np.asarray(obj.velocity_mps) - v_radar,
+                            fr.start_s, fr.period_s, fr.count, p.max_range_m, vmax)
+            if hit is None:
+                continue
+            what, k, value = hit
+            if what == "range":
+                warnings.warn(f"{src}: [objects] '{obj.name}' is {value:.1f} m from the radar at "
+                              f"t={fr.start_s + k * fr.period_s:.2f} s, beyond the unambiguous range "
+                              f"{p.max_range_m:.1f} m: the IF filter removes it", ScenarioWarning, stacklevel=3)
+            else:
+                warnings.warn(f"{src}: [objects] '{obj.name}' has radial speed {value:.1f} m/s, beyond the "
+                              f"unambiguous {vmax:.1f} m/s: its Doppler aliases ({_dealiasing(p)})",
                               ScenarioWarning, stacklevel=3)
-                break
+    if sc.ego.kind is MotionKind.TRAFFIC:
+        return  # speeds are known only once highway-env has run
+    ego_speed = _max_speed(sc.ego)
+    if track is None and ego_speed > vmax:
+        warnings.warn(f"{src}: [ego] speed up to {ego_speed:.1f} m/s, beyond the preset's unambiguous "
+                      f"+-{vmax:.1f} m/s: static scenery ahead has radial Doppler beyond +-v_max and aliases "
+                      f"({_dealiasing(p)})", ScenarioWarning, stacklevel=3)
+    times = fr.times_s() if fr.count * (len(sc.actors) + len(sc.objects) + 1) <= 10_000_000 else None
+    radar = _radar_states(sc, tracks.get("ego"), times) if times is not None else None
+    movers = [(f"[objects] '{o.name}'", o, None) for o in sc.objects if track is None and o.moving]
+    movers += [(f"[actors] '{a.name}'", a, tracks.get(a.name)) for a in sc.actors]
+    for label, m, traj in movers:
+        motion = m.motion if isinstance(m, ActorConfig) else MotionConfig(
+            MotionKind.CONSTANT, position_m=m.position_m, velocity_mps=m.velocity_mps)
+        if radar is not None:
+            pos, vel = _states(motion, traj, times)
+            rel = pos - radar[0]
+            dist = np.maximum(np.linalg.norm(rel, axis=1), 1e-9)
+            v_rad = -np.einsum("ij,ij->i", vel - radar[1], rel) / dist
+            k = int(np.argmax(np.abs(v_rad)))
+            if abs(v_rad[k]) > vmax:
+                warnings.warn(f"{src}: {label} has radial speed {v_rad[k]:.1f} m/s at t={times[k]:.2f} s, beyond "
+                              f"the unambiguous +-{vmax:.1f} m/s: its Doppler aliases ({_dealiasing(p)})",
+                              ScenarioWarning, stacklevel=3)
+            continue
+        speed = _max_speed(motion)
+        if ego_speed + speed > vmax:
+            warnings.warn(f"{src}: {label} moves at up to {speed:.1f} m/s and the ego at up to {ego_speed:.1f} m/s: "
+                          f"radial speeds up to {ego_speed + speed:.1f} m/s, beyond the unambiguous +-{vmax:.1f} m/s, "
+                          f"alias ({_dealiasing(p)})", ScenarioWarning, stacklevel=3)
+
+
+def _states(m: MotionConfig, traj, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and velocities [n, 3] of a fixed, constant or waypoint motion at ``times`` [n]."""
+    if traj is not None:
+        t = np.clip(times, traj.t_start_s, traj.t_end_s)  # before its start / after its end it stands
+        moving = (times >= traj.t_start_s) & (times <= traj.t_end_s)
+        return traj.position(t), traj.velocity(t) * moving[:, None]
+    v = np.broadcast_to(np.asarray(m.velocity_mps, dtype=float), (len(times), 3))
+    return np.asarray(m.position_m) + v * times[:, None], v
+
+
+def _radar_states(sc: Scenario, ego_traj, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Radar positions and velocities [n, 3] (velocity of the ego origin) at ``times``."""
+    pos, vel = _states(sc.ego, ego_traj, times)
+    if ego_traj is not None:
+        R = ego_traj.rotation(np.clip(times, ego_traj.t_start_s, ego_traj.t_end_s))
+        return pos + R @ np.asarray(sc.radar.position_m), vel
+    from simtest.frames import rotation_from_rpy
+
+    return pos + rotation_from_rpy(*sc.ego.rpy_rad) @ np.asarray(sc.radar.position_m), vel
+
+
+def _max_speed(m: MotionConfig) -> float:
+    """Largest speed of a fixed, constant or waypoint motion (m/s)."""
+    if m.kind is MotionKind.WAYPOINTS:
+        return max(m.speeds_mps)
+    return float(np.linalg.norm(m.velocity_mps))

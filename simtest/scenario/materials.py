@@ -38,3 +38,24 @@ def materials_at(fc_hz: float) -> list[str]:
     """Names of the ITU materials that have parameters at ``fc_hz``."""
     f = fc_hz / 1e9
     return sorted(n for n, rs in itu_ranges_ghz().items() if any(lo <= f <= hi for lo, hi in rs))
+
+
+def read_material(t, key: str, fc_hz: float, default=None) -> str:
+    """The ITU material ``t[key]`` (a :class:`simtest.config.Table`), checked at the carrier ``fc_hz``.
+
+    Raises ScenarioError naming the key: not a material, or one without ITU parameters
+    at ``fc_hz`` (then the message lists its frequency ranges and the usable materials).
+    Without Sionna installed only the type is checked.
+    """
+    mat = t.str(key) if default is None else t.str(key, default)
+    table = itu_ranges_ghz()
+    if not table:
+        return mat
+    known = materials_at(fc_hz)
+    if mat not in known:
+        if mat in table:
+            ranges = ", ".join(f"{lo:g}-{hi:g}" for lo, hi in table[mat])
+            t.fail(f"material '{mat}' has no ITU parameters at {fc_hz / 1e9:g} GHz (only {ranges} GHz); "
+                   f"use one of {', '.join(known)}", key)
+        t.str(key, choices=tuple(known))
+    return mat

@@ -18,13 +18,17 @@
 
 from __future__ import annotations
 
+import difflib
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
-from simtest.config import Table
+from simtest.config import _REQUIRED, Table, show
+from simtest.errors import ScenarioError
+from simtest.scenario import limits as L
 
 
 class MotionKind(enum.Enum):
@@ -95,7 +99,82 @@ class TrafficConfig:
 
 
 def _rpy(t: Table) -> tuple[float, float, float]:
-    return tuple(math.radians(a) for a in t.vec("rpy_deg", 3, [0, 0, 0]))
+    return tuple(math.radians(a) for a in t.vec("rpy_deg", 3, [0, 0, 0], min=-L.MAX_ANGLE_DEG,
+                                                  max=L.MAX_ANGLE_DEG, unit="deg"))
+
+
+def read_position(t: Table, key: str = "position_m", default=_REQUIRED) -> tuple[float, float, float]:
+    """A point [x, y, z] in metres, each within +-MAX_COORD_M."""
+    return t.vec(key, 3, default, min=-L.MAX_COORD_M, max=L.MAX_COORD_M, unit="m")
+
+
+def read_velocity(t: Table, key: str = "velocity_mps") -> tuple[float, float, float]:
+    """A velocity [vx, vy, vz] in m/s whose norm is at most MAX_SPEED_MPS."""
+    v = t.vec(key, 3, [0, 0, 0], min=-L.MAX_SPEED_MPS, max=L.MAX_SPEED_MPS, unit="m/s")
+    speed = math.sqrt(sum(x * x for x in v))
+    if speed > L.MAX_SPEED_MPS:
+        t.fail(f"speed {speed:.1f} m/s is above the limit of {L.MAX_SPEED_MPS:g} m/s", key)
+    return v
+
+
+def _waypoints(t: Table) -> tuple[tuple[float, float], ...]:
+    raw = t.raw("waypoints_xy_m")
+    if (not isinstance(raw, list) or len(raw) < 2
+            or any(not isinstance(w, list) or len(w) != 2 for w in raw)):
+        t.fail("must be a list of at least two [x, y] points", "waypoints_xy_m")
+    if len(raw) > L.MAX_WAYPOINTS:
+        t.fail(f"has {len(raw)} points, more than the limit of {L.MAX_WAYPOINTS}", "waypoints_xy_m")
+    wp = []
+    for i, w in enumerate(raw):
+        xy = tuple(t._number(v, f"waypoints_xy_m[{i}]", "a list of [x, y] points") for v in w)
+        if any(abs(v) > L.MAX_COORD_M for v in xy):
+            t.fail(f"coordinates must lie within +-{L.MAX_COORD_M:g} m, got {list(xy)}", f"waypoints_xy_m[{i}]")
+        if wp and xy == wp[-1]:
+            t.fail(f"point {i} repeats point {i - 1}: consecutive waypoints must differ", "waypoints_xy_m")
+        wp.append(xy)
+    return tuple(wp)
+
+
+def _speeds(t: Table, n: int) -> tuple[float, ...]:
+    sp = t.raw("speeds_mps")
+    what = f"a number or a list of {n} numbers (one per waypoint)"
+    if isinstance(sp, list) and len(sp) != n:
+        t.fail(f"must be {what}", "speeds_mps")
+    items = [(f"speeds_mps[{i}]", v) for i, v in enumerate(sp)] if isinstance(sp, list) else [("speeds_mps", sp)]
+    speeds = []
+    for key, v in items:
+        x = t._number(v, key, what)
+        if x < 0 or x > L.MAX_SPEED_MPS:
+            t.fail(f"speeds must be >= 0 and <= {L.MAX_SPEED_MPS:g} m/s, got {x:g}", key)
+        speeds.append(x)
+    speeds = tuple(speeds) if isinstance(sp, list) else (speeds[0],) * n
+    if any(a == 0 and b == 0 for a, b in zip(speeds, speeds[1:])):
+        t.fail("two consecutive waypoints with speed 0: that segment is never traversed", "speeds_mps")
+    return speeds
+
+
+def _path_duration_s(wp, speeds) -> float:
+    """Time along straight segments (a lower bound of the spline path's), s."""
+    return sum(2 * math.dist(a, b) / (va + vb) for a, b, va, vb in zip(wp, wp[1:], speeds, speeds[1:]))
+
+
+def motion_trajectory(t: Table, m: MotionConfig):
+    """The :class:`~simtest.motion.trajectory.Trajectory` of a waypoint motion, built to check it.
+
+    Raises ScenarioError naming the table's ``waypoints_xy_m`` for a path the trajectory
+    builder refuses, or one that takes longer than MAX_DURATION_S.
+    """
+    from simtest.motion.trajectory import Trajectory, TrajectoryError
+
+    duration = _path_duration_s(m.waypoints_xy_m, m.speeds_mps)
+    if duration > L.MAX_DURATION_S:
+        t.fail(f"the path takes at least {duration:.0f} s at these speeds, more than the limit of "
+               f"{L.MAX_DURATION_S:g} s; raise speeds_mps or shorten the path", "waypoints_xy_m")
+    try:
+        return Trajectory.from_waypoints(np.asarray(m.waypoints_xy_m), np.asarray(m.speeds_mps), z_m=m.z_m,
+                                         t0_s=m.start_s)
+    except TrajectoryError as exc:
+        t.fail(str(exc), "waypoints_xy_m")
 
 
 def read_motion(t: Table, allow_traffic: bool) -> MotionConfig:
@@ -104,60 +183,139 @@ def read_motion(t: Table, allow_traffic: bool) -> MotionConfig:
         src = t.str("source", choices=("traffic",) if allow_traffic else ())
         return MotionConfig(MotionKind(src))
     if t.has("waypoints_xy_m"):
-        raw = t.raw("waypoints_xy_m")
-        if (not isinstance(raw, list) or len(raw) < 2
-                or any(not isinstance(w, list) or len(w) != 2 for w in raw)):
-            t.fail("must be a list of at least two [x, y] points", "waypoints_xy_m")
-        wp = tuple((float(x), float(y)) for x, y in raw)
-        sp = t.raw("speeds_mps")
-        speeds = (float(sp),) * len(wp) if isinstance(sp, (int, float)) and not isinstance(sp, bool) else None
-        if speeds is None:
-            if not isinstance(sp, list) or len(sp) != len(wp):
-                t.fail(f"must be a number or a list of {len(wp)} numbers (one per waypoint)", "speeds_mps")
-            speeds = tuple(float(v) for v in sp)
-        if any(v < 0 for v in speeds):
-            t.fail("speeds must be >= 0", "speeds_mps")
-        return MotionConfig(MotionKind.WAYPOINTS, waypoints_xy_m=wp, speeds_mps=speeds, z_m=t.float("z_m", 0.0),
-                            start_s=t.float("start_s", 0.0))
-    pos = t.vec("position_m", 3)
+        wp = _waypoints(t)
+        return MotionConfig(MotionKind.WAYPOINTS, waypoints_xy_m=wp, speeds_mps=_speeds(t, len(wp)),
+                            z_m=t.float("z_m", 0.0, min=-L.MAX_COORD_M, max=L.MAX_COORD_M, unit="m"),
+                            start_s=t.float("start_s", 0.0, min=-L.MAX_DURATION_S, max=L.MAX_DURATION_S,
+                                            unit="s"))
+    pos = read_position(t)
     rpy = _rpy(t)
     if t.has("velocity_mps"):
-        return MotionConfig(MotionKind.CONSTANT, position_m=pos, rpy_rad=rpy, velocity_mps=t.vec("velocity_mps", 3))
+        return MotionConfig(MotionKind.CONSTANT, position_m=pos, rpy_rad=rpy, velocity_mps=read_velocity(t))
     return MotionConfig(MotionKind.FIXED, position_m=pos, rpy_rad=rpy)
 
 
-def read_actor(t: Table) -> ActorConfig:
+def read_actor(t: Table, fc_hz: float) -> ActorConfig:
+    """An actor; its material is checked at the radar's carrier ``fc_hz``."""
+    from simtest.scenario.materials import read_material
+
     kind = t.str("kind", choices=ACTOR_KINDS)
-    a = ActorConfig(name=t.str("name"), kind=kind, motion=read_motion(t, allow_traffic=False),
-                    material=t.str("material", "metal"),
+    name = t.name("name")
+    motion = read_motion(t, allow_traffic=False)
+    material = read_material(t, "material", fc_hz, "metal")
+    a = ActorConfig(name=name, kind=kind, motion=motion, material=material,
                     scattering_coefficient=t.float("scattering_coefficient", 0.3, min=0.0, max=1.0),
-                    rcs_m2=t.float("rcs_m2", 0.5, positive=True))
+                    rcs_m2=t.float("rcs_m2", 0.5, positive=True, max=L.MAX_RCS_M2, unit="m^2"))
     t.done()
     return a
 
 
 def read_camera(t: Table) -> CameraConfig:
-    c = CameraConfig(position_m=t.vec("position_m", 3), rpy_rad=_rpy(t),
-                     rate_hz=t.float("rate_hz", 10.0, positive=True),
-                     width=t.int("width", 640, min=16), height=t.int("height", 480, min=16),
-                     hfov_deg=t.float("hfov_deg", 70.0, min=5.0, max=170.0), spp=t.int("spp", 4, min=1))
+    c = CameraConfig(position_m=read_position(t), rpy_rad=_rpy(t),
+                     rate_hz=t.float("rate_hz", 10.0, positive=True, max=L.MAX_CAMERA_RATE_HZ, unit="Hz"),
+                     width=t.int("width", 640, min=16, max=L.MAX_CAMERA_PIXELS),
+                     height=t.int("height", 480, min=16, max=L.MAX_CAMERA_PIXELS),
+                     hfov_deg=t.float("hfov_deg", 70.0, min=5.0, max=170.0, unit="deg"),
+                     spp=t.int("spp", 4, min=1, max=L.MAX_SPP))
     t.done()
     return c
 
 
-def read_imu(t: Table) -> ImuConfig:
-    c = ImuConfig(position_m=t.vec("position_m", 3), rpy_rad=_rpy(t),
-                  rate_hz=t.float("rate_hz", 200.0, positive=True),
+def read_imu(t: Table, base_dir: Path | None = None) -> ImuConfig:
+    """The IMU mount and rate; its preset is loaded here so that a bad one fails at load time.
+
+    A preset given as a ``.toml`` path is relative to the scene file (``base_dir``) and is
+    stored resolved.
+    """
+    from simtest.imu.presets import load_preset
+
+    c = ImuConfig(position_m=read_position(t), rpy_rad=_rpy(t),
+                  rate_hz=t.float("rate_hz", 200.0, positive=True, max=L.MAX_IMU_RATE_HZ, unit="Hz"),
                   preset=t.str("preset", "consumer"))
+    if c.preset.endswith(".toml") and base_dir is not None:
+        c = replace(c, preset=str((base_dir / c.preset).resolve()))
+    try:
+        load_preset(c.preset)
+    except ScenarioError as exc:
+        t.fail(str(exc), "preset")
     t.done()
     return c
+
+
+# highway-env settings checked at load time: key -> (type, minimum or None, maximum or None)
+_TRAFFIC_KEYS: dict[str, tuple[type, float | None, float | None]] = {
+    "lanes_count": (int, 1, L.MAX_LANES),
+    "vehicles_count": (int, 0, L.MAX_TRAFFIC_VEHICLES),
+    "controlled_vehicles": (int, 1, 1),
+    "initial_lane_id": (int, 0, L.MAX_LANES - 1),
+    "simulation_frequency": (int, 1, 1000),
+    "policy_frequency": (int, 1, 1000),
+    "duration": (float, 0, L.MAX_DURATION_S),
+    "ego_spacing": (float, 0, 1000),
+    "vehicles_density": (float, 0, 100),
+    "screen_width": (int, 1, 10000),
+    "screen_height": (int, 1, 10000),
+}
+
+TRAFFIC_ENV_IDS = ("highway-v0", "highway-fast-v0", "merge-v0", "roundabout-v0", "two-way-v0", "exit-v0")
+"""highway-env environments the traffic recorder supports: single agent, with a default ego action."""
+
+
+def _highway_keys(env_id: str) -> set[str] | None:
+    """The config keys ``env_id`` knows, or None when highway-env is not installed."""
+    try:
+        import gymnasium as gym
+        import highway_env  # noqa: F401  (registers the environments)
+    except ImportError:
+        return None
+    entry = gym.registry[env_id].entry_point
+    if isinstance(entry, str):
+        module, _, attr = entry.partition(":")
+        import importlib
+
+        entry = getattr(importlib.import_module(module), attr)
+    return set(entry.default_config())
+
+
+def _check_traffic_value(t: Table, key: str, value) -> None:
+    """Every highway-env setting: a finite number, a bool, a string, or lists/tables of those."""
+    if isinstance(value, float) and not math.isfinite(value):
+        t.fail(f"must be a finite number, got {value}", key)
+    if isinstance(value, list):
+        for i, v in enumerate(value):
+            _check_traffic_value(t, f"{key}[{i}]", v)
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _check_traffic_value(t, f"{key}.{k}", v)
 
 
 def read_traffic(t: Table) -> TrafficConfig:
-    cfg = t.raw("config", {})
-    if not isinstance(cfg, dict):
-        t.fail("must be a table of highway-env settings", "config")
-    c = TrafficConfig(env_id=t.str("env_id", "highway-v0"), duration_s=t.float("duration_s", positive=True),
-                      config=dict(cfg))
+    cfg_t = t.table("config")
+    env_id = t.str("env_id", "highway-v0", choices=TRAFFIC_ENV_IDS)
+    cfg: dict = {}
+    for key, (typ, lo, hi) in _TRAFFIC_KEYS.items():
+        if cfg_t.has(key):
+            read = cfg_t.int if typ is int else cfg_t.float
+            cfg[key] = read(key, min=lo, max=hi)
+    if "initial_lane_id" in cfg and cfg["initial_lane_id"] >= cfg.get("lanes_count", 4):
+        cfg_t.fail(f"must be < lanes_count ({cfg.get('lanes_count', 4)}), got {cfg['initial_lane_id']}",
+                   "initial_lane_id")
+    if "policy_frequency" in cfg and cfg["policy_frequency"] != cfg.get("simulation_frequency", 15):
+        cfg_t.fail(f"must equal simulation_frequency ({cfg.get('simulation_frequency', 15)}) so that every "
+                   "sub-step is recorded; leave it out", "policy_frequency")
+    known = _highway_keys(env_id)
+    for key in list(cfg_t._data):
+        if key in cfg:
+            continue
+        if known is not None and key not in known:
+            hint = difflib.get_close_matches(key, sorted(known), n=1)
+            cfg_t.fail(f"unknown highway-env setting {show(key)} for {env_id}"
+                       + (f" (did you mean '{hint[0]}'?)" if hint else ""))
+        cfg[key] = cfg_t.raw(key)
+        _check_traffic_value(cfg_t, key, cfg[key])
+    c = TrafficConfig(env_id=env_id,
+                      duration_s=t.float("duration_s", positive=True, max=L.MAX_DURATION_S, unit="s"),
+                      config=cfg)
+    cfg_t.done()
     t.done()
     return c
