@@ -157,7 +157,12 @@ COMMAND_MODULES: tuple[str, ...] = ("mmemp.recon.cli", "mmemp.models.cli", "mmem
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="mmemp", description="mmEMP on simulated sequences: baselines, metrics, reports")
+    ap = _Parser(prog="mmemp", description="mmEMP on simulated sequences: baselines, metrics, reports. Every "
+                 "array read from a store is checked, on first access, against the SHA-256 its frame's record "
+                 "holds: a damaged frame ends in one error line naming the frame and the array.")
+    ap.add_argument("--no-verify", action="store_true",
+                    help="before the command (`mmemp --no-verify CMD ...`): skip the digest check of store "
+                         "arrays, for speed; damage on disk then goes unnoticed (run `simtest verify DATA` first)")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("baseline", help="CFAR + FFT-angle point clouds of every radar frame (or a threshold sweep)",
@@ -216,7 +221,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         args.argv = argv  # recorded by stages that log their own command (training)
-        return args.func(args)
+        from simtest.store import verification
+
+        with verification(not args.no_verify):
+            return args.func(args)
     except (MmempError, SimtestError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -38,3 +38,22 @@ def write_scene(tmp_path: Path):
         return path
 
     return make
+
+
+TINY_OBJECTS = [{"name": "target", "shape": "point", "rcs_m2": 5.0, "position_m": [12.0, 2.0, 1.0],
+                 "velocity_mps": [-3.0, 0.0, 0.0]},
+                {"name": "floor", "shape": "plane", "size_m": [30.0, 10.0], "position_m": [15.0, 0.0, 0.0],
+                 "material": "concrete", "scattering_coefficient": 0.2}]
+
+
+@pytest.fixture(scope="session")
+def tiny_radar_store(tmp_path_factory) -> Path:
+    """A radar-only store of two frames (point target over a floor), made once per session in a few
+    seconds. Read it as is; copy it (``shutil.copytree``) before changing anything in it."""
+    from simtest.pipeline import simulate_radar
+    from simtest.scenario import load_scene
+
+    root = tmp_path_factory.mktemp("tiny_store")
+    scene = root / "scene.toml"
+    scene.write_text(scene_toml(TINY_OBJECTS, frames={"count": 2, "period_s": 0.1}))
+    return simulate_radar(load_scene(scene), root / "store", progress=False)

@@ -120,6 +120,52 @@ class PointsWriter:
         return PointsDirectory.open(self.directory)
 
 
+_REMAKE = "remake the directory (`mmemp baseline DATA`, `mmemp enhance`, `mmemp refine`)"
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _check_index(doc: dict[str, Any], path: Path) -> None:
+    """Raise PointsError ``PATH: [key] ...`` for the first entry of a points index a reader could not use."""
+    def bad(key: str, expected: str, got: Any) -> PointsError:
+        return PointsError(f"{path}: [{key}] expected {expected}, got {json.dumps(got)[:40]}; {_REMAKE}")
+
+    store = doc.get("store")
+    if not isinstance(store, dict):
+        raise PointsError(f"{path}: [store] missing: no identity of the sequence the points were made from, "
+                          f"so they cannot be matched to a store; {_REMAKE}")
+    if not (isinstance(store.get("scene_sha256"), str) and len(store["scene_sha256"]) == 64):
+        raise bad("store.scene_sha256", "the SHA-256 of the scene file", store.get("scene_sha256"))
+    if not _is_int(store.get("seed")):
+        raise bad("store.seed", "the store's integer seed", store.get("seed"))
+    if not isinstance(doc.get("method"), str):
+        raise bad("method", "the name of the method that made the points", doc.get("method"))
+    if not isinstance(doc.get("parameters", {}), dict):
+        raise bad("parameters", "an object of method parameters", doc.get("parameters"))
+    frames = doc.get("frames")
+    if not isinstance(frames, list):
+        raise bad("frames", "a list of frame entries {index, file, time_s, n_points, n_multipath}", frames)
+    seen: set[int] = set()
+    for k, f in enumerate(frames):
+        key = f"frames[{k}]"
+        if not isinstance(f, dict):
+            raise bad(key, "an object {index, file, time_s, n_points, n_multipath}", f)
+        i = f.get("index")
+        if not (_is_int(i) and i >= 0) or i in seen:
+            raise bad(f"{key}.index", "a radar frame index (integer >= 0, each once)", i)
+        seen.add(i)
+        if f.get("file") != f"{i:06d}.npz":
+            raise bad(f"{key}.file", f"the file name {i:06d}.npz", f.get("file"))
+        if not (isinstance(f.get("time_s"), (int, float)) and not isinstance(f["time_s"], bool)):
+            raise bad(f"{key}.time_s", "the frame time [s]", f.get("time_s"))
+        if not (_is_int(f.get("n_points")) and f["n_points"] >= 0):
+            raise bad(f"{key}.n_points", "a point count (integer >= 0)", f.get("n_points"))
+        if not (f.get("n_multipath") is None or (_is_int(f["n_multipath"]) and 0 <= f["n_multipath"] <= f["n_points"])):
+            raise bad(f"{key}.n_multipath", "null or a count of multipath points <= n_points", f.get("n_multipath"))
+
+
 @dataclass(frozen=True)
 class PointsDirectory:
     """A complete points directory: its ``points.json`` document and per-frame clouds."""
@@ -133,11 +179,13 @@ class PointsDirectory:
         d = Path(directory)
         if not d.is_dir():
             raise PointsError(f"{d}: no such points directory (make one with `mmemp baseline DATA`)")
-        doc = read_format_json(d / "points.json", "points index", POINTS_FORMAT)
-        if not doc.get("complete"):
+        index = d / "points.json"
+        doc = read_format_json(index, "points index", POINTS_FORMAT)
+        if doc.get("complete") is not True:
             raise PointsError(f"{d}: points directory is incomplete (its writer was interrupted); rerun it")
-        for f in doc.get("frames", []):
-            if not (d / f["file"]).exists():
+        _check_index(doc, index)
+        for f in doc["frames"]:
+            if not (d / f["file"]).is_file():
                 raise PointsError(f"{d / f['file']}: listed in points.json but missing")
         return cls(d, doc)
 
@@ -168,9 +216,9 @@ class PointsDirectory:
 
     def check_store(self, reader: SequenceReader) -> None:
         """Refuse a store other than the one these points were made from (scene hash and seed)."""
-        mine, theirs = self.doc.get("store", {}), store_identity(reader)
+        mine, theirs = self.doc["store"], store_identity(reader)
         for key in ("scene_sha256", "seed"):
-            if key in mine and mine[key] != theirs[key]:
+            if mine[key] != theirs[key]:
                 raise PointsError(f"{self.directory}: points were made from another sequence ({key} "
                                   f"{str(mine[key])[:12]}, this store has {str(theirs[key])[:12]})")
         missing = sorted(set(self.frames) - set(reader.complete_frames()))

@@ -51,7 +51,6 @@ from simtest.store.manifest import (
     FORMAT,
     FORMAT_VERSION,
     MANIFEST,
-    MANIFEST_DIGEST,
     atomic_write_bytes,
     read_manifest,
     write_manifest,
@@ -359,14 +358,21 @@ class SequenceReader:
             raise StoreError(f"{self.root}: {what}: array {path} has damaged metadata ({_one_line(exc)}); "
                              "regenerate the sequence") from None
 
-    def _read(self, node, path: str, index, what: str) -> np.ndarray:
+    def _fix(self, stream: str, index: int | None) -> str:
+        if index is None and self.streams.get(stream) is not None:  # several frames of a per-frame array
+            return f"regenerate the sequence (`simtest verify {self.root}` names the damaged frames)"
+        record = self._record_path(stream, index).relative_to(self.root)
+        return f"regenerate the sequence, or delete {record} and rerun the generating command with --resume"
+
+    def _read(self, node, path: str, index, stream: str, frame: int | None) -> np.ndarray:
         try:
             return np.asarray(node[index])
         except IndexError:
             raise
         except Exception as exc:  # any decoding failure of a chunk is damage
-            raise StoreError(f"{self.root}: {what}: array {path} is unreadable ({_one_line(exc)}); delete "
-                             f"the frame's record and rerun the generating command with --resume") from None
+            what = f"{stream} frame {frame}" if frame is not None else f"stream {stream}"
+            raise StoreError(f"{self.root}: {what}: array {path} is unreadable ({_one_line(exc)}); "
+                             f"{self._fix(stream, frame)}") from None
 
     def _check(self, path: str, value: np.ndarray, stream: str, index: int | None) -> None:
         """Refuse ``value`` of ``path`` unless the record of (stream, index) lists it with its digest."""
@@ -378,8 +384,7 @@ class SequenceReader:
                              "(the record was edited or the array added later); regenerate the sequence")
         if self.verify and hashlib.sha256(_array_bytes(value)).hexdigest() != digest:
             raise StoreError(f"{self.root}: {what}: array {path} does not match its record's digest (changed "
-                             "on disk after it was written); regenerate the sequence, or delete "
-                             f"{self._record_path(stream, index).relative_to(self.root)} and rerun with --resume")
+                             f"on disk after it was written); {self._fix(stream, index)}")
         self._checked.add((path, index))
 
     def _whole_stream_of(self, path: str) -> str:
@@ -402,16 +407,15 @@ class SequenceReader:
         if per_frame and isinstance(index, Integral):
             node = self._node(path, f"{stream} frame {index}")
             i = int(index) + (node.shape[0] if index < 0 else 0)
-            what = f"{stream} frame {i}"
             if (path, i) in self._checked:
-                return self._read(node, path, i, what)
+                return self._read(node, path, i, stream, i)
             self.record(i, stream)  # an incomplete frame is refused before any read
-            value = self._read(node, path, i, what)
+            value = self._read(node, path, i, stream, i)
             self._check(path, value, stream, i)
             return value
         if per_frame:  # several rows: check each complete one
             node = self._node(path, f"stream {stream}")
-            whole = self._read(node, path, ..., f"stream {stream}")
+            whole = self._read(node, path, ..., stream, None)
             for i in self.complete_frames(stream):
                 if (path, i) not in self._checked:
                     self._check(path, whole[i], stream, i)
@@ -421,7 +425,7 @@ class SequenceReader:
         what = f"{stream} frame {frame}" if frame is not None else f"stream {stream}"
         self.record(frame, stream)
         node = self._node(path, what)
-        whole = self._read(node, path, ..., what)
+        whole = self._read(node, path, ..., stream, frame)
         if (path, frame) not in self._checked:
             self._check(path, whole, stream, frame)
         return whole if index is ... else whole[index]
@@ -551,7 +555,7 @@ def _frame_arrays(reader: SequenceReader, stream: str) -> list[str]:
             continue
         try:
             out += [f"{group}/{name}" for name in reader.group[group].array_keys()]
-        except KeyError:
+        except Exception:  # absent group, or damaged metadata, which reading each array reports
             pass
     return sorted(out)
 
