@@ -118,26 +118,11 @@ def _baseline_sweep(args) -> int:
 
 def _cmd_evaluate(args) -> int:
     from mmemp.pipeline import evaluate_points
+    from mmemp.pipeline.evaluate import format_evaluation
 
     m = evaluate_points(args.data, args.points, delta_m=args.delta_m, truth_snr_db=args.truth_snr_db,
                         truth=args.truth, progress=not args.quiet)
-    header = ["frame", "points", "truth", "CD_m", "MHD_m", "medNN_p>t", "medNN_t>p", "clutter", "RPCDL_%",
-              "multipath", "ghosts", "noise"]
-
-    def cells(r: dict, name: str) -> list[str]:
-        return [name, str(r["n_points"]), str(r["n_truth"]), _fmt(r["chamfer_m"]), _fmt(r["modified_hausdorff_m"]),
-                _fmt(r["median_nn_pred_to_truth_m"]), _fmt(r["median_nn_truth_to_pred_m"]), str(r["clutter_count"]),
-                _fmt(r["rpcdl_pct"], ".1f"), _fmt(r["n_multipath"], "d"), _fmt(r["n_ghost"], "d"),
-                _fmt(r["n_noise"], "d")]
-
-    rows = [cells(r, str(r["index"])) for r in m.frames]
-    rows.append(cells(m.overall, "all"))
-    _print_table(header, rows)
-    o = m.overall
-    ghost = (f"ghost precision {_fmt(o['ghost_precision'])}, recall {_fmt(o['ghost_recall'])}"
-             if o["multipath_fraction"] is not None else "no multipath labels")
-    print(f"all: CD, MHD, medNN = median over frames; clutter, RPCDL and counts pooled over frames. "
-          f"delta {m.delta_m:g} m, truth SNR >= {m.truth_snr_db:.2f} dB; {ghost}")
+    print(format_evaluation(m))
     print(f"wrote {Path(args.points) / ('metrics.json' if args.truth == 'radar' else 'metrics_camera.json')}")
     return 0
 
