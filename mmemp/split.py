@@ -179,8 +179,8 @@ class Split:
     def sequences(self, split: Subset | str | None = None, uses: Use | str | None = None) -> list[Sequence]:
         """The sequences of one part (``"train"``, ``"validation"``, ``"test"``; None: all), of one
         study (``"refine"``, ...; None: all)."""
-        sub = None if split is None else _enum(Subset, split, "split")
-        use = None if uses is None else _enum(Use, uses, "uses")
+        sub = None if split is None else _enum(Subset, split, "split", self.source)
+        use = None if uses is None else _enum(Use, uses, "uses", self.source)
         return [s for s in self.all if (sub is None or s.subset is sub) and (use is None or use in s.uses)]
 
     def get(self, name: str) -> Sequence:
@@ -205,13 +205,13 @@ class Split:
         return out
 
 
-def _enum(cls, value, key: str):
+def _enum(cls, value, key: str, source: Path):
     if isinstance(value, cls):
         return value
     try:
         return cls(value)
     except ValueError:
-        raise SplitError(f"[{key}] '{value}' is not one of {', '.join(m.value for m in cls)}") from None
+        raise SplitError(f"{source}: [{key}] '{value}' is not one of {', '.join(m.value for m in cls)}") from None
 
 
 def load_split(path: str | Path = DEFAULT_SPLIT) -> Split:

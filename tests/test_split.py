@@ -168,6 +168,11 @@ def test_strict_reading(tmp_path, entry, message):
     assert str(exc.value).startswith(str(tmp_path / "s.toml")) and "\n" not in str(exc.value)
 
 
+def test_unknown_part_asked(split):
+    with pytest.raises(SplitError, match=r"frozen.toml: \[split\] 'val' is not one of train, validation, test"):
+        split.sequences("val")
+
+
 def test_missing_scene_file(tmp_path):
     (tmp_path / "s.toml").write_text('[split]\nname = "t"\n[[sequence]]\nname = "a"\nsplit = "test"\n'
                                      'uses = ["main"]\nscene = "nope.toml"\n')
