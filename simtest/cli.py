@@ -23,13 +23,56 @@ def _cmd_radar_info(args) -> int:
     return 0
 
 
+def _cmd_check(args) -> int:
+    from simtest.scenario import load_scene
+
+    sc = load_scene(args.scene)
+    parts = [f"scene '{sc.name}'", f"{sc.frames.count} frames every {sc.frames.period_s:g} s",
+             f"radar '{sc.radar.preset.name}'", f"ego {sc.ego.kind.value}", f"{len(sc.objects)} objects",
+             f"{len(sc.actors)} actors"]
+    parts += [s for s, on in (("camera", sc.camera), ("imu", sc.imu)) if on is not None]
+    if sc.traffic is not None:
+        parts.append(f"traffic {sc.traffic.env_id} for {sc.traffic.duration_s:g} s")
+    print(f"{args.scene}: ok: {', '.join(parts)}")
+    return 0
+
+
+def _check_simulation_args(args) -> None:
+    """One-line errors for option values the parser cannot judge on its own."""
+    from simtest.errors import UsageError
+    from simtest.scenario.limits import MAX_FRAMES, MAX_SEED
+
+    if args.frames is not None and not 1 <= args.frames <= MAX_FRAMES:
+        raise UsageError(f"--frames must be between 1 and {MAX_FRAMES}, got {args.frames}")
+    if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
+        raise UsageError(f"--seed must be between 0 and {MAX_SEED}, got {args.seed}")
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o {args.output}: exists and is not a directory; give a directory for the store")
+
+
+def _with_frames(scenario, frames: int | None):
+    """``scenario`` unchanged, after checking that ``--frames`` stays within its traffic."""
+    from simtest.errors import UsageError
+
+    fr = scenario.frames
+    if frames is not None and scenario.traffic is not None:
+        last = fr.start_s + (frames - 1) * fr.period_s
+        if last > scenario.traffic.duration_s:
+            raise UsageError(f"--frames {frames}: the last frame at {last:g} s is beyond the traffic's "
+                             f"duration_s = {scenario.traffic.duration_s:g} s; use at most "
+                             f"{int((scenario.traffic.duration_s - fr.start_s) / fr.period_s + 1e-9) + 1} frames")
+    return scenario
+
+
 def _cmd_radar(args) -> int:
     from simtest.pipeline import simulate_radar
     from simtest.report import write_radar_report
     from simtest.scenario import load_scene
     from simtest.store import open_sequence
 
-    scenario = load_scene(args.scene)
+    _check_simulation_args(args)
+    scenario = _with_frames(load_scene(args.scene), args.frames)
     out = simulate_radar(scenario, args.output, n_frames=args.frames, resume=args.resume, seed=args.seed,
                          progress=not args.quiet)
     report_dir = Path(args.report) if args.report else out / "report"
@@ -44,7 +87,8 @@ def _cmd_generate(args) -> int:
     from simtest.scenario import load_scene
     from simtest.store import open_sequence
 
-    scenario = load_scene(args.scene)
+    _check_simulation_args(args)
+    scenario = _with_frames(load_scene(args.scene), args.frames)
     out = generate(scenario, args.output, n_frames=args.frames, resume=args.resume, seed=args.seed,
                    progress=not args.quiet)
     pic = write_preview(open_sequence(out), out / "preview.png")
@@ -106,9 +150,19 @@ def _simulation_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse whose mistakes are one ``error:`` line (exit status 2), like every other error."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="simtest", description="Ray-traced mmWave radar simulation with exact truth")
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap = _Parser(prog="simtest", description="Ray-traced mmWave radar simulation with exact truth")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("check", help="load and validate a scene file; print a one-line summary")
+    p.add_argument("scene", help="scene file (scenes/*.toml)")
+    p.set_defaults(func=_cmd_check)
     p = sub.add_parser("radar-info", help="print a radar preset's derived figures")
     p.add_argument("preset", help="preset name (default, cascade) or a preset .toml")
     p.set_defaults(func=_cmd_radar_info)

@@ -19,3 +19,7 @@ class LLVMNotFoundError(SimtestError):
 
 class StoreError(SimtestError):
     """A dataset store is missing, incomplete or damaged."""
+
+
+class UsageError(SimtestError):
+    """A command-line argument is invalid; the message names the option and the fix."""
