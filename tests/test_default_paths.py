@@ -118,7 +118,7 @@ def test_refine_defaults_mark_the_ghost_keep_the_pole_and_lower_the_ghost_share(
         on_pole = ((np.asarray(cloud.object_id) == pole) & ~cloud.is_multipath
                    & (np.linalg.norm(cloud.xyz_m[:, :2] - axis, axis=1) < 1.0))
         assert on_pole.sum() >= 3, f"frame {i}: the pole is not detected"
-        assert not marks[on_pole].any(), f"frame {i}: {marks[on_pole].sum()} of the pole's {on_pole.sum()} points marked"
+        assert not marks[on_pole].any(), f"frame {i}: {marks[on_pole].sum()} of {on_pole.sum()} pole points marked"
         refined, _ = kept.load(i)
         assert len(refined) == int((~marks).sum())
         n_in, ghosts_in = n_in + len(cloud), ghosts_in + int(cloud.is_multipath.sum())
