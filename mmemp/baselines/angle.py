@@ -238,6 +238,19 @@ class FftBeamformer:
             return self._profile(f, self._window_limit)[0].max(axis=1)
         return self._beam_power(f)[self._window].max(axis=(0, 2))
 
+    def fold_scores(self, snapshots: np.ndarray, velocity_mps: np.ndarray) -> np.ndarray:
+        """[D, H] fold-test score of each hypothesis in :attr:`fold_hypotheses`.
+
+        The peak beam power (input power units) within the elevation window after compensating
+        the snapshot [D, n_virtual] with cell velocity [D] [m/s] plus the hypothesis' fold.
+        """
+        x = np.asarray(snapshots)
+        v = np.asarray(velocity_mps, dtype=np.float64)
+        comp = tdm_compensation(v, self.fold_hypotheses, self.tx_index, wavelength_m=self.wavelength_m,
+                                chirp_period_s=self.chirp_period_s, n_tx=self.n_tx)
+        f = self._row_beams((x[:, None, :] * comp).reshape(len(x) * len(self.fold_hypotheses), -1))
+        return self._fold_scores(f).reshape(len(x), -1)
+
     def __call__(
         self, snapshots: np.ndarray, velocity_mps: np.ndarray, chunk: int | None = None
     ) -> AngleEstimates:

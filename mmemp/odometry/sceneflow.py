@@ -88,7 +88,8 @@ class FlowResult:
 
 def doppler_ego_velocity(xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, iterations: int = 3,
                          inlier_mps: float = 0.5, *, ransac_trials: int = 200, ransac_threshold_mps: float = 0.3,
-                         vertical_sigma_mps: float | None = 0.3, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                         vertical_sigma_mps: float | None = 0.3, fold_step_mps: float | None = None,
+                         seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Radar velocity from radial velocities: RANSAC over three-point fits, then least squares on the inliers.
 
     A static point at unit direction u has radial velocity (positive approaching) ``u . v_radar``.
@@ -102,6 +103,15 @@ def doppler_ego_velocity(xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, ite
     from 0.39-3.6 m/s to 0.26-0.57 m/s (the lab at 1 m/s alone got slightly worse: median
     0.25 -> 0.29 m/s).
 
+    Velocities beyond the Doppler span. The radial velocities must be unfolded: a TDM radar
+    reads ``v + k 2 v_max`` as v, and a static point seen with the wrong fold is off by
+    ``2 v_max`` (36 m/s for the ``default`` preset, below highway speeds). Point clouds from
+    ``mmemp.baselines.detections_to_pointcloud`` carry the velocities unfolded by the
+    beamformer's fold test (``mmemp.baselines.dealias``), which keeps fold 0 where its test is
+    ambiguous (low SNR). With ``fold_step_mps = 2 v_max`` those leftovers count too: residuals
+    are compared modulo the step, and each inlier enters the least squares at the fold nearest
+    the model's prediction (the returned residuals are then wrapped into +-step / 2).
+
     Args:
         xyz_m: [N, 3] points (radar frame) [m].
         radial_velocity_mps: [N] radial velocities [m/s].
@@ -109,6 +119,8 @@ def doppler_ego_velocity(xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, ite
         inlier_mps: residual bound of those rounds [m/s].
         ransac_trials, ransac_threshold_mps: consensus trials and their inlier bound.
         vertical_sigma_mps: prior sigma of the vertical velocity.
+        fold_step_mps: Doppler fold step ``2 v_max`` [m/s] to compare residuals modulo; None
+            takes the velocities as they are.
         seed: seed of the trials.
 
     Returns:
@@ -126,16 +138,23 @@ def doppler_ego_velocity(xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, ite
     A = u[idx]  # [T, 3, 3]
     H = np.einsum("tki,tkj->tij", A, A) + prior
     v_t = np.linalg.solve(H, np.einsum("tki,tk->ti", A, vr[idx])[..., None])[..., 0]  # [T, 3]
-    support = (np.abs(vr[None] - v_t @ u.T) < ransac_threshold_mps).sum(1)
-    keep = np.abs(vr - u @ v_t[int(np.argmax(support))]) < ransac_threshold_mps
+
+    def residual(r: np.ndarray) -> np.ndarray:  # wrapped into +-step / 2 when folds are uncertain
+        return r if fold_step_mps is None else r - fold_step_mps * np.rint(r / fold_step_mps)
+
+    support = (np.abs(residual(vr[None] - v_t @ u.T)) < ransac_threshold_mps).sum(1)
     v = v_t[int(np.argmax(support))]
+    res = residual(vr - u @ v)
+    keep = np.abs(res) < ransac_threshold_mps
     for _ in range(iterations):
         if keep.sum() < 3:
             break
         B = u[keep]
-        v = np.linalg.solve(B.T @ B + prior, B.T @ vr[keep])
-        keep = np.abs(vr - u @ v) < inlier_mps
-    return v, vr - u @ v
+        target = vr[keep] if fold_step_mps is None else (u @ v + res)[keep]  # inliers at their nearest fold
+        v = np.linalg.solve(B.T @ B + prior, B.T @ target)
+        res = residual(vr - u @ v)
+        keep = np.abs(res) < inlier_mps
+    return v, res
 
 
 def moving_labels(xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, v_radar_mps: np.ndarray,
