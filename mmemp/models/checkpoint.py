@@ -26,16 +26,38 @@ from mmemp.errors import MmempError
 from mmemp.models.networks import UNetGenerator
 
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "GeneratorCheckpoint", "checkpoint_meta", "first_line",
-           "load_generator", "save_generator"]
+           "load_generator", "save_generator", "torch_load"]
 
 CHECKPOINT_FORMAT = "mmemp-generator"
 FORMAT_VERSION = 1
 
 
 def first_line(exc: BaseException) -> str:
-    """``Type: first line of the message`` (torch's messages run over many lines)."""
+    """``Type: first line of the message`` (torch's messages run over many lines).
+
+    A file that ``weights_only`` loading refuses gets a plain reason instead of torch's advice to
+    load it unsafely.
+    """
+    import pickle
+
+    if isinstance(exc, pickle.UnpicklingError):
+        return ("UnpicklingError: it holds Python objects besides tensors and plain data; refused, since "
+                "loading them could run code")
     text = str(exc).strip()
     return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"
+
+
+def torch_load(path: Path, map_location="cpu"):
+    """``torch.load(weights_only=True)``: tensors and plain data only, no code runs from the file.
+
+    torch's warning about a crafted file's pickle protocol is silenced: the refusal that follows
+    says it in one line.
+    """
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
+        return torch.load(path, map_location=map_location, weights_only=True)
 
 
 class CheckpointError(MmempError):
@@ -90,7 +112,7 @@ def load_generator(path: str | Path, device: str | torch.device = "cpu") -> Gene
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
-        doc = torch.load(path, map_location=device, weights_only=True)
+        doc = torch_load(path, device)
     except Exception as exc:  # torch raises many types for damaged files
         raise CheckpointError(f"{path}: unreadable checkpoint ({first_line(exc)})") from None
     if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT:

@@ -34,7 +34,14 @@ import torch
 
 from mmemp.data import FeatureSet, RdmDataset
 from mmemp.errors import MmempError
-from mmemp.models.checkpoint import CHECKPOINT_FORMAT, FORMAT_VERSION, CheckpointError, first_line, save_generator
+from mmemp.models.checkpoint import (
+    CHECKPOINT_FORMAT,
+    FORMAT_VERSION,
+    CheckpointError,
+    first_line,
+    save_generator,
+    torch_load,
+)
 from mmemp.models.labels import LabelSource
 from mmemp.models.losses import critic_loss, focal_loss, generator_adversarial_loss, scaled_labels
 from mmemp.models.networks import Discriminator, UNetGenerator
@@ -290,7 +297,7 @@ def _write_json(path: Path, doc: dict[str, Any]) -> None:
 
 def _load_state(path: Path, device: torch.device) -> dict[str, Any]:
     try:
-        doc = torch.load(path, map_location=device, weights_only=True)
+        doc = torch_load(path, device)
     except Exception as exc:
         raise CheckpointError(f"{path}: unreadable training state ({first_line(exc)})") from None
     if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT or "training" not in doc:

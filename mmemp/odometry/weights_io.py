@@ -23,20 +23,17 @@ def save_model(path: str | Path, config, net, info: dict) -> Path:
 
 def load_model(cls, config_cls, path: str | Path, missing: str):
     """Build ``cls(config_cls(**config))`` from ``path`` and load its weights; ``missing`` is the error text."""
-    import torch
-
     from mmemp.errors import MmempError
+    from mmemp.models.checkpoint import first_line, torch_load
 
     path = Path(path)
     if not path.is_file():
         raise MmempError(f"{path}: {missing}")
     fix = f"retrain it, or use the shipped weights ({missing})"
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
+        blob = torch_load(path, "cpu")
     except Exception as exc:  # torch raises many types for damaged or unsafe files
-        text = str(exc).strip()
-        raise MmempError(f"{path}: unreadable weights ({type(exc).__name__}: "
-                         f"{text.splitlines()[0] if text else ''}); {fix}") from None
+        raise MmempError(f"{path}: unreadable weights ({first_line(exc)}); {fix}") from None
     if not isinstance(blob, dict):
         raise MmempError(f"{path}: not a weights file of this code (no table); {fix}")
     for key in ("config", "state"):
@@ -53,7 +50,6 @@ def load_model(cls, config_cls, path: str | Path, missing: str):
     try:
         model.net.load_state_dict(blob["state"])
     except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
-        raise MmempError(f"{path}: [state] does not fit the network ({type(exc).__name__}: "
-                         f"{str(exc).strip().splitlines()[0] if str(exc).strip() else ''}); {fix}") from None
+        raise MmempError(f"{path}: [state] does not fit the network ({first_line(exc)}); {fix}") from None
     model.info = dict(info)
     return model

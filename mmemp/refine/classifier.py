@@ -211,6 +211,8 @@ def point_features(xyz_m: np.ndarray, snr_db: np.ndarray, *, doppler, adaptive: 
     """
     from scipy.spatial import cKDTree
 
+    from mmemp.refine.stability import KDTREE_OPTIONS
+
     x = np.asarray(xyz_m, float).reshape(-1, 3)
     n = len(x)
     out = np.empty((n, len(FEATURES)), np.float32)
@@ -231,8 +233,23 @@ def point_features(xyz_m: np.ndarray, snr_db: np.ndarray, *, doppler, adaptive: 
     out[:, 10] = np.arctan2(x[:, 1], x[:, 0])
     out[:, 11] = np.arcsin(np.clip(x[:, 2] / np.maximum(rng_m, 1e-9), -1, 1))
     out[:, 12] = snr_db
-    out[:, 13] = cKDTree(x).query_ball_point(x, 1.0, return_length=True) - 1
+    out[:, 13] = cKDTree(x, **KDTREE_OPTIONS).query_ball_point(x, 1.0, return_length=True) - 1
     return out
+
+
+_THREADS = None
+
+
+def _one_thread():
+    """OpenMP limited to one thread: a frame's few thousand points go through the 300 trees faster on one
+    thread than the per-tree parallel regions cost (on a shared 2-core machine, 20x faster); the
+    probabilities are the same."""
+    global _THREADS
+    from threadpoolctl import ThreadpoolController
+
+    if _THREADS is None:
+        _THREADS = ThreadpoolController()
+    return _THREADS.limit(limits=1, user_api="openmp")
 
 
 class GhostClassifier:
@@ -272,7 +289,8 @@ class GhostClassifier:
             raise ValueError(f"expected [N, {len(FEATURES)}] features, got {X.shape}")
         if len(X) == 0:
             return np.zeros(0)
-        return self.model.predict_proba(X[:, self._columns])[:, 1]
+        with _one_thread():
+            return self.model.predict_proba(X[:, self._columns])[:, 1]
 
     def meta(self) -> dict[str, Any]:
         import sklearn

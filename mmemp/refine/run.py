@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -72,8 +73,8 @@ def refine_points(data: str | Path, points: str | Path | None = None, output: st
     import numpy as np
 
     from mmemp.pipeline import PointsWriter
-    from mmemp.refine.evaluate import ObjectSource, RefineConfig, TransformSource, refine_frame
     from mmemp.pipeline.truth import label_points, truth_noise_power_w
+    from mmemp.refine.evaluate import ObjectSource, RefineConfig, TransformSource, refine_frame
     from mmemp.refine.evaluate import score as ghost_score
     from mmemp.refine.sequence import load_sequence
     from mmemp.refine.stability import Rule, StabilityConfig, TimeSpan
@@ -124,8 +125,6 @@ def refine_points(data: str | Path, points: str | Path | None = None, output: st
     if obj is None:
         has_recon = (Path(data) / "recon" / "ground-plane").is_dir()
         obj = base.objects if rule_ is Rule.LEARNED else ObjectSource("recon" if has_recon else "none")
-    from dataclasses import replace
-
     cfg = replace(base, stability=stab, rule=rule_, threshold=float(threshold), objects=obj)
     seq = load_sequence(data, points)
     T_rel, cov = sequence_alignment(seq, src.value, seed)
