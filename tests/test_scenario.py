@@ -136,3 +136,149 @@ def test_rig_and_lone_radar_are_exclusive(tmp_path):
     p.write_text(RIG.format(ego="position_m = [0, 0, 0]", extra="[radar]\nposition_m = [0, 0, 1]"))
     with pytest.raises(ScenarioError, match=r"either \[radar\]"):
         load_scene(p)
+
+
+# -- totality: bounds, names, consistency ------------------------------------------------------
+POINT = {"name": "p", "shape": "point", "rcs_m2": 1.0, "position_m": [10, 0, 1]}
+
+
+@pytest.mark.parametrize("objects, radar, frames, message", [
+    ([dict(BOX, size_m=[4, float("nan"), 1])], None, None, "[objects[0].size_m[1]] must be a finite number"),
+    ([dict(BOX, position_m=[float("inf"), 0, 0])], None, None, "[objects[0].position_m[0]] must be a finite"),
+    ([dict(POINT, rcs_m2=float("nan"))], None, None, "[objects[0].rcs_m2] must be a finite number"),
+    ([dict(BOX, thickness_m=0)], None, None, "[objects[0].thickness_m] must be > 0"),
+    ([dict(BOX, scattering_coefficient=True)], None, None, "[objects[0].scattering_coefficient] must be a number"),
+    ([dict(BOX, velocity_mps=[0, 0, "1.5"])], None, None, "got the string '1.5'; write it without quotes"),
+    ([dict(BOX, velocity_mps=[300, 300, 0])], None, None, "speed 424.3 m/s is above the limit of 340 m/s"),
+    ([BOX], None, {"count": 10**9}, "[frames.count] must be <= 100000, got 1000000000"),
+    ([BOX], None, {"count": True}, "[frames.count] must be an integer"),
+    ([BOX], None, {"period_s": float("inf")}, "[frames.period_s] must be a finite number"),
+    ([dict(BOX, name="../car")], None, None, "[objects[0].name] '../car' is not a valid name"),
+    ([dict(BOX, name="x" * 65)], None, None, "is not a valid name"),
+    ([dict(BOX, name=".car")], None, None, "is not a valid name"),
+    ([dict(BOX, name="radar_tx")], None, None, "is one the simulator gives its own devices"),
+    ([dict(BOX, name="obj3")], None, None, "is one the simulator gives its own devices"),
+    ([dict(POINT, position_m=[0.02, 0, 1.0])], None, None, "point target 'p' is closer to the radar than its"),
+    ([dict(BOX, position_m=[0.5, 0, 1.0])], None, None, "the radar is inside box 'car' at t = 0 s"),
+    ([dict(BOX, position_m=[5, 0, 1.0], velocity_mps=[-10, 0, 0])], None, {"count": 10},
+     "the radar is inside box 'car' at t = 0.3 s"),
+    ([{"name": "pole", "shape": "cylinder", "radius_m": 0.2, "height_m": 3, "position_m": [0.1, 0.1, 1],
+       "material": "metal"}], None, None, "the radar is inside cylinder 'pole'"),
+])
+def test_nonsense_is_refused_in_one_line(write_scene, objects, radar, frames, message):
+    path = write_scene(objects, radar=radar, frames=frames)
+    with pytest.raises(ScenarioError) as err:
+        load_scene(path)
+    text = str(err.value)
+    assert "\n" not in text and str(path) in text and message in text, text
+
+
+def test_dotted_names_and_near_misses_load(write_scene):
+    sc = load_scene(write_scene([dict(BOX, name="car.1"), dict(POINT, position_m=[0.2, 0, 1.0])],
+                                frames={"count": 100_000}))
+    assert sc.object_names() == ["car.1", "p"] and sc.frames.count == 100_000
+
+
+def test_huge_frame_count_is_checked_fast(write_scene):
+    import time
+
+    t = time.perf_counter()
+    with pytest.warns(ScenarioWarning, match=r"'car' is 51.4 m from the radar at t=6.90 s"):
+        load_scene(write_scene([dict(BOX, velocity_mps=[6, 0, 0])], frames={"count": 100_000}))
+    assert time.perf_counter() - t < 1.0
+
+
+def _naive_ambiguity(r0, dv, t0, period, n, max_range, max_speed):
+    import numpy as np
+
+    for k in range(n):
+        rel = r0 + dv * (t0 + k * period)
+        dist = float(np.linalg.norm(rel))
+        v_rad = -float(np.dot(dv, rel / max(dist, 1e-9)))
+        if dist > max_range:
+            return "range", k
+        if abs(v_rad) > max_speed:
+            return "velocity", k
+    return None
+
+
+def test_closed_form_ambiguity_matches_the_frame_loop():
+    import numpy as np
+
+    from simtest.scenario.loader import ambiguity
+
+    rng = np.random.default_rng(4)
+    hits = set()
+    for _ in range(400):
+        r0 = rng.uniform(-60, 60, 3)
+        dv = rng.uniform(-30, 30, 3) * rng.integers(0, 2)
+        t0, period, n = rng.uniform(-2, 2), rng.uniform(0.01, 0.5), int(rng.integers(1, 60))
+        got = ambiguity(r0, dv, t0, period, n, 40.0, 18.0)
+        want = _naive_ambiguity(r0, dv, t0, period, n, 40.0, 18.0)
+        assert (got[:2] if got else None) == want, (r0, dv, t0, period, n)
+        hits.add(want[0] if want else None)
+    assert hits == {"range", "velocity", None}
+
+
+def test_point_occluder_matches_the_world():
+    from simtest.scenario.limits import POINT_OCCLUDER_M
+    from simtest.world.meshes import POINT_TARGET_SIZE_M
+
+    assert POINT_OCCLUDER_M == POINT_TARGET_SIZE_M
+
+
+@pytest.mark.parametrize("ego, extra, message", [
+    ("position_m = [0, 0, 0]", '[[actors]]\nname = "a"\nkind = "car"\nposition_m = [9, 0, 0]\nmaterial = "brick"',
+     "[actors[0].material] material 'brick' has no ITU parameters at 77 GHz"),
+    ("position_m = [0, 0, 0]", "[sensors.imu]\nposition_m = [0, 0, 0]\npreset = \"consumr\"",
+     "[sensors.imu.preset] unknown IMU preset 'consumr'"),
+    ("position_m = [0, 0, 0]", "[sensors.camera]\nposition_m = [1, 0, 1]\nwidth = 100000",
+     "[sensors.camera.width] must be <= 8192"),
+    ("waypoints_xy_m = [[0, 0], [0, 0]]\nspeeds_mps = 1.0", "", "consecutive waypoints must differ"),
+    ("waypoints_xy_m = [[0, 0], [5, 0]]\nspeeds_mps = [1.0, nan]", "", "[ego.speeds_mps[1]] must be a finite"),
+    ("waypoints_xy_m = [[0, 0], [90000, 0]]\nspeeds_mps = 0.1", "", "more than the limit of 3600 s"),
+    ('source = "traffic"', '[traffic]\nenv_id = "parking-v0"\nduration_s = 3', "[traffic.env_id] 'parking-v0'"),
+    ('source = "traffic"', '[traffic]\nduration_s = 3\nconfig = { lanes_count = "3" }',
+     "[traffic.config.lanes_count] must be an integer, got the string '3'"),
+    ('source = "traffic"', '[traffic]\nduration_s = 3\nconfig = { vehicles_count = -1 }',
+     "[traffic.config.vehicles_count] must be >= 0"),
+    ('source = "traffic"', '[traffic]\nduration_s = 3\nconfig = { lanes_count = 3, initial_lane_id = 3 }',
+     "[traffic.config.initial_lane_id] must be < lanes_count (3)"),
+    ('source = "traffic"', '[traffic]\nduration_s = 1', "the traffic covers 0 to 1 s but the radar frames"),
+    ('source = "traffic"', '[traffic]\nduration_s = 3\nconfig = { lanes_cont = 3 }',
+     "unknown highway-env setting 'lanes_cont' for highway-v0 (did you mean 'lanes_count'?)"),
+])
+def test_rig_nonsense_is_refused(tmp_path, ego, extra, message):
+    p = tmp_path / "rig.toml"
+    p.write_text(RIG.format(ego=ego, extra=extra).replace("count = 2", "count = 20"))
+    with pytest.raises(ScenarioError) as err:
+        load_scene(p)
+    assert message in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_fast_moving_rig_warns_of_doppler_aliasing(tmp_path):
+    p = tmp_path / "fast.toml"
+    p.write_text(RIG.format(ego="waypoints_xy_m = [[0, 0], [100, 0]]\nspeeds_mps = 25.0", extra=""))
+    with pytest.warns(ScenarioWarning, match=r"\[ego\] speed up to 25.0 m/s.*declares no Doppler de-aliasing"):
+        load_scene(p)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["radar", "scenes/corner_reflector.toml", "-o", "OUT", "--frames", "0"], "--frames must be between 1"),
+    (["generate", "scenes/corner_reflector.toml", "-o", "OUT", "--seed", "-1"], "--seed must be between 0"),
+    (["radar", "scenes/corner_reflector.toml", "-o", "README.md"], "-o README.md: exists and is not a directory"),
+    (["radar", "scenes/corner_reflector.toml", "-o", "OUT", "--frames", "x"], "invalid int value: 'x'"),
+    (["generate", "scenes/highway.toml", "-o", "OUT", "--frames", "40"], "use at most 26 frames"),
+])
+def test_cli_option_mistakes_are_one_line(tmp_path, monkeypatch, capsys, args, message):
+    from simtest.cli import main
+
+    monkeypatch.chdir(ROOT)
+    args = [str(tmp_path / "out") if a == "OUT" else a for a in args]
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and err.startswith("error: ") and message in err, err
+    assert not (tmp_path / "out").exists()

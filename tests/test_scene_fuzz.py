@@ -273,7 +273,8 @@ def _mutate(draw, base: str, kind: str) -> Case:
     if kind in ("bad_name", "good_name"):
         path = draw(st.sampled_from(names))
         new = draw(st.sampled_from(BAD_NAMES if kind == "bad_name" else GOOD_NAMES))
-        return mutated(path, new, Expect.FAIL if kind == "bad_name" else Expect.EITHER)
+        reserved_ok = path[0] == "scene" and new in RESERVED_NAMES  # only objects and actors clash
+        return mutated(path, new, Expect.FAIL if kind == "bad_name" and not reserved_ok else Expect.EITHER)
     if kind == "flip_bytes":
         data = bytearray(raw)
         for _ in range(draw(st.integers(1, 8))):
@@ -361,9 +362,9 @@ def insane(sc) -> str:
         dims = (*o.size_m, o.radius_m or 1.0, o.height_m or 1.0, o.rcs_m2 or 1.0, o.thickness_m, o.scale)
         if any(not x > 0 for x in dims) or not 0 <= o.scattering_coefficient <= 1:
             return f"object {o.name}: {dims}"
-    named = [sc.name] + [o.name for o in sc.objects] + [a.name for a in sc.actors]
-    for n in named:
-        if not NAME_PATTERN.fullmatch(n) or ".." in n or n in RESERVED_NAMES:
+    named = [o.name for o in sc.objects] + [a.name for a in sc.actors]
+    for n in [sc.name] + named:
+        if not NAME_PATTERN.fullmatch(n) or ".." in n or n in RESERVED_NAMES and n != sc.name:
             return f"name {n!r}"
     return ""
 
