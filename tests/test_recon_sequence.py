@@ -137,7 +137,7 @@ def test_reconstruction_does_not_read_the_truth(store, tmp_path):
     cfg = ReconConfig(variants=(Variant.GROUND_PLANE, Variant.PAPER_RAYS))
     results = []
     for root in (store, copy):
-        r = open_sequence(root)
+        r = open_sequence(root, verify=False)  # the copy is altered on purpose: its digests no longer match
         rec = reconstruct(ReconInputs.from_store(r, pose=PoseConfig(seed=3)), cfg)
         results.append(rec)
     a, b = results
@@ -150,7 +150,7 @@ def test_reconstruction_does_not_read_the_truth(store, tmp_path):
             assert [_untimed(o) for o in fa.objects] == [_untimed(o) for o in fb.objects]
     # ...while the truth the evaluation reads did change
     assert not np.array_equal(open_sequence(store).truth("camera").T_world_object,
-                              open_sequence(copy).truth("camera").T_world_object)
+                              open_sequence(copy, verify=False).truth("camera").T_world_object)
 
 
 def test_mask_degradation(store):
