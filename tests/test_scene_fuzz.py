@@ -81,6 +81,7 @@ class Case:
     data: bytes = b""
     special: str = ""  # "", "directory", "device", "missing"
     kind: str = ""
+    extra: dict = dataclasses.field(default_factory=dict)  # more files next to the scene: name -> bytes
 
 
 # -- TOML writing (every top-level key on one line, tables inline) --------------------------
@@ -176,7 +177,9 @@ def _set_scalar(value, new):
 
 KINDS = ["delete", "nan", "inf", "-inf", "minus_one", "zero", "huge", "string_number", "bool", "wrong_type",
          "rename", "insert_unknown", "duplicate_object", "duplicate_key", "deep", "bad_name", "good_name",
-         "flip_bytes", "non_utf8", "binary", "bom", "truncate", "empty", "oversized", "special"]
+         "flip_bytes", "non_utf8", "binary", "bom", "truncate", "empty", "oversized", "special", "preset"]
+PRESETS = {"radar": (ROOT / "simtest" / "radar" / "presets" / "default.toml").read_bytes(),
+           "imu": (ROOT / "simtest" / "imu" / "presets" / "consumer.toml").read_bytes()}
 
 
 @st.composite
@@ -296,6 +299,25 @@ def _mutate(draw, base: str, kind: str) -> Case:
     if kind == "oversized":
         pad = b"# " + b"x" * 1022 + b"\n"
         return Case(base, "2 MiB of comments", Expect.FAIL, raw + pad * 2048)
+    if kind == "preset":  # a broken copy of a radar or IMU preset, referenced by path
+        d = tomllib.loads(raw.decode())
+        rig = "sensors" in d
+        which = draw(st.sampled_from(["radar", "imu"] if rig and "imu" in d["sensors"] else ["radar"]))
+        table = (d["sensors"] if rig else d)[which]
+        table["preset"] = "p.toml"
+        pdoc = tomllib.loads(PRESETS[which].decode())
+        path = draw(st.sampled_from([p for p in _paths(pdoc) if _numbers(_get(pdoc, p))]))
+        first = _get(pdoc, path)
+        while isinstance(first, list):
+            first = first[0]
+        new = draw(st.sampled_from([math.nan, math.inf, -math.inf, str(first), True, 1e300, "delete"]))
+        parent = _get(pdoc, path[:-1])
+        if new == "delete":
+            del parent[path[-1]]
+        else:
+            parent[path[-1]] = _set_scalar(parent[path[-1]], new)
+        return Case(base, f"{which} preset: {'.'.join(map(str, path))} = {new!r}",
+                    Expect.EITHER if new == "delete" else Expect.FAIL, dumps(d), extra={"p.toml": dumps(pdoc)})
     special = draw(st.sampled_from(["directory", "device", "missing"]))
     return Case(base, special, Expect.FAIL, special=special)
 
@@ -330,6 +352,8 @@ def materialize(case: Case, directory: Path) -> Path:
         path = directory / "missing.toml"
     else:
         path.write_bytes(case.data)
+    for name, data in case.extra.items():
+        (directory / name).write_bytes(data)
     return path
 
 
