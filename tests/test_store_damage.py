@@ -327,3 +327,23 @@ def test_points_json_without_identity_or_with_wrong_types(tiny_radar_store, poin
     (pdir / "points.json").write_text(json.dumps(doc))
     err = one_error(["evaluate", str(tiny_radar_store), "--points", str(pdir), "-q"], capsys)
     assert says in err and str(pdir) in err
+
+
+def test_command_lines_print_one_line_per_problem_and_no_traceback(store, tmp_path):
+    """The installed entry points, as a user runs them, on a truncated chunk and a stray file."""
+    import subprocess
+    import sys
+
+    target = chunk(store, "radar/rd_cube", 1)
+    target.write_bytes(target.read_bytes()[:64])
+    (store / "frames" / "radar" / "copy of 000000.json").write_text("{}")
+    bindir = Path(sys.executable).parent
+    v = subprocess.run([bindir / "simtest", "verify", str(store)], capture_output=True, text=True)
+    assert v.returncode == 2 and "Traceback" not in v.stderr
+    lines = v.stderr.splitlines()
+    assert len(lines) == 2 and all(line.startswith("error: ") for line in lines), lines
+    assert "stray file" in lines[0] and "radar frame 1: array radar/rd_cube is unreadable" in lines[1]
+    m = subprocess.run([bindir / "mmemp", "baseline", str(store), "--method", "ca-cfar", "-q", "-o",
+                        str(tmp_path / "pts")], capture_output=True, text=True)
+    assert m.returncode == 2 and m.stderr.count("\n") == 1, m.stderr
+    assert "radar frame 1: array radar/rd_cube is unreadable" in m.stderr

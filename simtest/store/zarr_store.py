@@ -367,9 +367,7 @@ class SequenceReader:
     def _read(self, node, path: str, index, stream: str, frame: int | None) -> np.ndarray:
         try:
             return np.asarray(node[index])
-        except IndexError:
-            raise
-        except Exception as exc:  # any decoding failure of a chunk is damage
+        except Exception as exc:  # any decoding failure of a chunk (or a row its metadata lacks) is damage
             what = f"{stream} frame {frame}" if frame is not None else f"stream {stream}"
             raise StoreError(f"{self.root}: {what}: array {path} is unreadable ({_one_line(exc)}); "
                              f"{self._fix(stream, frame)}") from None
@@ -608,7 +606,4 @@ def verify_sequence(root: str | Path) -> list[str]:
                     reader.array(path, i if path in rec["arrays"] else ...)
                 except StoreError as exc:
                     problems.append(str(exc))
-                except IndexError:
-                    problems.append(f"{reader.root}: {stream} frame {i}: array {path} has no row {i}; "
-                                    "regenerate the sequence")
     return problems
