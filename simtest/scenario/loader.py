@@ -5,6 +5,15 @@ array ``[[objects]]``; see ``scenes/corner_reflector.toml`` for a commented exam
 Every mistake is one :class:`~simtest.errors.ScenarioError` line naming the file, the key
 path and the fix. Targets beyond the radar's unambiguous range or velocity are legal
 (real scenes have them) and raise a :class:`ScenarioWarning` instead.
+
+The loader is total: for any input (binary, non-UTF-8, a directory or device, over 1 MiB,
+nested too deeply, NaN or inf anywhere, strings for numbers, bools for numbers, values
+beyond :mod:`simtest.scenario.limits`) it returns a valid :class:`Scenario` or raises that
+one line; ``tests/test_scene_fuzz.py`` checks this on generated mutations of the shipped
+scenes. Checked at load, not at simulation time: names (:data:`simtest.config.NAME_RE`,
+unique, not one of the simulator's device names), materials of objects and actors at the
+carrier, IMU presets, camera settings, waypoint paths, highway-env settings, and that no
+box, cylinder or point-target occluder contains a fixed or constant-velocity radar.
 """
 
 from __future__ import annotations

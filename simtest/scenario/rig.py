@@ -180,7 +180,9 @@ def motion_trajectory(t: Table, m: MotionConfig):
 def read_motion(t: Table, allow_traffic: bool) -> MotionConfig:
     """A motion from keys of table ``t`` (see the module doc)."""
     if t.has("source"):
-        src = t.str("source", choices=("traffic",) if allow_traffic else ())
+        if not allow_traffic:
+            t.fail("only [ego] can follow the traffic; give position_m or waypoints_xy_m", "source")
+        src = t.str("source", choices=("traffic",))
         return MotionConfig(MotionKind(src))
     if t.has("waypoints_xy_m"):
         wp = _waypoints(t)
@@ -257,8 +259,10 @@ _TRAFFIC_KEYS: dict[str, tuple[type, float | None, float | None]] = {
     "screen_height": (int, 1, 10000),
 }
 
-TRAFFIC_ENV_IDS = ("highway-v0", "highway-fast-v0", "merge-v0", "roundabout-v0", "two-way-v0", "exit-v0")
-"""highway-env environments the traffic recorder supports: single agent, with a default ego action."""
+TRAFFIC_ENV_IDS = ("highway-v0", "highway-fast-v0", "merge-v0", "roundabout-v0", "two-way-v0", "exit-v0",
+                   "intersection-v0", "u-turn-v0", "racetrack-v0")
+"""highway-env environments the traffic recorder runs (single agent, a default ego action, other
+vehicles); ``parking-v0`` has no traffic and ``lane-keeping-v0`` takes no render mode."""
 
 
 def _highway_keys(env_id: str) -> set[str] | None:
@@ -268,6 +272,8 @@ def _highway_keys(env_id: str) -> set[str] | None:
         import highway_env  # noqa: F401  (registers the environments)
     except ImportError:
         return None
+    if env_id not in gym.registry:
+        return None  # an older highway-env: the recorder reports it when it runs
     entry = gym.registry[env_id].entry_point
     if isinstance(entry, str):
         module, _, attr = entry.partition(":")
