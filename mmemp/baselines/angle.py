@@ -106,7 +106,7 @@ class FftBeamformer:
     """
 
     def __init__(self, preset: RadarPreset, oversample: int = 4, min_bins: tuple[int, int] = (64, 16),
-                 dealias: bool | None = None, max_fold: int = 2, fold_margin_db: float = 1.5,
+                 dealias: bool | None = None, max_fold: int = 2, fold_margin_db: float = 2.0,
                  fold_elevation_limit_rad: float = math.radians(30.0), min_fold_gap_db: float = 3.0) -> None:
         lam = preset.wavelength_m
         half = preset.virtual_positions_m[:, 1:] / (lam / 2)  # [C, 2] (y, z) in half wavelengths

@@ -28,25 +28,37 @@ What this can and cannot tell apart:
   fold costs >= 3.6 dB at every azimuth in +-70 deg (``FftBeamformer.fold_gap_db``; 3.2 dB for
   ``cascade``). The angle itself is still taken from the full spectrum of the chosen fold.
 - Noise: a fold other than 0 is accepted only when its score beats fold 0's by
-  ``margin_db`` (1.5 dB by default); an ambiguous test keeps k = 0, the unaliased reading.
+  ``margin_db`` (2.0 dB by default); an ambiguous test keeps k = 0, the unaliased reading.
+- Multipath ghosts leave along one direction and return along another, so their TX phases
+  (departure) disagree with their RX phases (arrival) whatever the fold: the test's answer
+  for them is close to a guess (their angle and velocity were not a direction's anyway).
 
-Measured with ``python benchmarks/dealias.py`` (snapshots synthesised with the simulator's
+Measured, synthetic (``python benchmarks/dealias.py``): snapshots made with the simulator's
 phase model -- array phase ``exp(-j 2 pi u.p / lambda)``, TDM slot phase of the true velocity,
 complex white noise per channel; the cell velocity is the folded velocity's Doppler bin;
-azimuth uniform in +-60 deg, elevation in +-5 deg; ``default`` preset, 2000 trials per entry).
-Fraction of trials whose fold is right, by per-channel SNR of the cell:
+azimuth uniform in +-60 deg, elevation in +-5 deg; ``default`` preset, margin 2.0 dB, 2000
+trials per entry. Fraction of trials whose fold is right, by per-channel SNR of the cell:
 
     SNR dB   v in [-15, 15] m/s (k=0)   v in [20, 30] (k=+1)   v in [-30, -20] (k=-1)   az err (k=+-1)
-       0            0.998                    0.612                   0.624                3.2 deg
-       3            1.000                    0.871                   0.865                1.4 deg
-       5            1.000                    0.952                   0.953                1.0 deg
-       8            1.000                    0.995                   0.995                0.7 deg
-      10+           1.000                    1.000                   1.000               <0.5 deg
+       0            1.000                    0.413                   0.424                8.8 deg
+       3            1.000                    0.717                   0.714                1.8 deg
+       5            1.000                    0.846                   0.825                1.1 deg
+       8            1.000                    0.953                   0.953                0.7 deg
+      10            1.000                    0.977                   0.982                0.5 deg
+      12            1.000                    0.996                   0.995                0.4 deg
+      15+           1.000                    1.000                   1.000               <0.3 deg
 
-(median azimuth error of the aliased bands). Margin 0 dB would unfold 8 % of unaliased
-targets wrongly at 0 dB SNR (k=0 right 0.920) for 0.92 on the aliased ones; 3 dB keeps every
-k=0 but finds only 0.47 of the aliased folds at 8 dB. So unaliased targets are not hurt at
-CFAR-level SNRs, and aliased ones are right from ~5 dB per channel up.
+(median azimuth error of the aliased bands). The margin trades one column against the others:
+at 1.5 dB the aliased bands are right 0.95 at 5 dB but k=0 drops to 0.998 at 0 dB; at 0 dB
+margin k=0 is right only 0.920 at 0 dB SNR.
+
+Measured, ray-traced (``simtest radar scenes/highway.toml -o runs/hw --frames 3``, then
+``python benchmarks/dealias.py --store runs/hw``): ego at 25 m/s, CA-CFAR detections, each
+scored against the strongest truth path within a bin of its cell. Single-bounce cells: fold
+right 0.994 of 355 unaliased and 0.748 of 318 aliased ones (the rest kept at 0); at margin
+1.5 dB 0.977 and 0.805, at 2.5 dB 0.997 and 0.629. Multipath-dominated cells: 0.67 and 0.31.
+The Doppler ego velocity (RANSAC, ``mmemp.odometry.sceneflow.doppler_ego_velocity``) of the
+three frames is off by 0.35-0.70 m/s with the folds and 23-31 m/s without them.
 
 Shapes: D detections, C virtual channels (``c = tx n_rx + rx``), H fold hypotheses.
 Velocities in m/s, positive approaching (the simulator's convention).

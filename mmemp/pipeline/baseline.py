@@ -134,6 +134,9 @@ class Detector:
                 "n_channels": self.n_channels,
                 "power_map": "rdm_db: non-coherent sum over the virtual channels",
                 "angle": "FftBeamformer (zero-padded FFT, parabolic refinement, TDM Doppler compensation)",
+                "doppler_folds": {"tested": self.beamformer.fold_hypotheses.tolist(),
+                                  "margin_db": self.beamformer.fold_margin_db,
+                                  "radial_velocity": "unfolded: cell velocity + fold * 2 v_max"},
                 "snr_noise": "one noise power per frame, from the integrated map's median",
                 "labels": f"cell truth: is_multipath = multipath_fraction >= {MULTIPATH_THRESHOLD}, "
                           "object_id = dominant_object"}
