@@ -12,9 +12,22 @@ identical for the same scene file and seed), so a comparison against a regenerat
 sequence is refused instead of passing or failing for the wrong reason.
 
 Figures and their good direction: RPCDL, ghost precision and recall up; Chamfer, modified
-Hausdorff, median nearest-neighbour distances, clutter per frame and the multipath share down.
-Default tolerances: 0.5 percentage points for RPCDL, 0.02 for shares and ghost scores, 2 % of the
-baseline (at least 1 cm) for distances, 2 % (at least 1 point) for clutter per frame.
+Hausdorff, median nearest-neighbour distances, clutter per frame, the ghost share, real points lost
+and the number of frames with no points down. Ghost figures use the point classes real / ghost /
+noise (:mod:`mmemp.pipeline.truth`); mark scores are those of the checked frames and of all frames
+(:mod:`mmemp.pipeline.evaluate`). Default tolerances: 0.5 percentage points for RPCDL, 0.02 for
+shares and ghost scores, 0.01 for real points lost, 2 % of the baseline (at least 1 cm) for
+distances, 2 % (at least 1 point) for clutter per frame, none for the empty-prediction frames: a
+median over frames skips a frame with no points, so one more such frame fails the gate whatever the
+medians do.
+
+The project gates itself (``python -m mmemp.regress --check-project``, run by
+``tests/test_ci_gate.py``): a short fixed store (``ci/scene.toml``) is generated, the shipped
+pipeline -- CA-CFAR, OS-CFAR, the generator (``mmemp enhance``'s default model) and the refinement
+(``mmemp refine``'s default, on the CA-CFAR points) -- is run on it, and every figure is compared
+with ``ci/baselines/``: the store's truth digest and truth figures (simulator determinism and the
+truth it gives) and one regression baseline per method. ``--update-project-baselines`` re-records
+them (ci/baselines/README.md).
 """
 
 from __future__ import annotations
@@ -27,7 +40,8 @@ from typing import Any
 
 from mmemp.errors import MmempError
 
-__all__ = ["FIGURES", "compare_to_baseline", "add_commands", "truth_digest"]
+__all__ = ["FIGURES", "PROJECT_METHODS", "add_commands", "check_project", "compare_to_baseline", "main",
+           "project_points", "record_project_baselines", "store_figures", "truth_digest"]
 
 BASELINE_FORMAT = "mmemp-regression-baseline"
 
@@ -38,10 +52,15 @@ FIGURES: dict[str, tuple[bool, float, float]] = {
     "modified_hausdorff_m": (False, 0.01, 0.02),
     "median_nn_pred_to_truth_m": (False, 0.01, 0.02),
     "median_nn_truth_to_pred_m": (False, 0.01, 0.02),
+    "n_empty_pred_frames": (False, 0.0, 0.0),
     "clutter_per_frame": (False, 1.0, 0.02),
-    "multipath_fraction": (False, 0.02, 0.0),
-    "ghost_precision": (True, 0.02, 0.0),
-    "ghost_recall": (True, 0.02, 0.0),
+    "ghost_fraction": (False, 0.02, 0.0),
+    "ghost_precision_checked_frames": (True, 0.02, 0.0),
+    "ghost_recall_checked_frames": (True, 0.02, 0.0),
+    "real_lost_checked_frames": (False, 0.01, 0.0),
+    "ghost_precision_all_frames": (True, 0.02, 0.0),
+    "ghost_recall_all_frames": (True, 0.02, 0.0),
+    "real_lost_all_frames": (False, 0.01, 0.0),
 }
 
 
@@ -92,6 +111,13 @@ def compare_to_baseline(current: dict[str, Any], baseline: dict[str, Any], toler
     return rows
 
 
+def _check_figure_names(path: Path, doc: dict[str, Any]) -> None:
+    unknown = sorted(set(doc.get("figures", {})) - set(FIGURES))
+    if unknown:
+        raise MmempError(f"{path}: figures {', '.join(unknown)} are no longer scored (renamed or redefined); record "
+                         "the baseline again with --update")
+
+
 def _parse_tolerances(items: list[str] | None) -> dict[str, float]:
     out = {}
     for it in items or []:
@@ -131,11 +157,7 @@ def _cmd_regress(args) -> int:
     metrics = evaluate_points(args.data, args.points, progress=not args.quiet)
     current = {k: metrics.overall.get(k) for k in FIGURES}
     if args.update:
-        doc = {"format": BASELINE_FORMAT, "format_version": 1, "truth_digest": digest,
-               "points_method": metrics.method, "delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db,
-               "figures": current, "tolerances": tolerances}
-        baseline_path.parent.mkdir(parents=True, exist_ok=True)
-        baseline_path.write_text(json.dumps(doc, indent=1) + "\n")
+        _write_baseline(baseline_path, digest, metrics, tolerances)
         print(f"wrote {baseline_path}: {len([v for v in current.values() if v is not None])} figures of "
               f"{args.points} (truth digest {digest[:12]})")
         return 0
@@ -143,19 +165,216 @@ def _cmd_regress(args) -> int:
         raise MmempError(f"{baseline_path}: recorded with delta {doc.get('delta_m')} m and truth SNR "
                          f"{doc.get('truth_snr_db')} dB, these points were scored with {metrics.delta_m} m and "
                          f"{metrics.truth_snr_db} dB")
+    _check_figure_names(baseline_path, doc)
     rows = compare_to_baseline(current, doc["figures"], {**doc.get("tolerances", {}), **tolerances})
-    width = max(len(r["figure"]) for r in rows)
-    for r in rows:
-        def f(x):
-            return "-" if x is None else f"{x:.4g}"
-        mark = "REGRESSED" if r["regressed"] else "ok"
-        print(f"{r['figure']:<{width}}  baseline {f(r['baseline']):>8}  current {f(r['current']):>8}  "
-              f"tolerance {f(r['tolerance']):>7}  {mark}")
+    print(format_rows(rows))
     bad = [r["figure"] for r in rows if r["regressed"]]
     if bad:
         print(f"regression against {baseline_path}: {', '.join(bad)}", file=sys.stderr)
         return 1
     print(f"no regression against {baseline_path} ({len(rows)} figures)")
+    return 0
+
+
+def _write_baseline(path: Path, digest: str, metrics, tolerances: dict[str, float]) -> dict[str, Any]:
+    doc = {"format": BASELINE_FORMAT, "format_version": 2, "truth_digest": digest, "points_method": metrics.method,
+           "delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db,
+           "figures": {k: metrics.overall.get(k) for k in FIGURES}, "tolerances": tolerances}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    return doc
+
+
+def format_rows(rows: list[dict[str, Any]], prefix: str = "") -> str:
+    """The comparison table of :func:`compare_to_baseline` rows, one line per figure."""
+    def f(x):
+        return "-" if x is None else f"{x:.4g}"
+
+    width = max((len(r["figure"]) for r in rows), default=0)
+    return "\n".join(f"{prefix}{r['figure']:<{width}}  baseline {f(r['baseline']):>8}  current {f(r['current']):>8}  "
+                     f"tolerance {f(r['tolerance']):>7}  {'REGRESSED' if r['regressed'] else 'ok'}" for r in rows)
+
+
+# -- the project's own gate ------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+PROJECT_SCENE = ROOT / "ci" / "scene.toml"
+PROJECT_BASELINES = ROOT / "ci" / "baselines"
+#: the shipped pipeline's methods, each scored against the CI store
+PROJECT_METHODS = ("ca-cfar", "os-cfar", "generator", "refine")
+STORE_BASELINE_FORMAT = "mmemp-project-store-baseline"
+#: truth figures of the CI store; with the digest they must not move at all (the simulator is
+#: deterministic), and they say what moved when the digest does
+STORE_FIGURES = ("truth_per_frame", "paths_per_frame", "multipath_energy_fraction")
+
+
+def build_project_store(out: str | Path, scene: str | Path = PROJECT_SCENE, progress: bool = False) -> Path:
+    """Simulate the CI scene into ``out`` (radar and IMU) and return the store directory.
+
+    Dr.Jit runs on one thread meanwhile: with several, frames 4 and 5 of the CI scene come out with
+    float32 differences of about 1e-8 relative from run to run (summation order of the parallel
+    kernels), which changes the truth digest; on one thread the store is bit-identical.
+    """
+    import drjit as dr
+
+    from simtest.pipeline import generate
+    from simtest.scenario import load_scene
+
+    threads = dr.thread_count()
+    dr.set_thread_count(1)
+    try:
+        return Path(generate(load_scene(scene), out, progress=progress, sensors=("radar", "imu")))
+    finally:
+        dr.set_thread_count(threads)
+
+
+def store_figures(data: str | Path) -> dict[str, Any]:
+    """Truth figures of a store: visible truth points per frame (at the preset's ideal-detector SNR),
+    paths per frame, and the multipath share of all cell energy; with its truth digest."""
+    import numpy as np
+
+    from mmemp.pipeline.truth import visible_snr_db, visible_truth
+    from simtest.store import open_sequence
+
+    reader = open_sequence(data)
+    frames = reader.complete_frames("radar")
+    snr = visible_snr_db(reader.preset.n_virtual)
+    n_truth = n_paths = 0
+    e_real = e_mp = 0.0
+    for i in frames:
+        n_truth += len(visible_truth(reader, i, snr)["xyz_m"])
+        n_paths += len(reader.paths(i).range_m)
+        cells = reader.cells(i)
+        e_real += float(np.sum(cells.energy_real_w, dtype=np.float64))
+        e_mp += float(np.sum(cells.energy_multipath_w, dtype=np.float64))
+    return {"truth_digest": truth_digest(data), "n_frames": len(frames),
+            "truth_per_frame": n_truth / len(frames) if frames else None,
+            "paths_per_frame": n_paths / len(frames) if frames else None,
+            "multipath_energy_fraction": e_mp / (e_real + e_mp) if e_real + e_mp > 0 else None}
+
+
+def project_points(data: str | Path, progress: bool = False) -> dict[str, Path]:
+    """Run the shipped pipeline on a store with every default: method -> its points directory."""
+    from mmemp.baselines.cfar import CfarKind
+    from mmemp.models.infer import enhance_sequence
+    from mmemp.pipeline import BaselineConfig, run_baseline
+    from mmemp.refine.run import refine_points
+
+    data = Path(data)
+    out = {}
+    for kind in ("ca-cfar", "os-cfar"):
+        out[kind] = run_baseline(data, BaselineConfig(CfarKind(kind)), data / "points" / kind,
+                                 progress=progress).directory
+    out["generator"] = enhance_sequence(data, progress=progress).directory
+    out["refine"], _ = refine_points(data, data / "points" / "ca-cfar")  # mmemp refine's defaults
+    return out
+
+
+def record_project_baselines(data: str | Path, baselines: str | Path = PROJECT_BASELINES,
+                             progress: bool = False) -> list[Path]:
+    """Score the shipped pipeline on the store ``data`` and write ``baselines/`` (store.json, METHOD.json)."""
+    from mmemp.pipeline import evaluate_points
+
+    baselines = Path(baselines)
+    baselines.mkdir(parents=True, exist_ok=True)
+    figures = store_figures(data)
+    store = {"format": STORE_BASELINE_FORMAT, "format_version": 1,
+             "scene": str(PROJECT_SCENE.relative_to(ROOT)), "scene_sha256": _sha256(PROJECT_SCENE), **figures}
+    written = [baselines / "store.json"]
+    written[0].write_text(json.dumps(store, indent=1) + "\n")
+    for method, points in project_points(data, progress).items():
+        metrics = evaluate_points(data, points, progress=progress)
+        _write_baseline(baselines / f"{method}.json", figures["truth_digest"], metrics, {})
+        written.append(baselines / f"{method}.json")
+    return written
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise MmempError(f"{path}: no baseline; record the project's with `python -m mmemp.regress "
+                         "--update-project-baselines`")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise MmempError(f"{path}: damaged baseline ({exc})") from None
+
+
+def check_project(data: str | Path, baselines: str | Path = PROJECT_BASELINES, progress: bool = False
+                  ) -> tuple[list[str], str]:
+    """Compare a fresh CI store and the shipped pipeline's figures on it with ``baselines/``.
+
+    Returns:
+        (failures, each "WHAT: FIGURE baseline B, current C"; the full comparison as text).
+    """
+    from mmemp.pipeline import evaluate_points
+
+    baselines = Path(baselines)
+    store_doc = _read_json(baselines / "store.json")
+    if store_doc.get("format") != STORE_BASELINE_FORMAT:
+        raise MmempError(f"{baselines / 'store.json'}: not a project store baseline")
+    failures, lines = [], []
+    if store_doc.get("scene_sha256") != _sha256(PROJECT_SCENE):
+        failures.append(f"store: scene file {PROJECT_SCENE.relative_to(ROOT)} changed since the baseline")
+    figures = store_figures(data)
+    for name in ("truth_digest", "n_frames", *STORE_FIGURES):
+        base, cur = store_doc.get(name), figures[name]
+        same = base == cur if not isinstance(cur, float) or base is None else abs(cur - base) <= 1e-9 * abs(base)
+        lines.append(f"store  {name}: baseline {base}, current {cur}  {'ok' if same else 'CHANGED'}")
+        if not same:
+            failures.append(f"store: {name} baseline {base}, current {cur}")
+    if failures:  # the methods' figures mean nothing on other truth
+        return failures, "\n".join(lines)
+    points = project_points(data, progress)
+    for method in PROJECT_METHODS:
+        path = baselines / f"{method}.json"
+        doc = _read_json(path)
+        _check_figure_names(path, doc)
+        metrics = evaluate_points(data, points[method], progress=progress)
+        rows = compare_to_baseline({k: metrics.overall.get(k) for k in FIGURES}, doc["figures"],
+                                   doc.get("tolerances", {}))
+        lines.append(format_rows(rows, prefix=f"{method:<10} "))
+        failures += [f"{method}: {r['figure']} baseline {r['baseline']}, current {r['current']}"
+                     for r in rows if r["regressed"]]
+    return failures, "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m mmemp.regress --check-project | --update-project-baselines [--store DIR]``."""
+    import argparse
+    import tempfile
+
+    ap = argparse.ArgumentParser(prog="python -m mmemp.regress",
+                                 description="The project's own regression gate on the CI store (ci/scene.toml)")
+    mode = ap.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--check-project", action="store_true", help="compare with ci/baselines (exit 1 on a regression)")
+    mode.add_argument("--update-project-baselines", action="store_true",
+                      help="re-record ci/baselines (commit them with the reason in the message)")
+    ap.add_argument("--store", help="where to generate the CI store (default: a temporary directory)")
+    ap.add_argument("--baselines", default=str(PROJECT_BASELINES), help="baselines directory (default ci/baselines)")
+    args = ap.parse_args(argv)
+    try:
+        with tempfile.TemporaryDirectory(prefix="mmemp_ci_") as tmp:
+            store = Path(args.store) if args.store else Path(tmp) / "store"
+            if store.exists():
+                raise MmempError(f"{store}: exists; the gate generates a fresh store (give a new --store)")
+            build_project_store(store)
+            if args.update_project_baselines:
+                for p in record_project_baselines(store, args.baselines):
+                    print(f"wrote {p}")
+                return 0
+            failures, text = check_project(store, args.baselines)
+    except MmempError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(text)
+    if failures:
+        print("project gate failed:\n  " + "\n  ".join(failures), file=sys.stderr)
+        return 1
+    print("project gate: no regression")
     return 0
 
 
@@ -174,3 +393,7 @@ def add_commands(subparsers) -> None:
                    help=f"absolute tolerances overriding the defaults; figures: {', '.join(FIGURES)}")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_regress)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -46,19 +46,31 @@ def write_summary(data: str | Path, report: str | Path) -> Path:
         lines += ["## Point clouds against the radar-visible truth", "",
                   f"delta = {first.get('delta_m')} m; truth = single-bounce points with SNR >= "
                   f"{_f(first.get('truth_snr_db'))} dB (rows marked camera truth: image features lifted with "
-                  "the exact depth, as in the paper). CD, MHD, median NN: median over frames; clutter, RPCDL, "
-                  "ghosts: pooled over frames. Ghost precision/recall score the points a method marks as "
-                  "spurious (none for a plain detector).", "",
+                  "the exact depth, as in the paper). CD, MHD, median NN: median over frames, leaving out the "
+                  "frames where they are undefined; 'empty frames' counts them (no points / no truth), so a "
+                  "method that outputs nothing on hard frames shows it. Clutter, RPCDL, classes: pooled over "
+                  "frames. Classes: ghost = RD cell mostly multipath and not noise, noise = cell path energy "
+                  "below the noise power. Mark scores (ghost precision / recall, real points lost) are those of "
+                  "the checked frames (refinement cannot check the first F-1 frames of a sequence); none for a "
+                  "plain detector.", "",
                   "| points | pts/frame | clutter/frame | RPCDL % | Chamfer m | mod. Hausdorff m | median NN p->t m "
-                  "| ghosts % | ghost precision | ghost recall |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| empty frames (no points / no truth) | ghosts % | noise % | checked frames | ghost precision "
+                  "| ghost recall | real lost % |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, m in rows:
             o = m["overall"]
+
+            def pct(key: str) -> str:
+                return _f(100 * o[key] if o.get(key) is not None else None, ".1f")
+
+            empty = (f"{o['n_empty_pred_frames']} / {o['n_empty_truth_frames']}" if "n_empty_pred_frames" in o
+                     else "not counted (old metrics.json)")
             lines.append(f"| {name} | {_f(o.get('points_per_frame'), '.1f')} | {_f(o.get('clutter_per_frame'), '.1f')} "
                          f"| {_f(o.get('rpcdl_pct'), '.1f')} | {_f(o.get('chamfer_m'))} | "
-                         f"{_f(o.get('modified_hausdorff_m'))} | {_f(o.get('median_nn_pred_to_truth_m'))} | "
-                         f"{_f(100 * o['ghost_fraction'] if o.get('ghost_fraction') is not None else None, '.1f')} | "
-                         f"{_f(o.get('ghost_precision'))} | {_f(o.get('ghost_recall'))} |")
+                         f"{_f(o.get('modified_hausdorff_m'))} | {_f(o.get('median_nn_pred_to_truth_m'))} | {empty} | "
+                         f"{pct('ghost_fraction')} | {pct('noise_fraction')} | {_f(o.get('n_checked_frames'), 'd')} | "
+                         f"{_f(o.get('ghost_precision_checked_frames'))} | {_f(o.get('ghost_recall_checked_frames'))} "
+                         f"| {pct('real_lost_checked_frames')} |")
         lines.append("")
     figs = sorted((data / "points").glob("*.png"))
     if figs:

@@ -67,9 +67,15 @@ def _distances_vs_threshold(sweeps: Sequence[SweepResult], path: Path) -> Path:
     axes = fig.subplots(1, 2)
     for ax, key, name in zip(axes, ("chamfer_m", "modified_hausdorff_m"), ("Chamfer distance", "modified Hausdorff")):
         for k, s in enumerate(sweeps):
-            ax.plot(s.column("threshold_db"), s.column(key), "o-", color=_colour(s.method, k), label=s.method.upper())
+            t, c = s.column("threshold_db"), _colour(s.method, k)
+            ax.plot(t, s.column(key), "o-", color=c, label=s.method.upper())
+            # a median over frames skips frames with no points: say how many, at every threshold that has any
+            empty = [r.get("n_empty_pred_frames") or 0 for r in s.rows]
+            for x, y, n in zip(t, s.column(key), empty):
+                if n and np.isfinite(y):
+                    ax.annotate(f"{n} empty", (x, y), textcoords="offset points", xytext=(3, 4), fontsize=6, color=c)
         ax.set_xlabel("CFAR threshold above the noise estimate [dB]")
-        ax.set_ylabel(f"{name} [m] (median over frames)")
+        ax.set_ylabel(f"{name} [m] (median over frames with points)")
         ax.grid(True, alpha=0.3)
         ax.legend()
     fig.suptitle(_subtitle(sweeps), fontsize=8)
