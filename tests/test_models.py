@@ -323,6 +323,43 @@ def test_shipped_model_runs(store):
     assert np.min(np.abs(cloud.range_m - np.hypot(12.0, 2.0))) < 0.5
 
 
+def test_inference_path_gives_the_plain_networks_detections(store):
+    """Naive twin: the Enhancer's network (batch norm folded into the convolutions, channels-last,
+    in-place activations, inference mode) against the checkpoint's plain eval-mode network."""
+    from mmemp.baselines.angle import detections_to_pointcloud, estimate_noise_power
+    from simtest.store import open_sequence
+
+    r = open_sequence(store)
+    enh = Enhancer(None, r.preset)
+    plain = load_generator(DEFAULT_MODEL).net  # eval mode, batch norm apart, contiguous layout
+    assert plain.down[0][0].norm.__class__.__name__ == "BatchNorm2d"
+    for i in r.complete_frames():
+        cube, rdm = r.rd_cube(i), r.rdm_db(i)
+        x = enh.features_of(rdm, cube)
+        with torch.no_grad():
+            p_ref = torch.sigmoid(plain(torch.from_numpy(x)[None]))[0].numpy()
+        p = enh.probability(x)
+        assert p.shape == p_ref.shape == (256, 64)
+        assert np.abs(p - p_ref).max() < 1e-5
+        mask_ref = p_ref >= enh.threshold
+        assert mask_ref.sum() >= 5  # the floor and the target
+        # the same detections wherever float rounding cannot flip a cell (no cell is that close here)
+        boundary = np.abs(p_ref - enh.threshold) < 1e-5
+        assert boundary.sum() == 0
+        cloud = enh.cloud(cube, rdm)
+        noise_w = estimate_noise_power(10.0 ** (rdm.astype(np.float64) / 10.0), r.preset.n_virtual)
+        ref = detections_to_pointcloud(cube, mask_ref, r.preset, noise_power=noise_w)
+        assert np.array_equal(cloud.range_bin, ref.range_bin) and np.array_equal(cloud.doppler_bin, ref.doppler_bin)
+        assert np.allclose(cloud.xyz_m, ref.xyz_m) and np.allclose(cloud.snr_db, ref.snr_db)
+    # a batch gives each frame's probabilities
+    both = enh.probability(np.stack([x, x]))
+    assert both.shape == (2, 256, 64) and np.allclose(both[1], p, atol=1e-6)
+    # and training is untouched: with a graph recorded the activations are not in place
+    net = UNetGenerator(2, base_channels=4, depth=2, coords=False, n_range=32).train()
+    net(torch.randn(2, 2, 32, 16, requires_grad=True)).sum().backward()
+    assert all(q.grad is not None for q in net.parameters())
+
+
 def test_matched_clutter_interpolates_between_sweep_points():
     from mmemp.models.compare import at_clutter
 

@@ -72,7 +72,7 @@ class Enhancer:
         x = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32)).to(self.device)
         one = x.ndim == 3
         x = (x[None] if one else x).contiguous(memory_format=torch.channels_last)
-        p = torch.sigmoid(self.net(x)).cpu().numpy()
+        p = torch.sigmoid_(self.net(x)).cpu().numpy()
         return p[0] if one else p
 
     def cloud(self, rd_cube: np.ndarray, rdm_db: np.ndarray, probability: np.ndarray | None = None,

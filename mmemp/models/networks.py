@@ -46,7 +46,9 @@ class _Conv(nn.Module):
         self.norm: nn.Module = nn.BatchNorm2d(c_out) if norm else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.leaky_relu(self.norm(self.conv(_wrap_doppler(x, self.pad))), 0.1)
+        y = self.norm(self.conv(_wrap_doppler(x, self.pad)))
+        # in place when no graph is recorded (inference): y is this layer's own fresh output
+        return F.leaky_relu(y, 0.1, inplace=not torch.is_grad_enabled())
 
 
 class _Block(nn.Sequential):
