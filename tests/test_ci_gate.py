@@ -65,8 +65,8 @@ def test_gate_names_a_simulator_change(ci_store, tmp_path):
 def test_gate_names_a_method_that_drops_frames(ci_store, tmp_path):
     """A method that outputs nothing on two frames: its medians over frames need not get worse, but the
     gate fails on the empty-frame count (and on RPCDL)."""
-    from mmemp.pipeline import BaselineConfig, PointsDirectory, PointsWriter, evaluate_points, run_baseline
     from mmemp.baselines.cfar import CfarKind
+    from mmemp.pipeline import BaselineConfig, PointsDirectory, PointsWriter, evaluate_points, run_baseline
     from mmemp.pointcloud import PointCloud
     from simtest.store import open_sequence
 

@@ -14,8 +14,8 @@ from conftest import scene_toml
 from mmemp.baselines.cfar import CfarKind
 from mmemp.cli import METHODS, main
 from mmemp.errors import MmempError
-from mmemp.metrics import GeometryResult, GhostResult
 from mmemp.labels.truth import noise_floor_w
+from mmemp.metrics import GeometryResult, GhostResult
 from mmemp.pipeline import (
     PointsDirectory,
     PointsWriter,

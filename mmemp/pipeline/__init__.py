@@ -12,7 +12,8 @@ The unit of exchange between detectors and ``evaluate`` (the generator will writ
     metrics.json                   written by evaluate: per-frame table and overall figures
     metrics/000012.json|npz        GeometryResult of frame 12 (NN-distance arrays in the npz)
     metrics/ghost_000012.json|npz  GhostResult of frame 12
-    metrics/ghost_pooled.json|npz  GhostResult of all frames together
+    metrics/ghost_pooled_all_frames.json|npz      GhostResult of all frames together
+    metrics/ghost_pooled_checked_frames.json|npz  ... of the frames that carry marks
 
 An ``NNNNNN.npz`` may also hold an optional [N] bool array ``spurious``: the points a ghost-removal
 method marks as multipath but keeps so they can be scored. Without it nothing is marked (a
@@ -27,14 +28,16 @@ Truth used by evaluate
   ``is_multipath = multipath_fraction >= 0.5`` (at least half the cell's path energy arrived over
   >= 2 interactions), ``object_id = dominant_object``. Points without bins keep the labels they
   carry. A point is a *noise* detection when its cell's path energy (real plus multipath) is
-  below the cell's mean noise power, and a *ghost* when it is multipath and not noise.
+  below the expected noise power of a cell, a *ghost* when it is multipath and not noise, and
+  *real* otherwise (:mod:`mmemp.pipeline.truth`; every ghost figure uses these classes).
 - The radar-visible truth cloud is the store's single-bounce first-interaction points (radar
   frame) whose per-path SNR is at least ``truth_snr_db``; see :func:`visible_snr_db` for the
   default and why.
 
 Aggregation over frames (metrics.json "overall"): Chamfer, modified Hausdorff and the median NN
 distances are medians over frames of the per-frame values (each frame's figure is the defined
-metric; pooling would weight frames by point count). Clutter is the total and the mean per frame.
+metric; pooling would weight frames by point count); frames where they are undefined (no points,
+or no truth) are left out and counted beside them (``n_empty_pred_frames``, ``n_empty_truth_frames``). Clutter is the total and the mean per frame.
 RPCDL, ghost counts and ghost precision/recall are pooled over all points of all frames (they
 are fractions of points, so pooling is the meaningful figure); the median of per-frame RPCDL is
 given too.

@@ -197,9 +197,7 @@ class SequenceMetrics:
     def from_frames(cls, method: str, evaluations: Sequence[FrameEvaluation], delta_m: float,
                     truth_snr_db: float, truth: str = "radar") -> SequenceMetrics:
         """Aggregate per-frame evaluations."""
-        from mmemp.metrics import RPCDL_DEFINITION
-
-        from mmemp.metrics import median_over_frames
+        from mmemp.metrics import RPCDL_DEFINITION, median_over_frames
 
         rows = [e.row() for e in evaluations]
         n_frames = len(rows)

@@ -60,7 +60,7 @@ def write_summary(data: str | Path, report: str | Path) -> Path:
         for name, m in rows:
             o = m["overall"]
 
-            def pct(key: str) -> str:
+            def pct(key: str, o: dict = o) -> str:
                 return _f(100 * o[key] if o.get(key) is not None else None, ".1f")
 
             empty = (f"{o['n_empty_pred_frames']} / {o['n_empty_truth_frames']}" if "n_empty_pred_frames" in o
