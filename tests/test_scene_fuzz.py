@@ -464,6 +464,22 @@ def test_cli_check_is_one_line_or_ok(tmp_path):
     assert r.returncode == 2 and "not a regular file" in r.stderr and len(r.stderr.splitlines()) == 1
 
 
+@settings(max_examples=4, deadline=None, derandomize=True, database=None,
+          suppress_health_check=list(HealthCheck))
+@given(cases())
+def test_cli_check_on_generated_cases(case):
+    """The real CLI in a subprocess: exit 0 with one summary line, or exit 2 with one error line."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = materialize(case, Path(tmp))
+        r = _cli("check", str(path))
+    errors = r.stderr.splitlines()
+    if r.returncode == 0:
+        assert r.stdout.count("\n") == 1 and all(e.startswith("warning: ") for e in errors), r.stderr
+    else:
+        assert r.returncode == 2 and len(errors) == 1 and errors[0].startswith("error: "), r.stderr
+        assert str(path) in errors[0], errors[0]
+
+
 def measure(n: int, seed: int = 0) -> Counter:
     """Class counts of ``n`` generated cases (same cases for the same n and seed)."""
     import resource

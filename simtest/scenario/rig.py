@@ -253,8 +253,8 @@ _TRAFFIC_KEYS: dict[str, tuple[type, float | None, float | None]] = {
     "simulation_frequency": (int, 1, 1000),
     "policy_frequency": (int, 1, 1000),
     "duration": (float, 0, L.MAX_DURATION_S),
-    "ego_spacing": (float, 0, 1000),
-    "vehicles_density": (float, 0, 100),
+    "ego_spacing": (float, None, 1000),       # > 0
+    "vehicles_density": (float, None, 100),   # > 0
     "screen_width": (int, 1, 10000),
     "screen_height": (int, 1, 10000),
 }
@@ -265,8 +265,8 @@ TRAFFIC_ENV_IDS = ("highway-v0", "highway-fast-v0", "merge-v0", "roundabout-v0",
 vehicles); ``parking-v0`` has no traffic and ``lane-keeping-v0`` takes no render mode."""
 
 
-def _highway_keys(env_id: str) -> set[str] | None:
-    """The config keys ``env_id`` knows, or None when highway-env is not installed."""
+def _highway_defaults(env_id: str) -> dict | None:
+    """The default config of ``env_id`` (its known keys), or None when highway-env is not installed."""
     try:
         import gymnasium as gym
         import highway_env  # noqa: F401  (registers the environments)
@@ -280,7 +280,7 @@ def _highway_keys(env_id: str) -> set[str] | None:
         import importlib
 
         entry = getattr(importlib.import_module(module), attr)
-    return set(entry.default_config())
+    return dict(entry.default_config())
 
 
 def _check_traffic_value(t: Table, key: str, value) -> None:
@@ -301,18 +301,23 @@ def read_traffic(t: Table) -> TrafficConfig:
     cfg: dict = {}
     for key, (typ, lo, hi) in _TRAFFIC_KEYS.items():
         if cfg_t.has(key):
-            read = cfg_t.int if typ is int else cfg_t.float
-            cfg[key] = read(key, min=lo, max=hi)
-    if "initial_lane_id" in cfg and cfg["initial_lane_id"] >= cfg.get("lanes_count", 4):
-        cfg_t.fail(f"must be < lanes_count ({cfg.get('lanes_count', 4)}), got {cfg['initial_lane_id']}",
+            if typ is int:
+                cfg[key] = cfg_t.int(key, min=lo, max=hi)
+            else:
+                cfg[key] = cfg_t.float(key, min=lo, max=hi, positive=lo is None)
+    others = [key for key in cfg_t._data if key not in cfg]
+    need = others or ("policy_frequency" in cfg and "simulation_frequency" not in cfg) or (
+        "initial_lane_id" in cfg and "lanes_count" not in cfg)
+    known = _highway_defaults(env_id) if need else None  # importing highway-env takes seconds
+    merged = {**(known or {}), **cfg}
+    if "initial_lane_id" in cfg and "lanes_count" in merged and cfg["initial_lane_id"] >= merged["lanes_count"]:
+        cfg_t.fail(f"must be < lanes_count ({merged['lanes_count']}), got {cfg['initial_lane_id']}",
                    "initial_lane_id")
-    if "policy_frequency" in cfg and cfg["policy_frequency"] != cfg.get("simulation_frequency", 15):
-        cfg_t.fail(f"must equal simulation_frequency ({cfg.get('simulation_frequency', 15)}) so that every "
-                   "sub-step is recorded; leave it out", "policy_frequency")
-    known = _highway_keys(env_id)
-    for key in list(cfg_t._data):
-        if key in cfg:
-            continue
+    sim_f = merged.get("simulation_frequency")
+    if "policy_frequency" in cfg and sim_f is not None and cfg["policy_frequency"] != sim_f:
+        cfg_t.fail(f"must equal simulation_frequency ({sim_f}) so that every sub-step is recorded; "
+                   "leave it out", "policy_frequency")
+    for key in others:
         if known is not None and key not in known:
             hint = difflib.get_close_matches(key, sorted(known), n=1)
             cfg_t.fail(f"unknown highway-env setting {show(key)} for {env_id}"
