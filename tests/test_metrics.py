@@ -198,3 +198,37 @@ def test_ghost_result_save_load(tmp_path):
     back = GhostResult.load(tmp_path)
     assert back.to_dict() == g.to_dict() and np.array_equal(back.marks, g.marks)
     assert math.isclose(json.loads((tmp_path / "ghost.json").read_text())["precision"], g.precision)
+
+
+def test_point_classes_from_cells_and_their_round_trip(tmp_path):
+    """real / ghost / noise from the cell truth: noise is decided by path energy against the noise power,
+    before the multipath fraction, so a faint multipath-only cell is noise, not a ghost."""
+    from types import SimpleNamespace
+
+    from mmemp.pipeline.truth import label_points
+    from mmemp.pointcloud import POINT_CLASSES
+
+    noise_w = 1.0
+    real_e = np.array([[5.0, 0.0, 0.2, 0.0]])
+    mp_e = np.array([[1.0, 4.0, 0.0, 0.5]])  # cells: real, ghost, faint real (noise), faint multipath (noise)
+    with np.errstate(invalid="ignore"):
+        frac = mp_e / (real_e + mp_e)
+    cells = SimpleNamespace(energy_real_w=real_e, energy_multipath_w=mp_e, multipath_fraction=frac,
+                            dominant_object=np.zeros((1, 4), np.int16))
+    n = 4
+    cloud = PointCloud.from_spherical(np.arange(1.0, 5.0), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+                                      range_bin=np.zeros(n, int), doppler_bin=np.arange(n))
+    raw = label_points(cloud, cells)
+    assert raw.is_noise is None and raw.is_ghost is None and raw.point_class is None
+    assert np.array_equal(raw.is_multipath, [False, True, False, True])
+    lab = label_points(cloud, cells, noise_w)
+    assert [POINT_CLASSES[c] for c in lab.point_class] == ["real", "ghost", "noise", "noise"]
+    assert np.array_equal(lab.is_ghost, [False, True, False, False])
+    assert np.array_equal(lab.is_real, [True, False, False, False])
+    back = PointCloud.load(lab.save(tmp_path / "c"))
+    assert np.array_equal(back.is_noise, lab.is_noise)
+    assert np.array_equal(back.select(np.array([1, 3])).point_class, [1, 2])
+    assert PointCloud.concatenate([lab, raw]).is_noise is None  # kept only when every cloud has it
+    assert np.array_equal(PointCloud.concatenate([lab, lab]).is_ghost, np.tile(lab.is_ghost, 2))
+    with pytest.raises(ValueError, match="label field"):
+        PointCloud(**{k: v for k, v in cloud.arrays().items()}, is_noise=np.zeros(n, bool))
