@@ -211,7 +211,8 @@ class SequenceWriter:
         if name in sub:
             del sub[name]
         a = np.asarray(value)
-        arr = sub.create_array(name, shape=a.shape, dtype=a.dtype, chunks=a.shape if a.size else None)
+        # one chunk; an empty array (a frame without paths) still needs chunk sides >= 1
+        arr = sub.create_array(name, shape=a.shape, dtype=a.dtype, chunks=tuple(max(n, 1) for n in a.shape))
         if a.size:
             arr[...] = a
 
