@@ -97,22 +97,23 @@ class Pipeline:
         self.clouds, self.prepared, self.T_rel, self.time_s = [], [], [], []
 
     def push(self, rd_cube: np.ndarray, rdm_db: np.ndarray, time_s: float):
-        """(cloud, spurious marks or None, refined cloud or None, {stage: ms}) of one new frame."""
+        """(cloud, spurious marks or None, refined cloud or None, {stage: wall ms}, {stage: CPU ms}) of one
+        new frame (CPU: the process's, all its threads; steadier than the wall clock on a shared machine)."""
         from types import SimpleNamespace
 
         from mmemp.refine.evaluate import refine_frame
 
         enh = self.enhancer
-        ms = {}
-        t0 = time.perf_counter()
+        ms, cpu = {}, {}
+        clock = [(time.perf_counter(), time.process_time())]
         prob = enh.probability(enh.features_of(rdm_db, rd_cube))
-        t1 = time.perf_counter()
+        clock.append((time.perf_counter(), time.process_time()))
         cloud = enh.cloud(rd_cube, rdm_db, prob)
-        t2 = time.perf_counter()
+        clock.append((time.perf_counter(), time.process_time()))
         prep = self.flow.prepare(cloud.xyz_m, cloud.radial_velocity_mps, cloud.snr_db)
         if self.prepared:
             self.T_rel.append(self.flow.estimate(self.prepared[-1], prep, time_s - self.time_s[-1]).T_pc)
-        t3 = time.perf_counter()
+        clock.append((time.perf_counter(), time.process_time()))
         self.clouds.append(cloud)
         self.prepared.append(prep)
         self.time_s.append(time_s)
@@ -124,10 +125,10 @@ class Pipeline:
             marks = refine_frame(seq, self.clouds, np.asarray(self.T_rel), k, self.config, None,
                                  self.classifier)["spurious"]
             refined = cloud.select(~marks)
-        t4 = time.perf_counter()
-        for name, a, b in zip(STAGES, (t0, t1, t2, t3), (t1, t2, t3, t4)):
-            ms[name] = 1e3 * (b - a)
-        return cloud, marks, refined, ms
+        clock.append((time.perf_counter(), time.process_time()))
+        for name, a, b in zip(STAGES, clock[:-1], clock[1:]):
+            ms[name], cpu[name] = 1e3 * (b[0] - a[0]), 1e3 * (b[1] - a[1])
+        return cloud, marks, refined, ms, cpu
 
 
 def check_against_commands(data: Path, pipe: Pipeline, frames: list, out: Path) -> None:
@@ -142,7 +143,7 @@ def check_against_commands(data: Path, pipe: Pipeline, frames: list, out: Path) 
     pipe.reset()
     agree = total = 0
     for i, (cube, rdm, t_s) in frames:
-        cloud, marks, _, _ = pipe.push(cube, rdm, t_s)
+        cloud, marks, _, _, _ = pipe.push(cube, rdm, t_s)
         c_ref, m_ref = marked.load(i)
         assert len(c_ref) == len(cloud), (i, len(c_ref), len(cloud))
         if marks is not None:
@@ -184,13 +185,14 @@ def main() -> None:
         F = pipe.config.stability.frames
         if len(frames) < F:
             raise SystemExit(f"need at least {F} frames, the store has {len(frames)}")
-        rows, n_in, n_out = [], [], []
+        rows, cpu_rows, n_in, n_out = [], [], [], []
         for rep in range(1 + args.repeats):  # pass 0: warm-up (oneDNN kernels, FFT plans, caches)
             pipe.reset()
             for _, (cube, rdm, t_s) in frames:
-                cloud, marks, refined, ms = pipe.push(cube, rdm, t_s)
+                cloud, marks, refined, ms, cpu = pipe.push(cube, rdm, t_s)
                 if rep and marks is not None:
                     rows.append(ms)
+                    cpu_rows.append(cpu)
                     n_in.append(len(cloud))
                     n_out.append(len(refined))
         if args.check:
@@ -201,9 +203,13 @@ def main() -> None:
           f"torch threads {torch.get_num_threads()}")
     print(f"points per frame: {np.median(n_in):.0f} from the generator, {np.median(n_out):.0f} after refinement "
           f"(medians)")
+    cpu_med = {s: float(np.median([r[s] for r in cpu_rows])) for s in STAGES}
+    cpu_total = float(np.median([sum(r.values()) for r in cpu_rows]))
+    print(f"{'stage':<10} {'wall ms':>8} {'min':>8} {'share':>6} {'CPU ms':>8}   (medians per frame)")
     for s in STAGES:
         v = [r[s] for r in rows]
-        print(f"{s:<10} {med[s]:8.2f} ms per frame (median; min {min(v):.2f}; {100 * med[s] / total:.0f} %)")
+        print(f"{s:<10} {med[s]:8.2f} {min(v):8.2f} {100 * med[s] / total:5.0f}% {cpu_med[s]:8.2f}")
+    print(f"{'total':<10} {total:8.2f} {min(sum(r.values()) for r in rows):8.2f} {'':>6} {cpu_total:8.2f}")
     print(f"pipeline_ms={total:.1f} " + " ".join(f"{s}_ms={med[s]:.1f}" for s in STAGES))
 
 
