@@ -11,6 +11,8 @@ with the energies of :class:`simtest.truth.radar.CellTruth` (noise-free, each pa
 response summed incoherently) and the noise floor the expected thermal-noise power of one cell of
 the channel-integrated map, ``n_virtual * noise_cell_power_w(noise_power_w, R, D)`` (the scale of
 the cell energies; on the default preset -146.8 dBW, which the simulated maps reproduce to 0.1 dB).
+The same noise floor is the reference of the evaluation's *noise* class
+(:func:`mmemp.pipeline.truth.truth_noise_power_w`: a detection whose cell holds less path energy).
 
 ``TRUTH_MARGIN_DB = 3`` dB: a cell whose single-bounce energy is at least twice the noise power.
 For the 12-channel default preset an ideal detector at Pfa 1e-4 finds a lone point at 1.7 dB
