@@ -153,6 +153,7 @@ POINT = {"name": "p", "shape": "point", "rcs_m2": 1.0, "position_m": [10, 0, 1]}
     ([BOX], None, {"count": 10**9}, "[frames.count] must be <= 100000, got 1000000000"),
     ([BOX], None, {"count": True}, "[frames.count] must be an integer"),
     ([BOX], None, {"period_s": float("inf")}, "[frames.period_s] must be a finite number"),
+    ([BOX], None, {"period_s": 0.001}, "[frames.period_s] must be >= the radar frame's duration (3.46 ms"),
     ([dict(BOX, name="../car")], None, None, "[objects[0].name] '../car' is not a valid name"),
     ([dict(BOX, name="x" * 65)], None, None, "is not a valid name"),
     ([dict(BOX, name=".car")], None, None, "is not a valid name"),

@@ -14,6 +14,7 @@ import re
 MAX_FRAMES = 100_000            # radar frames of one scene (about 3 h at 10 Hz)
 MAX_PERIOD_S = 60.0             # time between two radar frames
 MAX_DURATION_S = 3600.0         # simulated time of a scene or of its traffic
+MAX_PATHS_S = 4 * 3600.0        # the waypoint paths of the ego and all actors together
 MAX_COORD_M = 100_000.0         # |x|, |y|, |z| of a pose or waypoint (100 km around the origin)
 MAX_SIZE_M = 10_000.0           # box/plane edge, cylinder radius or height
 MAX_SPEED_MPS = 340.0           # the speed of sound: no road user, ego or object is faster

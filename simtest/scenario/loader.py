@@ -41,6 +41,7 @@ from simtest.scenario.rig import (
     TrafficConfig,
     _rpy,
     motion_trajectory,
+    path_duration_s,
     read_actor,
     read_camera,
     read_imu,
@@ -239,6 +240,9 @@ def load_scene(path: str | Path) -> Scenario:
     frames = FramesConfig(count=fr.int("count", min=1, max=L.MAX_FRAMES),
                           period_s=fr.float("period_s", positive=True, max=L.MAX_PERIOD_S, unit="s"),
                           start_s=fr.float("start_s", 0.0, min=-L.MAX_DURATION_S, max=L.MAX_DURATION_S, unit="s"))
+    if frames.period_s < preset.frame_duration_s:
+        fr.fail(f"must be >= the radar frame's duration ({preset.frame_duration_s * 1e3:.3g} ms of preset "
+                f"'{preset.name}'), got {frames.period_s:g} s", "period_s")
     duration_s = frames.count * frames.period_s
     rig_kw: dict = {}
     if rig:
@@ -279,15 +283,19 @@ def load_scene(path: str | Path) -> Scenario:
         _check_name(ot, obj.name, names, "object")
         objects.append(obj)
     actors = []
-    tracks: dict[str, object] = {}  # "ego" or actor name -> Trajectory of waypoint motions
-    if rig_kw["ego"].kind is MotionKind.WAYPOINTS:
-        tracks["ego"] = motion_trajectory(ego_t, rig_kw["ego"])
-    for at in top.tables("actors", max_count=L.MAX_OBJECTS):
+    actor_tables = top.tables("actors", max_count=L.MAX_OBJECTS)
+    for at in actor_tables:
         actors.append(read_actor(at, preset.fc_hz))
         _check_name(at, actors[-1].name, names, "actor")
-        if actors[-1].motion.kind is MotionKind.WAYPOINTS:
-            tracks[actors[-1].name] = motion_trajectory(at, actors[-1].motion)
     rig_kw["actors"] = tuple(actors)
+    # waypoint paths become trajectories here, so that a path the builder refuses fails at load
+    paths = [("ego", ego_t, rig_kw["ego"])] if rig_kw["ego"].kind is MotionKind.WAYPOINTS else []
+    paths += [(a.name, at, a.motion) for a, at in zip(actors, actor_tables) if a.motion.kind is MotionKind.WAYPOINTS]
+    total = sum(path_duration_s(t, m) for _, t, m in paths)
+    if total > L.MAX_PATHS_S:
+        top.fail(f"the waypoint paths of the ego and actors take at least {total:.0f} s in all, more than the "
+                 f"limit of {L.MAX_PATHS_S:g} s; shorten them or raise their speeds")
+    tracks = {name: motion_trajectory(t, m) for name, t, m in paths}  # "ego" or actor name -> Trajectory
     solver = SolverConfig(max_depth=so.int("max_depth", 3, min=1, max=L.MAX_DEPTH),
                           samples_per_src=so.int("samples_per_src", 1_000_000, min=1000, max=L.MAX_SAMPLES),
                           specular=so.bool("specular", True), diffuse=so.bool("diffuse", True),

@@ -158,6 +158,15 @@ def _path_duration_s(wp, speeds) -> float:
     return sum(2 * math.dist(a, b) / (va + vb) for a, b, va, vb in zip(wp, wp[1:], speeds, speeds[1:]))
 
 
+def path_duration_s(t: Table, m: MotionConfig) -> float:
+    """Time along a waypoint motion's path (s); ScenarioError above MAX_DURATION_S."""
+    duration = _path_duration_s(m.waypoints_xy_m, m.speeds_mps)
+    if duration > L.MAX_DURATION_S:
+        t.fail(f"the path takes at least {duration:.0f} s at these speeds, more than the limit of "
+               f"{L.MAX_DURATION_S:g} s; raise speeds_mps or shorten the path", "waypoints_xy_m")
+    return duration
+
+
 def motion_trajectory(t: Table, m: MotionConfig):
     """The :class:`~simtest.motion.trajectory.Trajectory` of a waypoint motion, built to check it.
 
@@ -166,10 +175,7 @@ def motion_trajectory(t: Table, m: MotionConfig):
     """
     from simtest.motion.trajectory import Trajectory, TrajectoryError
 
-    duration = _path_duration_s(m.waypoints_xy_m, m.speeds_mps)
-    if duration > L.MAX_DURATION_S:
-        t.fail(f"the path takes at least {duration:.0f} s at these speeds, more than the limit of "
-               f"{L.MAX_DURATION_S:g} s; raise speeds_mps or shorten the path", "waypoints_xy_m")
+    path_duration_s(t, m)
     try:
         return Trajectory.from_waypoints(np.asarray(m.waypoints_xy_m), np.asarray(m.speeds_mps), z_m=m.z_m,
                                          t0_s=m.start_s)
