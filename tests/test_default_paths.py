@@ -33,7 +33,6 @@ def drive(tmp_path_factory) -> dict:
     d = tmp_path_factory.mktemp("default_paths")
     (d / "rig.toml").write_text(RIG)
     store = generate(load_scene(d / "rig.toml"), d / "store", progress=False)
-    store = Path(store) if store is not None else d / "store"
     points = store / "points" / "generator"
     assert mmemp_main(["enhance", str(store), "-q"]) == 0  # default model, threshold and output
     injected = _inject_ghosts(store, points, store / "points" / "generator_ghosts")

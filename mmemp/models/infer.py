@@ -57,7 +57,11 @@ class Enhancer:
         self.threshold = ckpt.threshold if threshold is None else float(threshold)
         if not 0.0 < self.threshold < 1.0:
             raise MmempError(f"threshold must lie in (0, 1), got {self.threshold}")
-        # channels-last runs oneDNN's convolutions without layout reorders (about 20 % faster on a CPU)
+        # Measured per frame on one thread (CPU time, benchmarks/pipeline.py frames): the plain eval
+        # network 26 ms; batch norm folded 25; + channels-last (oneDNN convolutions without layout
+        # reorders) 17.7; + in-place activations 17.0. Not used: torch.jit.trace + freeze (15.1, but
+        # deprecated in torch 2.13) and torch.compile (14.0 after 150 s of compilation per process).
+        # What is left is the convolutions' arithmetic (~1.2 GFLOP a frame).
         self.net = ckpt.net.fused().to(self.device, memory_format=torch.channels_last)
         self.pairs = coherence_pairs(preset) if self.features.needs_cube else None
         self.beamformer = FftBeamformer(preset)
