@@ -72,9 +72,8 @@ def truth_digest(data: str | Path) -> str:
     h = hashlib.sha256()
     for i in reader.complete_frames("radar"):
         h.update(reader.record(i, "radar")["digest"].encode())
-    truth = Path(data) / "frames" / "truth.json"
-    if truth.exists():
-        h.update(json.loads(truth.read_text())["digest"].encode())
+    if "truth" in reader.streams:  # the truth stream is written in one piece
+        h.update(reader.record(None, "truth")["digest"].encode())
     return h.hexdigest()
 
 

@@ -33,7 +33,9 @@ def collect_metrics(data: Path) -> list[tuple[str, dict]]:
 def write_summary(data: str | Path, report: str | Path) -> Path:
     data, report = Path(data), Path(report)
     report.mkdir(parents=True, exist_ok=True)
-    man = json.loads((data / "manifest.json").read_text())
+    from simtest.store import open_sequence
+
+    man = open_sequence(data).manifest  # the checked manifest (digest sidecar), not the raw file
     lines = [f"# {man.get('scene')}: pipeline report", "",
              f"Sequence `{data}`: {man.get('n_frames')} radar frames, seed {man.get('seed')}, "
              f"scene file sha256 `{man.get('scene_sha256', '')[:12]}`.", ""]
