@@ -114,12 +114,13 @@ class Pipeline:
         if self.prepared:
             self.T_rel.append(self.flow.estimate(self.prepared[-1], prep, time_s - self.time_s[-1]).T_pc)
         clock.append((time.perf_counter(), time.process_time()))
-        self.clouds.append(cloud)
-        self.prepared.append(prep)
-        self.time_s.append(time_s)
+        F = self.config.stability.frames
+        # the window: the last F clouds, their times, the F-1 transforms between them
+        self.clouds, self.time_s = self.clouds[-(F - 1):] + [cloud], self.time_s[-(F - 1):] + [time_s]
+        self.prepared, self.T_rel = [prep], self.T_rel[-(F - 1):]
         k = len(self.clouds) - 1
         marks = refined = None
-        if k >= self.config.stability.frames - 1:
+        if k == F - 1:
             # refine_frame reads only the clock of the sequence when objects are `none`
             seq = SimpleNamespace(time_s=np.asarray(self.time_s))
             marks = refine_frame(seq, self.clouds, np.asarray(self.T_rel), k, self.config, None,
