@@ -1,70 +1,123 @@
-"""Median milliseconds per frame: the stability check (F = 5, 2 000 points a frame) and the flow network.
+"""Median milliseconds per frame of the refinement's defaults, 2 000 points a frame, F = 5.
 
-Run ``python benchmarks/refine.py``; the last line is ``refine_ms=X flow_ms=Y``. The line before
-gives the whole learned rule per frame (stability and naive counts, expected counts, Doppler
-evidence, features and the classifier), ``learned_ms=Z``.
+Run ``python benchmarks/refine.py``; the last line is ``refine_ms=X flow_ms=Y learned_ms=Z``:
+
+* ``refine_ms``: Algorithm 1 (velocity-adaptive counts) and the published percentile rule;
+* ``flow_ms``: the scene-flow network's per-frame work in a sequence: ``prepare`` of the new cloud
+  (its Doppler RANSAC and subsampling) and ``estimate`` against the previous one;
+* ``learned_ms``: the whole default rule of ``mmemp refine`` on one frame
+  (:func:`mmemp.refine.evaluate.refine_frame` with the shipped classifier and its feature
+  configuration: both counts, expected counts, Doppler evidence with its RANSAC, features,
+  predictions, marks).
+
+Wall-clock medians over repeats; the line before the last gives the same medians in CPU time of
+this process, which a busy shared machine disturbs less, and the learned rule's parts.
 """
 
 from __future__ import annotations
 
 import time
+from types import SimpleNamespace
 
 import numpy as np
 
 
+def _median_ms(fn, repeats: int) -> tuple[float, float]:
+    """(wall, CPU) median milliseconds of ``fn()`` over ``repeats`` calls, after one warm-up call."""
+    fn()
+    wall, cpu = [], []
+    for _ in range(repeats):
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu))
+
+
+def _scene(rng: np.random.Generator, F: int, n: int, v_mps: float = 8.0, dt_s: float = 0.1):
+    """F frames of n points: static points seen from a radar moving at v_mps along x, a fifth of them
+    ghosts with random radial velocities. Returns (clouds, T_rel [F-1, 4, 4] between consecutive
+    frames, times [F])."""
+    from mmemp.odometry.lie import make_T
+
+    world = rng.uniform(-1, 1, (n, 3)) * [25, 20, 3] + [25, 0, 0]
+    clouds = []
+    for i in range(F):
+        x = world + [v_mps * dt_s * i, 0, 0] + rng.normal(0, 0.05, world.shape)  # radar at -v t, frame i
+        ghost = rng.random(n) < 0.2
+        x[ghost] = rng.uniform(-1, 1, (int(ghost.sum()), 3)) * [25, 20, 3] + [25, 0, 0]
+        u = x / np.linalg.norm(x, axis=1, keepdims=True)
+        vr = u @ [v_mps, 0.0, 0.0] + rng.normal(0, 0.1, n)
+        vr[ghost] = rng.uniform(-10, 10, int(ghost.sum()))
+        clouds.append(SimpleNamespace(xyz_m=x, radial_velocity_mps=vr, snr_db=rng.uniform(5, 30, n)))
+    clouds = clouds[::-1]  # oldest first, as a sequence
+    # T_p^c maps the previous frame into the current one: the radar moved +v dt along x
+    T_rel = np.stack([make_T(np.eye(3), [-v_mps * dt_s, 0, 0]) for _ in range(F - 1)])
+    return clouds, T_rel, np.arange(F) * dt_s
+
+
 def main() -> None:
-    from mmemp.odometry.lie import make_T, so3_exp
     from mmemp.odometry.sceneflow import DEFAULT_WEIGHTS, FlowModel
-    from mmemp.refine.stability import Rule, decide, velocity_adaptive_stability
+    from mmemp.refine.classifier import GhostClassifier
+    from mmemp.refine.evaluate import refine_frame, window_transforms
+    from mmemp.refine.stability import (
+        Rule,
+        decide,
+        doppler_consistency,
+        expected_counts,
+        naive_stability,
+        velocity_adaptive_stability,
+    )
 
     rng = np.random.default_rng(0)
     F, n = 5, 2000
-    clouds = [rng.uniform(-1, 1, (n, 3)) * [25, 20, 3] + [25, 0, 0] for _ in range(F)]
-    T = np.stack([make_T(so3_exp([0, 0, 0.01 * i]), [-0.8 * i, 0, 0]) for i in range(F)])
-    dt = np.arange(F) * 0.1
-    ts = []
-    for _ in range(30):
-        t0 = time.perf_counter()
-        r = velocity_adaptive_stability(clouds, T, dt)
+    clouds, T_rel, time_s = _scene(rng, F, n)
+    k = F - 1
+    xyz = [clouds[k - i].xyz_m for i in range(F)]
+    T_i0 = window_transforms(T_rel, k, F)
+    dt = time_s[k] - time_s[k - np.arange(F)]
+
+    def refine() -> None:
+        r = velocity_adaptive_stability(xyz, T_i0, dt)
         decide(r.counts, Rule.PERCENTILE, 5.0)
-        ts.append(time.perf_counter() - t0)
-    refine_ms = 1e3 * float(np.median(ts))
+
+    refine_ms = _median_ms(refine, 30)
+
     model = FlowModel.load() if DEFAULT_WEIGHTS.exists() else FlowModel()
-    snr = rng.uniform(5, 30, n)
-    prep = [model.prepare(c, rng.normal(size=n), snr) for c in clouds[:2]]
-    fl = []
-    for _ in range(15):
-        t0 = time.perf_counter()
-        model.estimate(prep[0], prep[1], 0.1)
-        fl.append(time.perf_counter() - t0)
-    flow_ms = 1e3 * float(np.median(fl))
-    learned_ms = None
-    from mmemp.refine.classifier import DEFAULT_WEIGHTS as CLF_WEIGHTS
+    c0, c1 = clouds[k - 1], clouds[k]
+    prev = model.prepare(c0.xyz_m, c0.radial_velocity_mps, c0.snr_db)
 
-    if CLF_WEIGHTS.exists():
-        from mmemp.refine.classifier import GhostClassifier, point_features
-        from mmemp.refine.stability import doppler_consistency, expected_counts, naive_stability
+    def flow() -> None:
+        cur = model.prepare(c1.xyz_m, c1.radial_velocity_mps, c1.snr_db)
+        model.estimate(prev, cur, 0.1)
 
-        clf = GhostClassifier.load()
-        u = clouds[0] / np.linalg.norm(clouds[0], axis=1, keepdims=True)
-        vr = u @ np.array([8.0, 0.0, 0.0]) + rng.normal(0, 0.1, n)
-        lt = []
-        for _ in range(15):
-            t0 = time.perf_counter()
-            r = velocity_adaptive_stability(clouds, T, dt)
-            nv = naive_stability(clouds, T, 0.5)
-            E = expected_counts(clouds, T, r.radius_m, angle_sigma_rad=0.05, range_sigma_m=0.1)
-            dop = doppler_consistency(clouds[0], vr)
-            X = point_features(clouds[0], snr, doppler=dop, adaptive=r.counts, naive=nv.counts, expected=E,
-                               radius_m=r.radius_m)
-            decide(r.counts, Rule.LEARNED, clf.threshold, ghost_probability=clf.predict(X))
-            lt.append(time.perf_counter() - t0)
-        learned_ms = 1e3 * float(np.median(lt))
+    flow_ms = _median_ms(flow, 15)
+
+    clf = GhostClassifier.load()
+    cfg = clf.config.refine_config(Rule.LEARNED, clf.threshold)
+    seq = SimpleNamespace(time_s=time_s)
+    learned_ms = _median_ms(lambda: refine_frame(seq, clouds, T_rel, k, cfg, None, clf), 15)
+
+    # the learned rule's parts, with its feature configuration
+    st = cfg.stability
+    res = velocity_adaptive_stability(xyz, T_i0, dt, st)
+    feats = refine_frame(seq, clouds, T_rel, k, cfg, None, clf)["features"]
+    parts = {
+        "adaptive": lambda: velocity_adaptive_stability(xyz, T_i0, dt, st),
+        "naive": lambda: naive_stability(xyz, T_i0, cfg.naive_radius_m, include_current=st.include_current),
+        "expected": lambda: expected_counts(xyz, T_i0, res.radius_m, angle_sigma_rad=cfg.angle_sigma_rad,
+                                            range_sigma_m=cfg.range_sigma_m),
+        "doppler": lambda: doppler_consistency(c1.xyz_m, c1.radial_velocity_mps, angle_sigma_rad=cfg.angle_sigma_rad,
+                                               doppler_sigma_mps=cfg.doppler_sigma_mps, k=cfg.doppler_k),
+        "predict": lambda: clf.predict(feats, cfg),
+    }
+    part_ms = {name: _median_ms(fn, 15)[1] for name, fn in parts.items()}
     print(f"stability check: F={F}, {n} points a frame; flow network: {model.config.max_points} points a cloud "
-          f"(clouds subsampled by SNR)")
-    if learned_ms is not None:
-        print(f"learned_ms={learned_ms:.1f}")
-    print(f"refine_ms={refine_ms:.1f} flow_ms={flow_ms:.1f}")
+          f"(clouds subsampled by SNR); classifier: {len(clf.config.features)} features, "
+          f"{clf.model.n_iter_} trees")
+    print("learned rule parts (cpu ms): " + " ".join(f"{k}={v:.1f}" for k, v in part_ms.items()))
+    print(f"cpu: refine_ms={refine_ms[1]:.1f} flow_ms={flow_ms[1]:.1f} learned_ms={learned_ms[1]:.1f}")
+    print(f"refine_ms={refine_ms[0]:.1f} flow_ms={flow_ms[0]:.1f} learned_ms={learned_ms[0]:.1f}")
 
 
 if __name__ == "__main__":

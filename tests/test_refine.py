@@ -218,6 +218,15 @@ def test_shipped_classifier_carries_its_feature_configuration():
     assert clf.config.transforms == "flow" and clf.info["threshold_method"] == "out-of-fold-median"
     X = np.zeros((3, len(FEATURES)), np.float32)
     clf.predict(X, clf.config.refine_config())
+    # the fast prediction path gives scikit-learn's own probabilities, bit for bit
+    rng = np.random.default_rng(5)
+    Xr = (rng.normal(size=(3000, len(FEATURES))) * rng.choice([0.1, 1, 10, 100], len(FEATURES))).astype(np.float32)
+    Xr[:10] = clf.model._bin_mapper.bin_thresholds_[0][:10, None]  # values on bin edges
+    from mmemp.refine.stability import one_thread
+
+    with one_thread():  # (only for speed: two OpenMP threads on a busy 2-core machine take seconds)
+        reference = clf.model.predict_proba(Xr)[:, 1]
+    assert np.array_equal(clf.predict(Xr), reference)
     from mmemp.errors import MmempError
 
     with pytest.raises(MmempError, match="include_current True"):
@@ -337,8 +346,7 @@ def test_refine_command_doppler_and_learned_rules(store):
 def test_training_and_refine_compute_identical_features(store, tmp_path, monkeypatch, capsys):
     """The evidence the classifier is trained on (``python -m mmemp.refine.classifier``) and the one
     ``mmemp refine`` feeds it are the same arrays: the model file carries the configuration."""
-    from sklearn.ensemble import HistGradientBoostingClassifier
-
+    import mmemp.refine.classifier as classifier_module
     from mmemp.refine.classifier import FeatureConfig, collect_training_set, train_classifier
     from mmemp.refine.classifier import main as train_main
     from mmemp.refine.cli import main
@@ -349,13 +357,13 @@ def test_training_and_refine_compute_identical_features(store, tmp_path, monkeyp
     assert len(X) > 50 and y.any() and set(presets) == {store.name}
     path = train_classifier(X, y, g, config=cfg).save(tmp_path / "mine.skops")
     seen = []
-    orig = HistGradientBoostingClassifier.predict_proba
+    orig = classifier_module.ghost_probability
 
-    def spy(self, Xin):
+    def spy(model, Xin):  # what the trees are given
         seen.append(np.array(Xin))
-        return orig(self, Xin)
+        return orig(model, Xin)
 
-    monkeypatch.setattr(HistGradientBoostingClassifier, "predict_proba", spy)
+    monkeypatch.setattr(classifier_module, "ghost_probability", spy)
     out = tmp_path / "refined"
     assert main(["refine", str(store), "--classifier", str(path), "-o", str(out)]) == 0
     params = json.loads((out / "refine.json").read_text())["parameters"]

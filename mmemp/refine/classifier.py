@@ -237,19 +237,29 @@ def point_features(xyz_m: np.ndarray, snr_db: np.ndarray, *, doppler, adaptive: 
     return out
 
 
-_THREADS = None
+def ghost_probability(model, X: np.ndarray) -> np.ndarray:
+    """[N] ``model.predict_proba(X)[:, 1]``, the same numbers, faster on a frame's points.
 
+    Two things make it faster: one thread (:func:`~mmemp.refine.stability.one_thread`: a frame's
+    2 000 points through 300 trees cost less than the trees' parallel regions), and the trees walked
+    on the binned features, the path scikit-learn itself takes on its training data (its
+    ``_in_fit`` branch): a tree's raw threshold is the upper edge of its bin, so ``x <= threshold``
+    exactly when ``bin(x) <= bin threshold``, and the uint8 walk took 35 % less CPU time.
+    :mod:`tests.test_refine` checks the equality against ``predict_proba``; the private
+    scikit-learn names it uses are those of the pinned release, which :meth:`GhostClassifier.load`
+    requires.
+    """
+    from mmemp.refine.stability import one_thread
 
-def _one_thread():
-    """OpenMP limited to one thread: a frame's few thousand points go through the 300 trees faster on one
-    thread than the per-tree parallel regions cost (on a shared 2-core machine, 20x faster); the
-    probabilities are the same."""
-    global _THREADS
-    from threadpoolctl import ThreadpoolController
-
-    if _THREADS is None:
-        _THREADS = ThreadpoolController()
-    return _THREADS.limit(limits=1, user_api="openmp")
+    with one_thread():
+        if getattr(model, "_preprocessor", None) is not None or getattr(model, "is_categorical_", None) is not None:
+            return model.predict_proba(X)[:, 1]  # categorical features: scikit-learn's own path
+        Xp = model._preprocess_X(X, reset=False)
+        raw = np.zeros((Xp.shape[0], model.n_trees_per_iteration_), dtype=model._baseline_prediction.dtype,
+                       order="F")
+        raw += model._baseline_prediction
+        model._predict_iterations(model._bin_mapper.transform(Xp), model._predictors, raw, True, 1)
+        return model._loss.predict_proba(raw)[:, 1]
 
 
 class GhostClassifier:
@@ -289,8 +299,7 @@ class GhostClassifier:
             raise ValueError(f"expected [N, {len(FEATURES)}] features, got {X.shape}")
         if len(X) == 0:
             return np.zeros(0)
-        with _one_thread():
-            return self.model.predict_proba(X[:, self._columns])[:, 1]
+        return ghost_probability(self.model, X[:, self._columns])
 
     def meta(self) -> dict[str, Any]:
         import sklearn
@@ -399,7 +408,8 @@ def _rates(prob: np.ndarray, y: np.ndarray, thr: float) -> dict[str, float]:
 
 def train_classifier(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *, config: FeatureConfig | None = None,
                      seed: int = 0, max_real_lost: float = 0.05,
-                     validation: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> GhostClassifier:
+                     validation: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                     threads: int | None = 1) -> GhostClassifier:
     """Fit on all training points; the threshold on validation points, else out of fold (module doc).
 
     Args:
@@ -408,7 +418,20 @@ def train_classifier(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *, config
         config: the feature configuration X was computed with (default :class:`FeatureConfig`); the
             model learns from ``config.features``.
         validation: (X, y, groups) of validation sequences, not trained on, for the threshold.
+        threads: OpenMP threads of the fits (None: all cores). One by default: on a shared 2-core
+            machine two threads spinning against other work made a small fit 25x slower.
     """
+    import contextlib
+
+    import sklearn.ensemble  # noqa: F401 (its OpenMP runtime loaded before the limit looks for it)
+
+    from mmemp.refine.stability import one_thread
+
+    with one_thread(threads) if threads else contextlib.nullcontext():
+        return _train(X, y, groups, config, seed, max_real_lost, validation)
+
+
+def _train(X, y, groups, config, seed, max_real_lost, validation) -> GhostClassifier:
     config = config or FeatureConfig()
     cols = [FEATURES.index(f) for f in config.features]
     X, y, groups = np.asarray(X, np.float32), np.asarray(y, bool), np.asarray(groups)
@@ -495,6 +518,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="points directories DATA/points/NAME to learn from (ca-cfar / os-cfar baselines are made "
                          "when absent; default both)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="OpenMP threads of the fits (default 1; 0: all cores, for an otherwise idle machine)")
     ap.add_argument("-o", "--output", default=str(DEFAULT_WEIGHTS))
     args = ap.parse_args(argv)
 
@@ -508,7 +533,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.validation:
         Xv, yv, gv, vpresets = collect_training_set(args.validation, cfg, args.points, seed=args.seed)
         val = (Xv, yv, gv)
-    clf = train_classifier(X, y, g, config=cfg, seed=args.seed, validation=val)
+    clf = train_classifier(X, y, g, config=cfg, seed=args.seed, validation=val, threads=args.threads or None)
     clf.info.update({"stores": [Path(d).name for d in args.data], "validation_stores": [Path(d).name for d in
                                                                                         args.validation],
                      "radar_presets": presets if not val else {**presets, **vpresets},

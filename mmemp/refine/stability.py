@@ -77,6 +77,20 @@ __all__ = [
 KDTREE_OPTIONS = {"leafsize": 64, "balanced_tree": False}
 
 
+def one_thread(threads: int = 1):
+    """Context: BLAS and OpenMP pools limited to ``threads`` (default one; threadpoolctl).
+
+    A frame's arrays are small (a few thousand points, a 200 x 3 by 3 x N product in the Doppler
+    RANSAC, 300 trees in the classifier): thread start-up and, on a shared machine, contention
+    cost several times the work (the Doppler fit took 4x the CPU time with two BLAS threads). The
+    results are the same. The pools are looked up on each call (a third of a millisecond), so that
+    libraries loaded since are limited too.
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=int(threads))
+
+
 class TimeSpan(enum.Enum):
     """How Algorithm 1's ``Delta t = sum_i Delta t_i`` is read (see the module doc)."""
 
@@ -330,7 +344,8 @@ def doppler_consistency(xyz_m: np.ndarray, radial_velocity_mps: np.ndarray, *, a
     x = np.asarray(xyz_m, float).reshape(-1, 3)
     vr = np.asarray(radial_velocity_mps, float)
     if v_radar_mps is None:
-        v = doppler_ego_velocity(x, vr)[0]
+        with one_thread():
+            v = doppler_ego_velocity(x, vr)[0]
     else:
         v = np.asarray(v_radar_mps, float)
     u = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
