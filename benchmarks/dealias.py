@@ -18,7 +18,8 @@ With ``--store DIR`` (a store from ``simtest radar``, e.g. ``scenes/highway.toml
 the ray-traced frames instead: CA-CFAR detections (Pfa 1e-4, the baseline's default window),
 each detection's true velocity taken from the strongest truth path within one range and one
 Doppler bin of the cell, and the Doppler ego velocity of each frame with and without the
-fold test against the ego's true velocity (rotated into the radar frame).
+fold test against the ego's true velocity (rotated into the radar frame); ``--static-prior``
+adds the frame-level prior (``mmemp.baselines.angle.static_scene_folds``).
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def trial(preset, bf: FftBeamformer, v_lo: float, v_hi: float, snr_db: float, n:
     return float(np.mean(est.fold == true_fold)), float(np.degrees(np.median(np.abs(est.azimuth_rad - az))))
 
 
-def score_store(directory: str, margin_db: float | None) -> None:
+def score_store(directory: str, margin_db: float | None, static_prior: bool = False) -> None:
     """Fold accuracy and ego-velocity error on the frames of a simulated store (path truth)."""
     from mmemp.baselines import CfarKind, detections_to_pointcloud, run_cfar
     from mmemp.odometry.sceneflow import doppler_ego_velocity
@@ -78,7 +79,7 @@ def score_store(directory: str, margin_db: float | None) -> None:
         p_rbin = np.rint(paths.range_m / dr).astype(int)
         p_read = np.mod(paths.radial_velocity_mps + v_max, 2 * v_max) - v_max
         p_dbin = np.rint(p_read / dv).astype(int) + n_d // 2
-        cloud = detections_to_pointcloud(cube, mask, preset, beamformer=on)
+        cloud = detections_to_pointcloud(cube, mask, preset, beamformer=on, static_prior=static_prior)
         plain = detections_to_pointcloud(cube, mask, preset, beamformer=off)
         v_cell = (cloud.doppler_bin - n_d // 2) * dv
         fold = np.rint((cloud.radial_velocity_mps - v_cell) / (2 * v_max)).astype(int)
@@ -115,9 +116,10 @@ def main() -> None:
     ap.add_argument("--preset", default="default")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--store", default=None, help="score the frames of a simulated store instead")
+    ap.add_argument("--static-prior", action="store_true", help="with --store: the frame's static-scene fold prior")
     args = ap.parse_args()
     if args.store:
-        score_store(args.store, args.margin_db)
+        score_store(args.store, args.margin_db, args.static_prior)
         return
     rng = np.random.default_rng(args.seed)
     preset = load_preset(args.preset)

@@ -261,3 +261,27 @@ def test_ego_velocity_uses_unfolded_velocities(preset):
     assert np.all(np.abs(res_plain[wrong]) > 30.0)
     assert np.median(np.abs(res_step[wrong])) < 0.3
     assert np.all(np.abs(res_step) <= step / 2 + 1e-9)
+
+
+def test_static_scene_prior_gives_static_points_their_fold(preset):
+    """At low SNR the test leaves many aliased static points at fold 0; the frame prior fixes them."""
+    from mmemp.baselines.angle import static_scene_folds
+
+    rng = np.random.default_rng(8)
+    n = 200
+    v_radar = np.array([25.0, 0.0, 0.0])
+    az = rng.uniform(-math.radians(40), math.radians(40), n)
+    u = np.stack([np.cos(az), np.sin(az), np.zeros(n)], axis=1)
+    x, v_cell = snapshots(preset, az, np.zeros(n), u @ v_radar, rng.uniform(0, 8, n)[:, None], rng)
+    bf = FftBeamformer(preset)
+    est = bf(x, v_cell)
+    prior = static_scene_folds(bf, x, v_cell, est)
+    truth = np.rint((u @ v_radar - v_cell) / (2 * preset.max_velocity_mps))
+    assert np.mean(est.fold == truth) < 0.9  # the test alone misses some at these SNRs
+    assert np.mean(prior.fold == truth) >= 0.97
+    again = (est.fold == 0) & (prior.fold != 0)
+    assert again.any()
+    forced = bf(x[again], v_cell[again], folds=prior.fold[again])
+    np.testing.assert_allclose(prior.azimuth_rad[again], forced.azimuth_rad)
+    err_prior, err_test = (np.median(np.abs(e.azimuth_rad[again] - az[again])) for e in (prior, est))
+    assert err_prior < err_test

@@ -49,6 +49,7 @@ from mmemp.baselines.dealias import (
     choose_fold,
     fold_candidates,
     fold_compensation,
+    static_folds,
     tdm_compensation,
     unfold_velocity,
 )
@@ -57,7 +58,8 @@ from mmemp.pointcloud import PointCloud
 if TYPE_CHECKING:
     from simtest.radar.presets import RadarPreset
 
-__all__ = ["AngleEstimates", "FftBeamformer", "detections_to_pointcloud", "estimate_noise_power"]
+__all__ = ["AngleEstimates", "FftBeamformer", "detections_to_pointcloud", "estimate_noise_power",
+           "static_scene_folds"]
 
 
 def _next_pow2(n: int) -> int:
@@ -73,7 +75,9 @@ class AngleEstimates:
         elevation_rad: from the x-y plane towards z [rad]; 0 for single-row arrays.
         radial_velocity_mps: unfolded radial velocity, the cell's plus ``fold * 2 v_max``; the
             TDM compensation used it. Positive approaching [m/s].
-        fold: integer Doppler fold k of the chosen hypothesis (0 when de-aliasing is off).
+        fold: integer Doppler fold k of the radial velocity (0 when de-aliasing is off); the
+            angle was compensated with it except where :func:`static_scene_folds` relabelled a
+            point the test had unfolded.
         beam_power: |B|^2 at the peak grid point of the chosen fold, in units of the input power.
     """
 
@@ -156,6 +160,7 @@ class FftBeamformer:
         limit = math.sin(min(abs(fold_elevation_limit_rad), math.pi / 2))
         self._window_limit = np.minimum(self._visible_limit, np.float32(limit))
         self.max_fold = int(max_fold)
+        self.fold_elevation_limit_rad = float(min(abs(fold_elevation_limit_rad), math.pi / 2))
         self.fold_margin_db = float(fold_margin_db)
         self.fold_hypotheses = fold_candidates(self.max_fold, self.n_tx)
         self.fold_gap_db = self._fold_gap_db()
@@ -238,6 +243,14 @@ class FftBeamformer:
             return self._profile(f, self._window_limit)[0].max(axis=1)
         return self._beam_power(f)[self._window].max(axis=(0, 2))
 
+    def _fixed(self) -> FftBeamformer:
+        """A shallow copy that tests no folds (fold 0 only), for compensating given velocities."""
+        import copy
+
+        other = copy.copy(self)
+        other.fold_hypotheses = np.zeros(1, dtype=np.int64)
+        return other
+
     def fold_scores(self, snapshots: np.ndarray, velocity_mps: np.ndarray) -> np.ndarray:
         """[D, H] fold-test score of each hypothesis in :attr:`fold_hypotheses`.
 
@@ -252,7 +265,8 @@ class FftBeamformer:
         return self._fold_scores(f).reshape(len(x), -1)
 
     def __call__(
-        self, snapshots: np.ndarray, velocity_mps: np.ndarray, chunk: int | None = None
+        self, snapshots: np.ndarray, velocity_mps: np.ndarray, chunk: int | None = None, *,
+        folds: np.ndarray | None = None,
     ) -> AngleEstimates:
         """Estimate the direction (and Doppler fold) of D detections.
 
@@ -260,6 +274,8 @@ class FftBeamformer:
             snapshots: [D, n_virtual] complex channel values of the detected cells.
             velocity_mps: [D] radial velocity of each cell (positive approaching) [m/s].
             chunk: detections beamformed at once (bounds memory); default keeps ~16 MB.
+            folds: [D] integer folds to compensate with instead of testing (e.g. from a
+                static-scene prior); None runs the test (or takes fold 0 when it is off).
 
         Returns:
             AngleEstimates, arrays [D].
@@ -269,6 +285,13 @@ class FftBeamformer:
         if x.ndim != 2 or x.shape[1] != self.n_virtual or v.shape != (len(x),):
             raise ValueError(f"snapshots must be [D, {self.n_virtual}] with velocity [D], "
                              f"got {x.shape} and {v.shape}")
+        if folds is not None:
+            given = np.asarray(folds, dtype=np.int64)
+            if given.shape != v.shape:
+                raise ValueError(f"folds must be [{len(v)}], got {given.shape}")
+            est = self._fixed()(x, unfold_velocity(v, given, self.max_velocity_mps), chunk)
+            return AngleEstimates(azimuth_rad=est.azimuth_rad, elevation_rad=est.elevation_rad,
+                                  radial_velocity_mps=est.radial_velocity_mps, fold=given, beam_power=est.beam_power)
         n_det, n_hyp = len(x), len(self.fold_hypotheses)
         chunk = chunk or max(1, (1 << 22) // (self.m_z * self.m_y * n_hyp))
         az = np.empty(n_det)
@@ -333,6 +356,94 @@ def _parabola(p: np.ndarray, k: np.ndarray) -> np.ndarray:
     return np.clip(delta, -0.5, 0.5)
 
 
+def static_scene_folds(bf: FftBeamformer, snapshots: np.ndarray, velocity_mps: np.ndarray,
+                       est: AngleEstimates, *, margin_mps: float = 1.0, angle_sigma_rad: float = 0.1,
+                       min_points: int = 8, min_inlier_fraction: float = 0.3) -> AngleEstimates:
+    """Frame-level fold prior: points consistent with the static scene take its fold.
+
+    The per-detection test assumes one target per cell. Cells holding several scatterers (an
+    extended object, facades on both sides at one range) or a multipath ghost (leaving and
+    returning along different directions) are not one plane wave under any fold, and the test
+    then picks a fold close to at random (``mmemp.baselines.dealias`` notes). Most of them are
+    static. So the radar velocity is fitted to the frame's tested velocities (RANSAC, then
+    least squares: ``mmemp.odometry.sceneflow.doppler_ego_velocity``); every point whose cell
+    velocity matches the static prediction ``u . v_radar`` at some fold within ``margin_mps +
+    angle_sigma_rad |u x v_radar|`` (what an angle error of ``angle_sigma_rad`` moves it by) gets
+    that fold as its velocity fold. If the test had left it at fold 0 (ambiguous) it is also
+    beamformed again with that fold; if the test had unfolded it, it keeps the angle of that
+    compensation, the more coherent one. A point off the fit under its own angle is beamformed
+    under every fold; if exactly one fold's angle and velocity fit, it takes that fold (a wrong
+    compensation had moved its angle off the fit too). Others (movers) keep their own test. The prior is
+    skipped when fewer than ``min_points`` points, or fewer than ``min_inlier_fraction`` of them,
+    fit the static scene (no static majority to trust).
+
+    Measured (``python benchmarks/dealias.py --store DIR --static-prior``): on the ray-traced
+    highway frames (ego 25 m/s) the aliased single-bounce cells get the right fold 0.969 of the
+    time (test alone 0.748), unaliased ones 0.994 (same); on the CI store (urban, 5 m/s, nothing
+    aliased) 0.998 single-bounce and 0.990 multipath (test alone 0.993 and 0.917). It is off by
+    default: the incoherent cells it relabels are mostly multipath ghosts, and the velocity the
+    test gives them (off by 2 v_max) is what the refinement's Doppler-consistency rule catches
+    them by -- with an earlier form of this prior on, the CI gate's ghost precision fell from
+    0.85 to 0.82. It also doubles the angle stage's time (466 detections: 6.3 -> 12.8 ms).
+
+    Args:
+        bf: the beamformer that produced ``est``.
+        snapshots: [D, C] cell snapshots; velocity_mps: [D] their cell velocities [m/s].
+        est: the per-detection estimates of ``bf(snapshots, velocity_mps)``.
+
+    Returns:
+        AngleEstimates with the folds (and their angles) of the static points replaced.
+    """
+    from mmemp.odometry.sceneflow import doppler_ego_velocity
+
+    if len(est.fold) < min_points:
+        return est
+    # elevation is the weak axis (57 deg resolution for ``default``): held to the fold test's window
+    az = est.azimuth_rad
+    el = np.clip(est.elevation_rad, -bf.fold_elevation_limit_rad, bf.fold_elevation_limit_rad)
+    u = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    v_radar, _ = doppler_ego_velocity(u, est.radial_velocity_mps)
+    fold, off = static_folds(u, velocity_mps, v_radar, bf.max_velocity_mps)
+    # an angle error of delta moves the static prediction by |u x v_radar| delta
+    tangential = np.linalg.norm(np.cross(u, v_radar), axis=1)
+    static = np.abs(off) < margin_mps + angle_sigma_rad * tangential
+    if np.mean(static) < min_inlier_fraction:
+        return est
+    x = np.asarray(snapshots)
+    v_cell = np.asarray(velocity_mps, dtype=np.float64)
+    out = {name: getattr(est, name).copy() for name in
+           ("azimuth_rad", "elevation_rad", "radial_velocity_mps", "fold", "beam_power")}
+    relabel = static & (fold != est.fold)
+    out["fold"][relabel] = fold[relabel]
+    out["radial_velocity_mps"][relabel] = unfold_velocity(v_cell[relabel], fold[relabel], bf.max_velocity_mps)
+    # a point the test left at fold 0 (ambiguous) is compensated again with the static fold; one the
+    # test unfolded keeps the angle of its more coherent compensation (a mixture or a ghost)
+    again = np.flatnonzero(relabel & (est.fold == 0))
+    if again.size:
+        re = bf(x[again], v_cell[again], folds=fold[again])
+        for name in ("azimuth_rad", "elevation_rad", "beam_power"):
+            out[name][again] = getattr(re, name)
+    # a wrong compensation also moves the angle, so a point off the static fit may fit it under
+    # another fold's angle: it takes the one fold (if exactly one) whose angle and velocity fit
+    rest = np.flatnonzero(~static)
+    fits = []
+    for k in bf.fold_hypotheses:
+        re = bf(x[rest], v_cell[rest], folds=np.full(rest.size, k))
+        el_k = np.clip(re.elevation_rad, -bf.fold_elevation_limit_rad, bf.fold_elevation_limit_rad)
+        u_k = np.stack([np.cos(el_k) * np.cos(re.azimuth_rad), np.cos(el_k) * np.sin(re.azimuth_rad),
+                        np.sin(el_k)], axis=1)
+        res_k = re.radial_velocity_mps - u_k @ v_radar
+        tol = margin_mps + angle_sigma_rad * np.linalg.norm(np.cross(u_k, v_radar), axis=1)
+        fits.append((np.abs(res_k) < tol, re))
+    ok = np.stack([f for f, _ in fits], axis=1)  # [rest, H]
+    one = ok.sum(axis=1) == 1
+    for h, (_, re) in enumerate(fits):
+        pick = one & ok[:, h]
+        for name in out:
+            out[name][rest[pick]] = getattr(re, name)[pick]
+    return AngleEstimates(**out)
+
+
 def estimate_noise_power(power_map: np.ndarray, n_channels: int) -> float:
     """Mean noise power of a channel-summed map, from its median (robust to targets).
 
@@ -356,6 +467,7 @@ def detections_to_pointcloud(
     *,
     noise_power: float | np.ndarray | None = None,
     beamformer: FftBeamformer | None = None,
+    static_prior: bool = False,
 ) -> PointCloud:
     """Turn detected RD cells into radar points with angle, velocity and SNR.
 
@@ -369,6 +481,8 @@ def detections_to_pointcloud(
             high), not a mean.
         beamformer: reuse a beamformer (e.g. one with ``dealias=False``); built from the
             preset when None.
+        static_prior: with de-aliasing on, give points that fit the frame's static scene the
+            fold of that fit (:func:`static_scene_folds`; off by default, see its notes).
 
     Returns:
         PointCloud in the radar frame, one point per detected cell, at the range-bin centre.
@@ -388,6 +502,8 @@ def detections_to_pointcloud(
     snap = cube[:, r_bin, d_bin].T  # [D, C]
     velocity = (d_bin - n_d // 2) * preset.velocity_resolution_mps
     est = bf(snap, velocity)
+    if static_prior and bf.dealias:
+        est = static_scene_folds(bf, snap, velocity, est)
     cell_power = np.sum(np.abs(snap) ** 2, axis=1)
     if noise_power is None:
         power_map = (cube.real**2 + cube.imag**2).sum(axis=0)

@@ -58,7 +58,12 @@ scored against the strongest truth path within a bin of its cell. Single-bounce 
 right 0.994 of 355 unaliased and 0.748 of 318 aliased ones (the rest kept at 0); at margin
 1.5 dB 0.977 and 0.805, at 2.5 dB 0.997 and 0.629. Multipath-dominated cells: 0.67 and 0.31.
 The Doppler ego velocity (RANSAC, ``mmemp.odometry.sceneflow.doppler_ego_velocity``) of the
-three frames is off by 0.35-0.70 m/s with the folds and 23-31 m/s without them.
+three frames is off by 0.35-0.70 m/s with the folds and 23-31 m/s without them. On the CI store
+(``mmemp.regress``: urban, ego 5 m/s, nothing aliased) the test keeps fold 0 for 0.993 of the
+single-bounce cells and 0.917 of the multipath ones; the frame-level static prior
+(``mmemp.baselines.angle.static_scene_folds``, opt-in) raises the highway's aliased
+single-bounce cells to 0.969 and the CI store's to 0.998 / 0.990 (see its notes for why it is
+off by default).
 
 Shapes: D detections, C virtual channels (``c = tx n_rx + rx``), H fold hypotheses.
 Velocities in m/s, positive approaching (the simulator's convention).
@@ -73,6 +78,7 @@ __all__ = [
     "doppler_fold",
     "fold_candidates",
     "fold_compensation",
+    "static_folds",
     "tdm_compensation",
     "unfold_velocity",
 ]
@@ -165,3 +171,27 @@ def doppler_fold(radial_velocity_mps: np.ndarray, doppler_bin: np.ndarray, *, n_
     cell = (np.asarray(doppler_bin) - n_doppler // 2) * velocity_resolution_mps
     k = (np.asarray(radial_velocity_mps, dtype=np.float64) - cell) / (2.0 * max_velocity_mps)
     return np.rint(k).astype(np.int64)
+
+
+def static_folds(direction: np.ndarray, cell_velocity_mps: np.ndarray, v_radar_mps: np.ndarray,
+                 max_velocity_mps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fold a static point would have, and how far the cell is from that static prediction.
+
+    A static point in unit direction u reads ``u . v_radar`` (positive approaching); its cell
+    velocity is that minus ``k 2 v_max``.
+
+    Args:
+        direction: [D, 3] unit directions (radar frame).
+        cell_velocity_mps: [D] velocity of each detected cell [m/s].
+        v_radar_mps: [3] radar velocity (radar frame) [m/s].
+        max_velocity_mps: v_max of the preset [m/s].
+
+    Returns:
+        (fold [D] int64, residual [D] = cell velocity + fold 2 v_max - u . v_radar [m/s], within
+        +-v_max).
+    """
+    step = 2.0 * max_velocity_mps
+    pred = np.asarray(direction, dtype=np.float64) @ np.asarray(v_radar_mps, dtype=np.float64)
+    v = np.asarray(cell_velocity_mps, dtype=np.float64)
+    k = np.rint((pred - v) / step).astype(np.int64)
+    return k, v + k * step - pred
