@@ -249,6 +249,8 @@ def ghost_probability(model, X: np.ndarray) -> np.ndarray:
     scikit-learn names it uses are those of the pinned release, which :meth:`GhostClassifier.load`
     requires.
     """
+    import copy
+
     from mmemp.refine.stability import one_thread
 
     with one_thread():
@@ -258,7 +260,11 @@ def ghost_probability(model, X: np.ndarray) -> np.ndarray:
         raw = np.zeros((Xp.shape[0], model.n_trees_per_iteration_), dtype=model._baseline_prediction.dtype,
                        order="F")
         raw += model._baseline_prediction
-        model._predict_iterations(model._bin_mapper.transform(Xp), model._predictors, raw, True, 1)
+        binner = model._bin_mapper
+        if binner.n_threads != 1:  # it keeps the thread count of the fit, whatever the limit says
+            binner = copy.copy(binner)
+            binner.n_threads = 1
+        model._predict_iterations(binner.transform(Xp), model._predictors, raw, True, 1)
         return model._loss.predict_proba(raw)[:, 1]
 
 

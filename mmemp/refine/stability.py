@@ -83,12 +83,22 @@ def one_thread(threads: int = 1):
     A frame's arrays are small (a few thousand points, a 200 x 3 by 3 x N product in the Doppler
     RANSAC, 300 trees in the classifier): thread start-up and, on a shared machine, contention
     cost several times the work (the Doppler fit took 4x the CPU time with two BLAS threads). The
-    results are the same. The pools are looked up on each call (a third of a millisecond), so that
-    libraries loaded since are limited too.
+    results are the same. The pools are looked up again when a package that brings its own has
+    been imported since (a look-up takes milliseconds once torch is loaded).
     """
-    from threadpoolctl import threadpool_limits
+    import sys
 
-    return threadpool_limits(limits=int(threads))
+    from threadpoolctl import ThreadpoolController
+
+    key = tuple(name in sys.modules for name in _POOL_PACKAGES)
+    if _CONTROLLER.get("key") != key:
+        _CONTROLLER.update(key=key, controller=ThreadpoolController())
+    return _CONTROLLER["controller"].limit(limits=int(threads))
+
+
+#: packages that load a BLAS or OpenMP runtime of their own
+_POOL_PACKAGES = ("numpy", "scipy.spatial", "sklearn.ensemble", "torch")
+_CONTROLLER: dict = {}
 
 
 class TimeSpan(enum.Enum):
