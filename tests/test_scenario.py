@@ -260,7 +260,7 @@ def test_rig_nonsense_is_refused(tmp_path, ego, extra, message):
 def test_fast_moving_rig_warns_of_doppler_aliasing(tmp_path):
     p = tmp_path / "fast.toml"
     p.write_text(RIG.format(ego="waypoints_xy_m = [[0, 0], [100, 0]]\nspeeds_mps = 25.0", extra=""))
-    with pytest.warns(ScenarioWarning, match=r"\[ego\] speed up to 25.0 m/s.*declares no Doppler de-aliasing"):
+    with pytest.warns(ScenarioWarning, match=r"\[ego\] speed up to 25.0 m/s.*must de-alias it"):
         load_scene(p)
 
 

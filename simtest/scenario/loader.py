@@ -456,7 +456,9 @@ def ambiguity(r0: np.ndarray, dv: np.ndarray, t0: float, period: float, n: int, 
 
 
 def _dealiasing(p: RadarPreset) -> str:
-    return f"preset '{p.name}' declares no Doppler de-aliasing"
+    # the simulator records the folded Doppler as a real radar does; de-aliasing is the method's job
+    return (f"the RDM folds it by multiples of {2 * p.max_velocity_mps:.1f} m/s; a detector must de-alias it, "
+            f"e.g. by a TDM fold test over the {p.n_tx} TX slots as mmemp's beamformer does")
 
 
 def _warn_ambiguities(sc: Scenario, tracks: dict) -> None:
