@@ -140,15 +140,16 @@ def enhance_sequence(data: str | Path, model: str | Path | None = None, out_dir:
         The written points directory (points labelled from the cell truth, as the baselines').
     """
     from mmemp.pipeline.points import PointsWriter, progress_bar
-    from mmemp.pipeline.truth import label_points
+    from mmemp.pipeline.truth import label_points, truth_noise_power_w
 
     reader, frames, enh = _open(data, model, threshold, device)
+    noise_w = truth_noise_power_w(reader.preset)  # the noise class's reference (classes real / ghost / noise)
     out = Path(out_dir) if out_dir is not None else Path(data) / "points" / "generator"
     writer = PointsWriter(out, "generator", enh.parameters(threshold), reader)
     for i in progress_bar(frames, len(frames), "enhance", progress):
         cube = reader.rd_cube(i)
         cloud = enh.cloud(cube, reader.rdm_db(i))
-        writer.add(i, label_points(cloud, reader.cells(i)), reader.time_s(i))
+        writer.add(i, label_points(cloud, reader.cells(i), noise_w), reader.time_s(i))
     return writer.close()
 
 
@@ -186,7 +187,7 @@ def sweep_sequence(data: str | Path, model: str | Path | None, thresholds: Seque
     from mmemp.pipeline.baseline import frame_power
     from mmemp.pipeline.evaluate import check_delta, evaluate_frame, truth_threshold
     from mmemp.pipeline.points import PointsWriter, progress_bar
-    from mmemp.pipeline.truth import label_points, visible_truth
+    from mmemp.pipeline.truth import label_points, truth_noise_power_w, visible_truth
 
     check_delta(delta_m)
     reader, frames, enh = _open(data, model, None, device)
@@ -203,7 +204,7 @@ def sweep_sequence(data: str | Path, model: str | Path | None, thresholds: Seque
         _, noise_w = frame_power(reader, i)
         t_s = reader.time_s(i)
         for k, t in enumerate(thresholds):
-            cloud = label_points(enh.cloud(cube, rdm, prob, t), cells)
+            cloud = label_points(enh.cloud(cube, rdm, prob, t), cells, truth_noise_power_w(reader.preset))
             writers[k].add(i, cloud, t_s)
             evals[k].append(evaluate_frame(cloud, truth, index=i, time_s=t_s, delta_m=delta_m, cells=cells,
                                            noise_power_w=noise_w))

@@ -12,7 +12,7 @@ import numpy as np
 from mmemp.baselines.cfar import CfarKind, CfarResult, CfarWindow
 from mmemp.errors import MmempError
 from mmemp.pipeline.points import DEFAULT_PFA, PointsDirectory, PointsWriter, progress_bar
-from mmemp.pipeline.truth import MULTIPATH_THRESHOLD, label_points
+from mmemp.pipeline.truth import MULTIPATH_THRESHOLD, label_points, truth_noise_power_w
 from mmemp.pointcloud import PointCloud
 
 if TYPE_CHECKING:
@@ -118,7 +118,7 @@ class Detector:
         from mmemp.baselines.angle import detections_to_pointcloud
 
         cloud = detections_to_pointcloud(rd_cube, mask, self.preset, noise_power=noise_w, beamformer=self.beamformer)
-        return label_points(cloud, cells)
+        return label_points(cloud, cells, truth_noise_power_w(self.preset))  # classes real / ghost / noise
 
     def parameters(self, cfar: CfarResult, threshold_db: float | None) -> dict[str, Any]:
         """JSON-ready description of the detector at one threshold (``points.json`` parameters)."""
