@@ -353,7 +353,7 @@ def test_training_and_refine_compute_identical_features(store, tmp_path, monkeyp
 
     # a configuration unlike the refine defaults: the refine run must take every setting from the model
     cfg = FeatureConfig(frames=4, d0_m=0.7, time_span="sum-of-ages", include_current=False, transforms="truth")
-    X, y, g, presets = collect_training_set([store], cfg, ("ca-cfar",), progress=False)
+    X, y, g, presets = collect_training_set([store], cfg, ("ca-cfar",), progress=False, keep_noise=True)
     assert len(X) > 50 and y.any() and set(presets) == {store.name}
     path = train_classifier(X, y, g, config=cfg).save(tmp_path / "mine.skops")
     seen = []

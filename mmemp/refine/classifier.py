@@ -473,7 +473,7 @@ def _train(X, y, groups, config, seed, max_real_lost, validation) -> GhostClassi
 
 
 def collect_training_set(stores, config: FeatureConfig, points=("ca-cfar", "os-cfar"), *, seed: int = 0,
-                         progress: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, str]]:
+                         progress: bool = True, keep_noise: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, str]]:
     """The evidence of every checked frame of ``stores``, computed as ``mmemp refine`` computes it.
 
     Args:
@@ -481,9 +481,11 @@ def collect_training_set(stores, config: FeatureConfig, points=("ca-cfar", "os-c
         config: the feature configuration (its transform source aligns the frames).
         points: points directories DATA/points/NAME (ca-cfar / os-cfar are made when absent).
         seed: seed of the VI drift draw (pseudo-gt transforms).
+        keep_noise: keep the noise detections (labelled not-ghost) instead of leaving them out.
 
     Returns:
-        (X [P, len(FEATURES)], y [P] ghost, groups [P] store position, {store: radar preset}).
+        (X [P, len(FEATURES)], y [P] ghost, groups [P] store position, {store: radar preset}) over the real and
+        ghost points (noise detections, neither, are left out).
     """
     from mmemp.refine.evaluate import collect_counts
     from mmemp.refine.run import sequence_alignment
@@ -500,9 +502,11 @@ def collect_training_set(stores, config: FeatureConfig, points=("ca-cfar", "os-c
             presets[Path(d).name] = str(getattr(getattr(seq.reader, "preset", None), "name", "unknown"))
             T_rel, cov = sequence_alignment(seq, config.transforms, seed)
             c = collect_counts(seq, T_rel, rcfg, T_rel_cov=cov)
-            Xs.append(c.features.reshape(-1, len(FEATURES)))
-            ys.append(c.is_ghost)
-            gs.append(np.full(len(c.is_ghost), g))  # one group per sequence: its clouds are held out together
+            # ghost (multipath, not noise) against real; noise detections are neither and are left out
+            keep = np.ones(len(c.is_ghost), bool) if c.is_noise is None or keep_noise else ~c.is_noise
+            Xs.append(c.features.reshape(-1, len(FEATURES))[keep])
+            ys.append(c.is_ghost[keep])
+            gs.append(np.full(int(keep.sum()), g))  # one group per sequence: its clouds are held out together
             if progress:
                 print(f"{Path(d).name}/{name}: {len(c.is_ghost)} points, {c.is_ghost.mean():.1%} ghosts",
                       file=sys.stderr)

@@ -133,7 +133,9 @@ class Counts:
         adaptive: [P] velocity-adaptive counts (Algorithm 1).
         expected: [P] expected counts E_p of a real static point (EXPECTED rule).
         radius_m: [P] Algorithm 1 radius.
-        is_ghost: [P] exact multipath label.
+        is_ghost: [P] exact ghost label: multipath-dominated and not noise (the raw multipath label when
+            the points carry no noise class).
+        is_noise: [P] noise detections (cells whose path energy is below the noise floor), None when unknown.
         d_b_m: per frame, the background radius.
         doppler_z, support: [P] Doppler inconsistency and same-residual support (DOPPLER rule).
         features: [P, F] the classifier's evidence (:mod:`mmemp.refine.classifier`).
@@ -151,6 +153,7 @@ class Counts:
     support: np.ndarray | None = None
     features: np.ndarray | None = None
     ghost_prob: np.ndarray | None = None
+    is_noise: np.ndarray | None = None
 
 
 def _align_sigmas(T_rel_cov: np.ndarray | None, k: int, F: int) -> tuple[np.ndarray, np.ndarray]:
@@ -208,8 +211,9 @@ def collect_counts(seq: SequenceData, T_rel: np.ndarray, config: RefineConfig, c
     """Run both checks on every frame with F-1 predecessors and pool the per-point results."""
     clouds = seq.clouds if clouds is None else clouds
     F = config.stability.frames
-    cols: dict[str, list] = {k: [] for k in ("frame", "naive", "adaptive", "expected", "radius", "ghost", "z",
-                                             "support", "features", "prob")}
+    cols: dict[str, list] = {k: [] for k in ("frame", "naive", "adaptive", "expected", "radius", "ghost", "noise",
+                                             "z", "support", "features", "prob")}
+    noise_known = all(c.is_noise is not None for c in clouds[F - 1:])
     d_b = []
     for k in range(F - 1, len(clouds)):
         r = refine_frame(seq, clouds, T_rel, k, config, T_rel_cov, classifier)
@@ -219,7 +223,11 @@ def collect_counts(seq: SequenceData, T_rel: np.ndarray, config: RefineConfig, c
         cols["adaptive"].append(r["adaptive"].counts)
         cols["expected"].append(r["expected"])
         cols["radius"].append(r["adaptive"].radius_m)
-        cols["ghost"].append(np.asarray(c.is_multipath, bool) if c.labelled else np.zeros(len(c), bool))
+        if not c.labelled:
+            cols["ghost"].append(np.zeros(len(c), bool))
+        else:
+            cols["ghost"].append(np.asarray(c.is_ghost if noise_known else c.is_multipath, bool))
+        cols["noise"].append(np.asarray(c.is_noise, bool) if noise_known else np.zeros(len(c), bool))
         cols["z"].append(r["doppler"].z)
         cols["support"].append(r["doppler"].support)
         cols["features"].append(r["features"])
@@ -229,7 +237,7 @@ def collect_counts(seq: SequenceData, T_rel: np.ndarray, config: RefineConfig, c
     feats = np.concatenate(cols["features"]) if cols["features"] else np.zeros((0, 0), np.float32)
     return Counts(cat["frame"].astype(int), cat["naive"], cat["adaptive"], cat["expected"], cat["radius"],
                   cat["ghost"].astype(bool), d_b, cat["z"], cat["support"].astype(int), feats,
-                  cat["prob"] if classifier is not None else None)
+                  cat["prob"] if classifier is not None else None, cat["noise"].astype(bool) if noise_known else None)
 
 
 def score(marks: np.ndarray, is_ghost: np.ndarray, is_noise: np.ndarray | None = None) -> dict:
@@ -269,7 +277,7 @@ def rule_scores(counts: Counts, which: str, rule: Rule, thr: float, config: Refi
     """Scores of one (count kind, rule, threshold); ``which`` is 'naive' or 'adaptive' (the count the
     count-based rules threshold; DOPPLER and LEARNED do not use it)."""
     vals = counts.naive if which == "naive" else counts.adaptive
-    return score(per_frame_marks(counts, vals, rule, thr, counts.expected, config), counts.is_ghost)
+    return score(per_frame_marks(counts, vals, rule, thr, counts.expected, config), counts.is_ghost, counts.is_noise)
 
 
 SWEEPS = {
