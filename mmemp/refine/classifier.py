@@ -473,7 +473,8 @@ def _train(X, y, groups, config, seed, max_real_lost, validation) -> GhostClassi
 
 
 def collect_training_set(stores, config: FeatureConfig, points=("ca-cfar", "os-cfar"), *, seed: int = 0,
-                         progress: bool = True, keep_noise: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, str]]:
+                         progress: bool = True, keep_noise: bool = False
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, str]]:
     """The evidence of every checked frame of ``stores``, computed as ``mmemp refine`` computes it.
 
     Args:
