@@ -37,7 +37,8 @@ Truth used by evaluate
 Aggregation over frames (metrics.json "overall"): Chamfer, modified Hausdorff and the median NN
 distances are medians over frames of the per-frame values (each frame's figure is the defined
 metric; pooling would weight frames by point count); frames where they are undefined (no points,
-or no truth) are left out and counted beside them (``n_empty_pred_frames``, ``n_empty_truth_frames``). Clutter is the total and the mean per frame.
+or no truth) are left out and counted beside them (``n_empty_pred_frames``, ``n_empty_truth_frames``).
+Clutter is the total and the mean per frame.
 RPCDL, ghost counts and ghost precision/recall are pooled over all points of all frames (they
 are fractions of points, so pooling is the meaningful figure); the median of per-frame RPCDL is
 given too.
