@@ -463,16 +463,44 @@ def test_regress_gate_passes_on_itself_fails_on_a_worse_cloud_and_refuses_other_
 
 
 def test_refinement_report_runs_end_to_end(store, tmp_path):
+    """The report trains its classifiers on the split's train drive, picks their thresholds on the validation
+    drive and scores the test drive at those fixed operating points."""
+    from simtest.pipeline import generate
+    from simtest.scenario import load_scene
+
     from mmemp.refine.report import main as report_main
 
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "test_drive").symlink_to(store)
+    entries = [("test_drive", "test", 4)]
+    for name, part, seed in (("train_drive", "train", 5), ("val_drive", "validation", 6)):
+        scene = tmp_path / f"{name}.toml"
+        scene.write_text(RIG.replace("seed = 4", f"seed = {seed}").replace("count = 7", "count = 6"))
+        generate(load_scene(scene), data / name, progress=False)
+    (tmp_path / "test_drive.toml").write_text(RIG)
+    split = tmp_path / "split.toml"
+    split.write_text('[split]\nname = "t"\ndescription = "test"\n' + "".join(
+        f'[[sequence]]\nname = "{n}"\nsplit = "{p}"\nuses = ["refine"]\nscene = "{n}.toml"\n' for n, p, _ in entries
+        + [("train_drive", "train", 5), ("val_drive", "validation", 6)]))
     out = tmp_path / "report"
-    assert report_main([str(store), "--nees-runs", "1", "-o", str(out)]) == 0
+    assert report_main([str(data), "--split", str(split), "--seeds", "0", "1", "--nees-runs", "1", "-o",
+                        str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    sec = summary["sequences"][store.name]
+    assert summary["protocol"]["train"] == ["train_drive"] and summary["protocol"]["test"] == ["test_drive"]
+    sec = summary["sequences"]["test_drive"]
     # the EKF pseudo ground truth (VI poses + IMU) is within centimetres of the exact transforms
     assert sec["ego_motion"]["pseudo_gt_ekf"]["trans_cm_median"] < 5.0
-    assert {"learned", "doppler", "adaptive/expected"} <= set(sec["ghosts_flow_transforms"]["best_at_5pct_real_lost"])
+    fixed = sec["ghosts_flow_transforms"]["fixed"]
+    assert {"published_adaptive_p5", "learned_position-free", "learned_all"} <= set(fixed)
+    learned = fixed["learned_position-free"]
+    assert learned["n_seeds"] == 2 and [r["seed"] for r in learned["per_seed"]] == [0, 1]
+    # each model's threshold is its validation threshold, recorded in the model
+    val = summary["validation_thresholds"]["position-free"]
+    assert [r["threshold"] for r in val] == pytest.approx([r["threshold"] for r in learned["per_seed"]], abs=1e-4)
+    assert {"learned", "doppler", "adaptive/expected"} <= set(sec["ghosts_flow_transforms"]["oracle_at_5pct_real_lost"])
+    assert (data / "models" / "ghost_position-free_s1.skops").exists()
     text = (out / "README.md").read_text()
-    assert "## Ghost removal" in text and store.name in text
+    assert "## Protocol" in text and "oracle" in text and "test_drive" in text
     for png in ("ghost_pr_curves.png", "odometry_trajectories.png", "ekf_nees.png"):
         assert (out / png).stat().st_size > 1000

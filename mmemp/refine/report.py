@@ -1,9 +1,23 @@
-"""The refinement report: ``python -m mmemp.refine.report STORE... -o reports/refine``.
+"""The refinement report under the frozen protocol: ``python -m mmemp.refine.report DATA -o reports/refine``.
 
-Writes ``summary.json`` and PNG figures: ego-motion error of the flow network against ICP (Kabsch
-on raw points), ghost-removal precision/recall curves of every rule with the published operating
-point, radar-odometry ATE from raw CFAR points, refined points and the truth cloud, and the EKF's
-NEES. Stores are the held-out sequences (not used in training).
+DATA holds one store per sequence of the frozen split (``scenes/splits/frozen.toml``, made by
+``python reports/refine/make_data.py DATA``). The protocol (docs/protocol.md):
+
+* the ghost classifiers are trained on the split's *train* drives, with each of several seeds and
+  both feature sets (position-free, the default, and all features), and their operating threshold
+  is chosen on the *validation* drives (the probability at which 5 % of the pooled validation real
+  points are marked); the models are kept under DATA/models and reused by a second run;
+* every headline figure is at an operating point fixed before the test: the published
+  5th-percentile rule, the expected-count rule at its default alpha, the learned rule at its
+  validation threshold (mean +- std over the seeds);
+* the *test* drives are scored once; a threshold sweep's best point on test labels is reported
+  only as an "oracle" (an upper bound no deployment can pick);
+* test drives through geometry no train/validation drive contains (``unseen`` in the split) are
+  reported apart from new drives through the training streets.
+
+Writes ``summary.json``, ``README.md`` and PNG figures: ego-motion error of the flow network
+against ICP and the Doppler prior, ghost-removal curves with the fixed operating points marked,
+radar-odometry ATE from raw CFAR points, refined points and the truth cloud, and the EKF's NEES.
 """
 
 from __future__ import annotations
@@ -34,50 +48,85 @@ def ego_motion(seq, sources: dict) -> dict:
     return out
 
 
-def best_at(rows: list[dict], max_lost: float = 0.05) -> dict | None:
+def oracle_at(rows: list[dict], max_lost: float = 0.05) -> dict | None:
+    """The best recall of a threshold sweep with at most ``max_lost`` real points removed, picked WITH the
+    test labels: an oracle (upper bound), never a headline figure."""
     ok = [r for r in rows if r["real_lost"] is not None and r["real_lost"] <= max_lost and r["recall"] is not None]
     return max(ok, key=lambda r: (r["recall"], -r["real_lost"])) if ok else None
 
 
-def ghost_section(seq, T_rel, config, classifier=None) -> tuple[dict, dict]:
+def _mean_std(rows: list[dict], keys=("recall", "precision", "real_lost", "noise_marked")) -> dict:
+    out: dict = {"n_seeds": len(rows)}
+    for k in keys:
+        v = [r[k] for r in rows if r.get(k) is not None]
+        out[k] = {"mean": _r(np.mean(v)), "std": _r(np.std(v, ddof=1) if len(v) > 1 else 0.0)} if v else None
+    return out
+
+
+def learned_scores(counts, classifiers: list, config) -> dict:
+    """Scores of each classifier at its own (validation) threshold on the same evidence, and their mean +- std."""
+    from dataclasses import replace
+
+    from mmemp.refine.evaluate import rule_scores
+    from mmemp.refine.stability import Rule
+
+    per_seed = []
+    for clf in classifiers:
+        prob = clf.predict(counts.features, config) if len(counts.features) else np.zeros(0)
+        c = replace(counts, ghost_prob=prob)
+        per_seed.append({"seed": clf.info.get("seed"), "threshold": _r(clf.threshold),
+                         **rule_scores(c, "adaptive", Rule.LEARNED, clf.threshold, config)})
+    return {"per_seed": per_seed, **_mean_std(per_seed)}
+
+
+def ghost_section(seq, T_rel, config, classifiers: dict[str, list], alpha: float) -> tuple[dict, dict]:
+    """Ghost scores of one sequence at the fixed operating points, and the oracle sweeps.
+
+    ``classifiers``: feature set -> classifiers (one per seed) whose feature configuration ``config`` is.
+    """
+    from dataclasses import replace
+
     from mmemp.refine.evaluate import collect_counts, rule_scores, sweep
     from mmemp.refine.stability import Rule
 
-    counts = collect_counts(seq, T_rel, config, classifier=classifier)
-    curves = sweep(counts, config)
-    summ = {"ghost_fraction": _r(counts.is_ghost.mean()), "n_points": len(counts.is_ghost),
+    counts = collect_counts(seq, T_rel, replace(config, rule=Rule.EXPECTED))  # the evidence; rules decide below
+    shipped = next(iter(classifiers.values()))[0]
+    curves = sweep(replace(counts, ghost_prob=shipped.predict(counts.features, config)), config)
+    n = len(counts.is_ghost)
+    summ = {"n_points": n, "ghost_fraction": _r(counts.is_ghost.mean()) if n else None,
+            "noise_fraction": _r(counts.is_noise.mean()) if counts.is_noise is not None and n else None,
             "d_b_m_median": _r(np.median(counts.d_b_m), 3),
-            "published_naive_p5": rule_scores(counts, "naive", Rule.PERCENTILE, 5.0),
-            "published_adaptive_p5": rule_scores(counts, "adaptive", Rule.PERCENTILE, 5.0),
-            "best_at_5pct_real_lost": {k: best_at(v) for k, v in curves.items()}}
-    if classifier is not None:
-        summ["learned_at_shipped_threshold"] = {"threshold": classifier.threshold,
-                                                **rule_scores(counts, "adaptive", Rule.LEARNED, classifier.threshold)}
+            "fixed": {"published_adaptive_p5": rule_scores(counts, "adaptive", Rule.PERCENTILE, 5.0, config),
+                      "published_naive_p5": rule_scores(counts, "naive", Rule.PERCENTILE, 5.0, config),
+                      f"expected_alpha_{alpha:g}": rule_scores(counts, "adaptive", Rule.EXPECTED, alpha, config),
+                      **{f"learned_{fs}": learned_scores(counts, clfs, config) for fs, clfs in classifiers.items()}},
+            "oracle_at_5pct_real_lost": {k: oracle_at(v) for k, v in curves.items()}}
     return summ, curves
 
 
-def per_object_section(seq, T_rel, config, alpha: float = 0.75) -> dict:
-    """Algorithm 1's per-object neighbourhoods: the EXPECTED rule (alpha) with objects none / recon /
-    oracle, scored on moving real points (truth speed > 0.2 m/s), static real points and ghosts."""
-    from dataclasses import replace
+def pooled_scores(seqs: dict, names: list[str], key: str) -> dict | None:
+    """Point-weighted pooling of one fixed operating point's counts over sequences (checked frames)."""
+    rows = [seqs[n]["ghosts_flow_transforms"]["fixed"][key] for n in names]
+    if not rows:
+        return None
+    if "per_seed" in rows[0]:
+        per_seed = [_pool([r["per_seed"][i] for r in rows]) for i in range(len(rows[0]["per_seed"]))]
+        return {"per_seed": per_seed, **_mean_std(per_seed)}
+    return _pool(rows)
 
-    from mmemp.data import MOVING_SPEED_MPS
-    from mmemp.refine.evaluate import ObjectSource, collect_counts, per_frame_marks, rule_scores
-    from mmemp.refine.stability import Rule
 
-    moving = np.concatenate([~np.asarray(seq.clouds[k].is_multipath, bool)
-                             & (seq.moving_object_ids(k, MOVING_SPEED_MPS) >= 0)
-                             for k in range(config.stability.frames - 1, len(seq.clouds))])
-    out = {"rule": "expected", "alpha": alpha, "n_moving_real": int(moving.sum())}
-    for src in ObjectSource:
-        cfg = replace(config, objects=src)
-        counts = collect_counts(seq, T_rel, cfg)
-        marks = per_frame_marks(counts, counts.adaptive, Rule.EXPECTED, alpha, counts.expected, cfg)
-        static = ~counts.is_ghost & ~moving
-        out[src.value] = {"moving_real_lost": _r(marks[moving].mean()) if moving.any() else None,
-                          "static_real_lost": _r(marks[static].mean()),
-                          "ghost_recall": rule_scores(counts, "adaptive", Rule.EXPECTED, alpha, cfg)["recall"]}
-    return out
+def _pool(rows: list[dict]) -> dict:
+    g = sum(r["n_ghost"] for r in rows)
+    real = sum(r["n_real"] for r in rows)
+    m = sum(r["n_marked"] for r in rows)
+    gm = sum((r["recall"] or 0) * r["n_ghost"] for r in rows)
+    rm = sum((r["real_lost"] or 0) * r["n_real"] for r in rows)
+    noise = [r for r in rows if r.get("n_noise") is not None]
+    nz = sum(r["n_noise"] for r in noise)
+    nzm = sum(r["noise_marked"] or 0 for r in noise)
+    return {"recall": _r(gm / g) if g else None, "precision": _r(gm / m) if m else None,
+            "real_lost": _r(rm / real) if real else None, "noise_marked": int(nzm),
+            "n_noise": int(nz) if noise else None, "n_ghost": int(g), "n_real": int(real), "n_marked": int(m)}
 
 
 def plot_pr(all_curves: dict, path: Path) -> None:
@@ -173,67 +222,99 @@ def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.1f}"
 
 
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def _ms(d, key: str) -> str:
+    """'mean +- std' of a seeds summary's key, in percent."""
+    v = d.get(key) if d else None
+    return "-" if v is None else f"{100 * v['mean']:.1f} ± {100 * v['std']:.1f}"
+
+
+def _cell(r) -> str:
+    if r is None:
+        return "-"
+    if "per_seed" in r:
+        return f"{_ms(r, 'recall')} ({_ms(r, 'precision')}), lost {_ms(r, 'real_lost')}"
+    return f"{_pct(r['recall'])} ({_pct(r['precision'])}), lost {_pct(r['real_lost'])}"
+
+
 def write_readme(summary: dict, path: Path) -> None:
-    """``README.md`` of the report: the tables of ``summary.json`` (figures are the PNGs beside it)."""
+    """``README.md`` of the report: the protocol, then the tables of ``summary.json`` (figures are the PNGs)."""
     seqs = summary["sequences"]
-    po_names = list(summary.get("per_object_neighbourhoods", {}))
-    per_object_arg = (" --per-object " + " ".join(f"DATA/{n}" for n in po_names)) if po_names else ""
-    L = ["# Refinement report", "",
-         "Held-out ego-moving sequences (`python reports/refine/make_data.py`), "
-         f"{summary.get('points', 'ca-cfar').upper()} points (Pfa 1e-4), F = 5, d0 = 0.5 m, neighbours counted in "
-         "the 4 earlier frames. Made by `python -m mmemp.refine.report "
-         + " ".join(f"DATA/{n}" for n in seqs) + per_object_arg
-         + f" --points {summary.get('points', 'ca-cfar')} -o OUT`; "
-         "the numbers below are copied from `summary.json` by that command.", "",
-         "## Ego-motion per frame (median translation cm / rotation deg against the exact transforms)", "",
-         "| sequence | " + " | ".join(next(iter(seqs.values()))["ego_motion"]) + " |",
-         "|---" * (1 + len(next(iter(seqs.values()))["ego_motion"])) + "|"]
+    proto = summary["protocol"]
+    first = next(iter(seqs.values()))
+    fixed_keys = list(first["ghosts_flow_transforms"]["fixed"])
+    L = ["# Refinement report (frozen protocol)", "",
+         "## Protocol", "",
+         f"- Split `{proto['split']}` ({proto['split_file']}); stores made by `python reports/refine/make_data.py "
+         "DATA`, this page by `python -m mmemp.refine.report DATA -o reports/refine` (every number below is "
+         "copied from `summary.json` by that command).",
+         f"- Train ({len(proto['train'])}): {', '.join(proto['train'])}. Validation ({len(proto['validation'])}): "
+         f"{', '.join(proto['validation'])}. Test ({len(proto['test'])}): {', '.join(proto['test'])}; of these "
+         f"unseen geometry (in no train/validation drive): {', '.join(proto['unseen']) or 'none'}.",
+         f"- Points: {summary['points'].upper()} (Pfa 1e-4) of each store; Algorithm 1 with F = "
+         f"{proto['frames']}, d0 = {proto['d0_m']} m, neighbours in the F-1 earlier frames; frames aligned by the "
+         "shipped radar scene-flow network (trained on the train drives). Only checked frames (those with F-1 "
+         "predecessors) are scored.",
+         "- Classes: ghost = a detection whose cell energy is mostly multipath; noise = a detection whose cell "
+         "holds less path energy than the noise floor (reported apart, neither hit nor loss); real = the rest "
+         "(docs/truth.md). Recall = ghosts marked / ghosts, precision = ghosts marked / marked, lost = real "
+         "points marked / real points.",
+         f"- Operating points, fixed before the test: the paper's 5th-percentile rule (q = 5); the expected-count "
+         f"rule at alpha = {proto['alpha']} (its default); the learned rule at each model's validation threshold "
+         f"(5 % of the pooled validation real points marked). Learned rows: mean ± std over seeds "
+         f"{proto['seeds']} ({len(proto['seeds'])} models per feature set, each with its own threshold). "
+         "`position-free` (the default) leaves out absolute range/azimuth/elevation; `all` keeps them.",
+         "- `oracle`: a rule's best recall with at most 5 % real points lost over its threshold sweep, picked "
+         "with the test labels — an upper bound, not a result a deployment can reach.", ""]
+    L += ["## Ghost removal at the fixed operating points (test, flow alignment)", "",
+          "Recall (precision), real points lost; percent.", "",
+          "| sequence | geometry | ghosts % | " + " | ".join(fixed_keys) + " |",
+          "|---" * (3 + len(fixed_keys)) + "|"]
+    for n, sec in seqs.items():
+        g = sec["ghosts_flow_transforms"]
+        geo = "unseen" if n in proto["unseen"] else "seen"
+        L.append(f"| {n} | {geo} | {_pct(g['ghost_fraction'])} | "
+                 + " | ".join(_cell(g["fixed"][k]) for k in fixed_keys) + " |")
+    for label, key in (("all test drives", "all"), ("seen geometry", "seen"), ("unseen geometry", "unseen")):
+        pooled = summary["pooled"].get(key)
+        if pooled:
+            L.append(f"| **pooled: {label}** | | | " + " | ".join(_cell(pooled.get(k)) for k in fixed_keys) + " |")
+    val = summary.get("validation_thresholds", {})
+    if val:
+        L += ["", "Validation thresholds (per seed) and the validation figures they give:", "",
+              "| feature set | seed | threshold | validation recall % | validation real lost % |",
+              "|---|---|---|---|---|"]
+        for fs, rows in val.items():
+            for r in rows:
+                L.append(f"| {fs} | {r['seed']} | {r['threshold']:.3f} | {_pct(r['recall'])} | "
+                         f"{_pct(r['real_lost'])} |")
+    rules = list(first["ghosts_flow_transforms"]["oracle_at_5pct_real_lost"])
+    L += ["", "## Oracle: best recall at ≤ 5 % real lost over each rule's sweep, picked on the test labels", "",
+          "An upper bound (recall (precision), percent); the learned curve is the first position-free model's. "
+          "Curves: `ghost_pr_curves.png`.", "",
+          "| sequence | " + " | ".join(rules) + " |", "|---" * (1 + len(rules)) + "|"]
+    for n, sec in seqs.items():
+        o = sec["ghosts_flow_transforms"]["oracle_at_5pct_real_lost"]
+        L.append(f"| {n} | " + " | ".join("-" if o.get(r) is None else f"{_pct(o[r]['recall'])} "
+                                           f"({_pct(o[r]['precision'])})" for r in rules) + " |")
+    L += ["", "With the exact frame transforms instead (alignment error removed), fixed operating points:", "",
+          "| sequence | " + " | ".join(fixed_keys) + " |", "|---" * (1 + len(fixed_keys)) + "|"]
+    for n, sec in seqs.items():
+        g = sec["ghosts_truth_transforms"]["fixed"]
+        L.append(f"| {n} | " + " | ".join(_cell(g[k]) for k in fixed_keys) + " |")
+    L += ["", "## Ego-motion per frame (median translation cm / rotation deg against the exact transforms)", "",
+          "| sequence | " + " | ".join(first["ego_motion"]) + " |", "|---" * (1 + len(first["ego_motion"])) + "|"]
     for n, sec in seqs.items():
         L.append(f"| {n} | " + " | ".join(f"{v['trans_cm_median']:.1f} / {v['rot_deg_median']:.3f}"
                                           for v in sec["ego_motion"].values()) + " |")
-    L += ["", "## Ghost removal against the exact multipath labels", "",
-          "Best recall with at most 5 % of real points removed, over each rule's threshold sweep "
-          "(precision in brackets), frame alignment from the scene-flow network; `published` is the paper's "
-          "5th-percentile rule at q = 5. Curves: `ghost_pr_curves.png`.", ""]
-    rules = list(next(iter(seqs.values()))["ghosts_flow_transforms"]["best_at_5pct_real_lost"])
-    L += ["| sequence | ghosts | published | " + " | ".join(rules) + " | learned @ shipped threshold |",
-          "|---" * (4 + len(rules)) + "|"]
-    for n, sec in seqs.items():
-        g = sec["ghosts_flow_transforms"]
-        pub = g["published_adaptive_p5"]
-        cells = []
-        for r in rules:
-            b = g["best_at_5pct_real_lost"][r]
-            cells.append("-" if b is None else f"{_pct(b['recall'])} ({_pct(b['precision'])})")
-        lt = g.get("learned_at_shipped_threshold")
-        lcell = "-" if lt is None else f"{_pct(lt['recall'])} ({_pct(lt['precision'])}), lost {_pct(lt['real_lost'])}"
-        L.append(f"| {n} | {_pct(g['ghost_fraction'])} | {_pct(pub['recall'])} | " + " | ".join(cells)
-                 + f" | {lcell} |")
-    L += ["", "Values are percentages: recall (precision).", "",
-          "With the exact transforms instead (alignment error removed):", "",
-          "| sequence | " + " | ".join(rules) + " |", "|---" * (1 + len(rules)) + "|"]
-    for n, sec in seqs.items():
-        g = sec["ghosts_truth_transforms"]["best_at_5pct_real_lost"]
-        cells = ["-" if g.get(r) is None else f"{_pct(g[r]['recall'])} ({_pct(g[r]['precision'])})" for r in rules]
-        L.append(f"| {n} | " + " | ".join(cells) + " |")
-    po = summary.get("per_object_neighbourhoods", {})
-    if po:
-        L += ["", "## Algorithm 1's per-object neighbourhoods (sequences with a camera and `mmemp reconstruct`)", "",
-              "The `expected` rule (alpha 0.75) with every point treated as background (`none`), with moving "
-              "objects and their translations from the dynamic reconstruction (`recon`, the method), and from the "
-              "truth (`oracle`, an upper bound). Share of moving real points, static real points and ghosts "
-              "marked:", "",
-              "| sequence | moving real points | objects | moving real marked | static real marked | ghost recall |",
-              "|---|---:|---|---:|---:|---:|"]
-        for n, d in po.items():
-            for src in ("none", "recon", "oracle"):
-                r = d[src]
-                L.append(f"| {n} | {d['n_moving_real']} | {src} | {_pct(r['moving_real_lost'])} | "
-                         f"{_pct(r['static_real_lost'])} | {_pct(r['ghost_recall'])} |")
-    keys = list(next(iter(seqs.values()))["ate"])
+    keys = list(first["ate"])
     L += ["", "## Radar odometry: ATE RMSE [m] of Kabsch chains (evo)", "",
-          "`refined` uses the rule in `summary.json` (`refined_rule`). The paper reports 5.62 / 2.19 / 1.38 m "
-          "(OS-CFAR / mmEMP / ground truth) on its own data.", "",
+          f"`refined`: the points the shipped classifier (position-free, seed {proto['seeds'][0]}) keeps at its "
+          "validation threshold. The paper reports 5.62 / 2.19 / 1.38 m (OS-CFAR / mmEMP / ground truth) on its "
+          "own data.", "",
           "| sequence | " + " | ".join(keys) + " |", "|---" * (1 + len(keys)) + "|"]
     for n, sec in seqs.items():
         L.append(f"| {n} | " + " | ".join(f"{sec['ate'][k]['rmse_m']:.2f}" for k in keys) + " |")
@@ -246,66 +327,126 @@ def write_readme(summary: dict, path: Path) -> None:
     path.write_text("\n".join(L) + "\n")
 
 
+def train_models(data: Path, train: list[Path], validation: list[Path], seeds: list[int], points: tuple[str, ...],
+                 refit: bool = False) -> dict[str, list]:
+    """Ghost classifiers per feature set and seed, trained on ``train`` with the threshold on ``validation``;
+    kept as DATA/models/ghost_<set>_s<seed>.skops and reused when present (``refit``: train again)."""
+    from mmemp.refine.classifier import (
+        FeatureConfig,
+        FeatureSet,
+        GhostClassifier,
+        collect_training_set,
+        train_classifier,
+    )
+
+    out: dict[str, list] = {}
+    sets = (FeatureSet.POSITION_FREE, FeatureSet.ALL)
+    paths = {(fs, s): data / "models" / f"ghost_{fs.value}_s{s}.skops" for fs in sets for s in seeds}
+    if refit or not all(p.exists() for p in paths.values()):
+        cfg = FeatureConfig()  # the evidence of every feature set is the same array (the sets pick columns)
+        X, y, g, _ = collect_training_set(train, cfg, points)
+        Xv, yv, gv, _ = collect_training_set(validation, cfg, points)
+        for fs in sets:
+            fcfg = FeatureConfig(features=fs.names)
+            for s in seeds:
+                if paths[fs, s].exists() and not refit:
+                    continue
+                t0 = time.time()
+                clf = train_classifier(X, y, g, config=fcfg, seed=s, validation=(Xv, yv, gv))
+                clf.info.update({"stores": [p.name for p in train], "validation_stores": [p.name for p in validation],
+                                 "points": list(points), "transforms": fcfg.transforms, "feature_set": fs.value,
+                                 "fit_s": round(time.time() - t0, 1)})
+                clf.save(paths[fs, s])
+                print(f"trained {paths[fs, s].name}: threshold {clf.threshold:.3f}", file=sys.stderr)
+    for fs in sets:
+        out[fs.value] = [GhostClassifier.load(paths[fs, s]) for s in seeds]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m mmemp.refine.report")
-    ap.add_argument("data", nargs="+", help="held-out sequence stores (radar + IMU)")
+    ap = argparse.ArgumentParser(prog="python -m mmemp.refine.report",
+                                 description="The refinement report on the frozen split's test drives.")
+    ap.add_argument("data", help="directory of the split's stores (python reports/refine/make_data.py DATA)")
     ap.add_argument("-o", "--output", default="reports/refine")
+    ap.add_argument("--split", default=None, help="split file (default: the frozen split)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="classifier seeds (default 0 1 2)")
+    ap.add_argument("--refit", action="store_true", help="train the classifiers again even when DATA/models has them")
+    ap.add_argument("--ship", action="store_true",
+                    help="copy the first position-free model to the shipped weights (mmemp/refine/weights)")
     ap.add_argument("--nees-runs", type=int, default=10)
-    ap.add_argument("--threshold", type=float, default=0.75, help="alpha of the EXPECTED rule for the refined ATE")
-    ap.add_argument("--classifier", default=None, help="ghost classifier (default: the shipped one, when present)")
-    ap.add_argument("--per-object", nargs="+", default=[], metavar="STORE",
-                    help="stores with a camera and `mmemp reconstruct` output, for the section on Algorithm 1's "
-                         "per-object neighbourhoods")
+    ap.add_argument("--alpha", type=float, default=0.75, help="alpha of the EXPECTED rule (default 0.75)")
     ap.add_argument("--points", default="ca-cfar", choices=("ca-cfar", "os-cfar"),
-                    help="CFAR points of each store to refine (DATA/points/NAME, made when absent; default ca-cfar)")
+                    help="CFAR points of each store to refine (DATA/NAME/points/NAME, made when absent)")
+    ap.add_argument("--only", nargs="+", metavar="NAME", help="score only these test sequences (a quick look)")
     args = ap.parse_args(argv)
 
+    import shutil
+
+    from mmemp.errors import MmempError
     from mmemp.odometry.inertial import DEFAULT_WEIGHTS, InertialModel
     from mmemp.odometry.metrics import ate, chain
     from mmemp.odometry.sceneflow import FlowModel
     from mmemp.refine.classifier import DEFAULT_WEIGHTS as CLF_WEIGHTS
-    from mmemp.refine.classifier import GhostClassifier
-    from mmemp.refine.evaluate import RefineConfig, frame_transforms, refine_frame
+    from mmemp.refine.evaluate import frame_transforms, refine_frame
     from mmemp.refine.sequence import load_sequence
-    from mmemp.refine.stability import Rule, StabilityConfig
+    from mmemp.split import DEFAULT_SPLIT, load_split
 
-    out = Path(args.output)
+    data, out = Path(args.data), Path(args.output)
+    split = load_split(args.split or DEFAULT_SPLIT)
+    if split.leaks():
+        raise MmempError(f"{split.source}: the split leaks test data into training: {'; '.join(split.leaks())}")
+    parts = {p: split.sequences(p, uses="refine") for p in ("train", "validation", "test")}
+    if args.only:
+        parts["test"] = [s for s in parts["test"] if s.name in args.only]
+    missing = [s.name for ss in parts.values() for s in ss if not (data / s.name / "manifest.json").exists()]
+    if missing:
+        raise MmempError(f"{data}: no store for {', '.join(missing)}; make them with "
+                         f"`python reports/refine/make_data.py {data}`")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     flow = FlowModel.load()
     have_inertial = DEFAULT_WEIGHTS.exists()
-    summary: dict = {"sequences": {}, "points": args.points, "flow_model": flow.info, "notes": []}
+    points = ("ca-cfar", "os-cfar")
+    classifiers = train_models(data, [data / s.name for s in parts["train"]],
+                               [data / s.name for s in parts["validation"]], args.seeds, points, args.refit)
+    shipped = classifiers["position-free"][0]
+    if args.ship:
+        shutil.copyfile(data / "models" / f"ghost_position-free_s{args.seeds[0]}.skops", CLF_WEIGHTS)
+    cfg = shipped.config.refine_config()
+    unseen = [s.name for s in parts["test"] if s.unseen]
+    summary: dict = {
+        "protocol": {"split": split.name, "split_file": str(Path(split.source).relative_to(Path.cwd()))
+                     if Path(split.source).is_relative_to(Path.cwd()) else str(split.source),
+                     "train": [s.name for s in parts["train"]], "validation": [s.name for s in parts["validation"]],
+                     "test": [s.name for s in parts["test"]], "unseen": unseen, "seeds": args.seeds,
+                     "alpha": args.alpha, "frames": cfg.stability.frames, "d0_m": cfg.stability.d0_m,
+                     "classifier_points": list(points)},
+        "sequences": {}, "points": args.points, "flow_model": flow.info, "notes": []}
+    summary["validation_thresholds"] = {
+        fs: [{"seed": c.info.get("seed"), "threshold": c.threshold, **{k: c.info.get("validation", {}).get(k)
+                                                                      for k in ("recall", "real_lost")}}
+             for c in clfs] for fs, clfs in classifiers.items()}
+    summary["ghost_classifier"] = shipped.info
     if have_inertial:
         summary["inertial_model"] = InertialModel.load().info
-    clf_path = Path(args.classifier) if args.classifier else CLF_WEIGHTS
-    classifier = GhostClassifier.load(clf_path) if clf_path.exists() else None
-    if classifier is not None:
-        summary["ghost_classifier"] = classifier.info
     all_curves, trajs = {}, {}
-    # with a classifier, every rule is scored on the evidence computed as the classifier was trained
-    cfg = classifier.config.refine_config() if classifier is not None else RefineConfig(
-        stability=StabilityConfig(include_current=False))
-    for d in args.data:
+    for s in parts["test"]:
+        d = data / s.name
         seq = load_sequence(d, cfar=args.points)
-        name = Path(d).name
-        sec: dict = {"frames": len(seq.frames)}
+        sec: dict = {"frames": len(seq.frames), "unseen": s.unseen}
         fused = seq.fused(use_network=have_inertial)
         T_flow = frame_transforms(seq, "flow", flow_model=flow)
         T_icp = frame_transforms(seq, "icp")
-        sec["ego_motion"] = ego_motion(seq, {"flow": T_flow, "doppler_prior": frame_transforms(seq, "doppler"),
-                                             "icp_raw_points": T_icp, "pseudo_gt_ekf": fused.T_rel})
-        sec["ghosts_flow_transforms"], curves = ghost_section(seq, T_flow, cfg, classifier)
-        sec["ghosts_truth_transforms"], _ = ghost_section(seq, frame_transforms(seq, "truth"), cfg, classifier)
-        all_curves[name] = curves
-        # radar odometry from raw CFAR points, refined points (EXPECTED rule) and the truth cloud
+        T_dop = frame_transforms(seq, "doppler")
+        sec["ego_motion"] = ego_motion(seq, {"flow": T_flow, "doppler_prior": T_dop, "icp_raw_points": T_icp,
+                                             "pseudo_gt_ekf": fused.T_rel})
+        sec["ghosts_flow_transforms"], curves = ghost_section(seq, T_flow, cfg, classifiers, args.alpha)
+        sec["ghosts_truth_transforms"], _ = ghost_section(seq, frame_transforms(seq, "truth"), cfg, classifiers,
+                                                          args.alpha)
+        all_curves[s.name] = curves
         refined = list(seq.clouds)
-        if classifier is not None:  # the best rule when there is one, else the best threshold-free rule
-            rcfg = classifier.config.refine_config(Rule.LEARNED, classifier.threshold)
-        else:
-            rcfg = RefineConfig(stability=cfg.stability, rule=Rule.EXPECTED, threshold=args.threshold)
-        sec["refined_rule"] = {"rule": rcfg.rule.value, "threshold": rcfg.threshold}
-        for k in range(rcfg.stability.frames - 1, len(seq.clouds)):
-            marks = refine_frame(seq, seq.clouds, T_flow, k, rcfg, classifier=classifier)["spurious"]
+        for k in range(cfg.stability.frames - 1, len(seq.clouds)):
+            marks = refine_frame(seq, seq.clouds, T_flow, k, cfg, classifier=shipped)["spurious"]
             refined[k] = seq.clouds[k].select(~marks)
         truth_clouds = [seq.truth_cloud(k) for k in range(len(seq.frames))]
         T_ref = frame_transforms(seq, "flow", flow_model=flow, clouds=refined)
@@ -313,20 +454,17 @@ def main(argv: list[str] | None = None) -> int:
         T0 = seq.T_world_radar[0]
         chains = {f"raw {args.points.upper()}": chain(T_flow, T0), "refined": chain(T_ref, T0),
                   "truth cloud": chain(T_tru, T0), "ICP raw": chain(T_icp, T0),
-                  "Doppler translation raw": chain(frame_transforms(seq, "doppler"), T0),
-                  "pseudo-GT (EKF)": chain(fused.T_rel, T0)}
+                  "Doppler translation raw": chain(T_dop, T0), "pseudo-GT (EKF)": chain(fused.T_rel, T0)}
         sec["ate"] = {k: ate(v, seq.T_world_radar, seq.time_s) for k, v in chains.items()}
         sec["ate_unaligned"] = {k: ate(v, seq.T_world_radar, seq.time_s, align=False) for k, v in chains.items()}
-        trajs[name] = {**chains, "truth": seq.T_world_radar}
-        summary["sequences"][name] = sec
-        print(f"{name}: done ({time.time() - t0:.0f} s)", file=sys.stderr)
-    for d in args.per_object:
-        if not (Path(d) / "recon" / "ground-plane").is_dir():
-            raise SystemExit(f"error: {d}: no reconstruction; run `mmemp reconstruct {d} --variant ground-plane`")
-        seq = load_sequence(d, cfar=args.points)
-        summary.setdefault("per_object_neighbourhoods", {})[Path(d).name] = per_object_section(
-            seq, frame_transforms(seq, "flow", flow_model=flow), cfg)
-        print(f"{Path(d).name}: per-object neighbourhoods done ({time.time() - t0:.0f} s)", file=sys.stderr)
+        trajs[s.name] = {**chains, "truth": seq.T_world_radar}
+        summary["sequences"][s.name] = sec
+        print(f"{s.name}: done ({time.time() - t0:.0f} s)", file=sys.stderr)
+    names = list(summary["sequences"])
+    fixed_keys = list(next(iter(summary["sequences"].values()))["ghosts_flow_transforms"]["fixed"])
+    groups = {"all": names, "seen": [n for n in names if n not in unseen], "unseen": [n for n in names if n in unseen]}
+    summary["pooled"] = {g: {k: pooled_scores(summary["sequences"], ns, k) for k in fixed_keys}
+                         for g, ns in groups.items() if ns}
     plot_pr(all_curves, out / "ghost_pr_curves.png")
     plot_traj(trajs, out / "odometry_trajectories.png")
     (out / "ghost_pr_curves.json").write_text(json.dumps(all_curves, default=float) + "\n")
