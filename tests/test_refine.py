@@ -465,24 +465,22 @@ def test_regress_gate_passes_on_itself_fails_on_a_worse_cloud_and_refuses_other_
 def test_refinement_report_runs_end_to_end(store, tmp_path):
     """The report trains its classifiers on the split's train drive, picks their thresholds on the validation
     drive and scores the test drive at those fixed operating points."""
+    from mmemp.refine.report import main as report_main
     from simtest.pipeline import generate
     from simtest.scenario import load_scene
-
-    from mmemp.refine.report import main as report_main
 
     data = tmp_path / "data"
     data.mkdir()
     (data / "test_drive").symlink_to(store)
-    entries = [("test_drive", "test", 4)]
-    for name, part, seed in (("train_drive", "train", 5), ("val_drive", "validation", 6)):
+    drives = [("train_drive", "train", 5), ("val_drive", "validation", 6)]
+    for name, _, seed in drives:
         scene = tmp_path / f"{name}.toml"
         scene.write_text(RIG.replace("seed = 4", f"seed = {seed}").replace("count = 7", "count = 6"))
         generate(load_scene(scene), data / name, progress=False)
     (tmp_path / "test_drive.toml").write_text(RIG)
     split = tmp_path / "split.toml"
     split.write_text('[split]\nname = "t"\ndescription = "test"\n' + "".join(
-        f'[[sequence]]\nname = "{n}"\nsplit = "{p}"\nuses = ["refine"]\nscene = "{n}.toml"\n' for n, p, _ in entries
-        + [("train_drive", "train", 5), ("val_drive", "validation", 6)]))
+        f'[[sequence]]\nname = "{n}"\nsplit = "{p}"\nuses = ["refine"]\nscene = "{n}.toml"\n' for n, p, _ in [("test_drive", "test", 4)] + drives))
     out = tmp_path / "report"
     assert report_main([str(data), "--split", str(split), "--seeds", "0", "1", "--nees-runs", "1", "-o",
                         str(out)]) == 0
