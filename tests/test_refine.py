@@ -479,8 +479,9 @@ def test_refinement_report_runs_end_to_end(store, tmp_path):
         generate(load_scene(scene), data / name, progress=False)
     (tmp_path / "test_drive.toml").write_text(RIG)
     split = tmp_path / "split.toml"
+    rows = [("test_drive", "test", 4)] + drives
     split.write_text('[split]\nname = "t"\ndescription = "test"\n' + "".join(
-        f'[[sequence]]\nname = "{n}"\nsplit = "{p}"\nuses = ["refine"]\nscene = "{n}.toml"\n' for n, p, _ in [("test_drive", "test", 4)] + drives))
+        f'[[sequence]]\nname = "{n}"\nsplit = "{p}"\nuses = ["refine"]\nscene = "{n}.toml"\n' for n, p, _ in rows))
     out = tmp_path / "report"
     assert report_main([str(data), "--split", str(split), "--seeds", "0", "1", "--nees-runs", "1", "-o",
                         str(out)]) == 0
