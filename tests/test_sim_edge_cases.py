@@ -102,3 +102,91 @@ def test_empty_paths_through_every_stage():
     assert f.rd_cube.shape == (p.n_virtual, p.samples_per_chirp, p.chirps_per_tx) and not f.rd_cube.any()
     assert cell_energy(empty, p).shape == (p.samples_per_chirp, p.chirps_per_tx)
     assert len(radar_truth_cloud(f.paths)["snr_db"]) == 0
+
+
+def fan_of_point_targets(n_az: int, n_el: int, seed: int = 0) -> tuple[list[dict], np.ndarray]:
+    """n_az x n_el point targets, each in its own direction (none occludes another), radar at z = 1."""
+    rng = np.random.default_rng(seed)
+    az = np.radians(np.linspace(-50, 50, n_az))
+    el = np.radians(np.linspace(-20, 20, n_el))
+    A, E = (g.ravel() for g in np.meshgrid(az, el))
+    r = rng.uniform(5.0, 45.0, len(A))
+    pos = np.stack([r * np.cos(E) * np.cos(A), r * np.cos(E) * np.sin(A), 1.0 + r * np.sin(E)], axis=1)
+    objs = [{"name": f"p{i}", "shape": "point", "rcs_m2": float(rng.uniform(0.5, 20.0)), "position_m": p.tolist()}
+            for i, p in enumerate(pos)]
+    return objs, r
+
+
+def check_point_fan(write_scene, n_az: int, n_el: int) -> None:
+    from simtest.radar.simulator import RadarSimulator, frame_rng
+    from simtest.scenario import load_scene
+    from simtest.world.radio_scene import RadioScene
+
+    objs, r = fan_of_point_targets(n_az, n_el)
+    path = write_scene(objs, solver={"rcs_samples": 1000, "max_depth": 1}, name=f"fan{len(objs)}")
+    sc = load_scene(path)
+    world = RadioScene(sc)
+    f = RadarSimulator(sc.radar.preset)(world, 0.0, frame_rng(sc.seed, 0))
+    pt = f.paths
+    # every target is seen once, by its line-of-sight path, at its own range and RCS
+    assert sorted(pt.objects[:, 0].tolist()) == list(range(len(objs)))
+    order = np.argsort(pt.objects[:, 0])
+    assert np.allclose(pt.range_m[order], r, atol=1e-3)
+    p = sc.radar.preset
+    rcs = np.array([o["rcs_m2"] for o in objs])
+    az, el = np.radians(np.linspace(-50, 50, n_az)), np.radians(np.linspace(-20, 20, n_el))
+    cos = (np.cos(el)[:, None] * np.cos(az)[None, :]).ravel()  # from boresight, in the fan's order
+    g = 10 ** ((p.tx_gain_dbi + p.rx_gain_dbi) / 10) * cos ** (2 * p.pattern_exponent)
+    expect = p.tx_power_w * g * p.wavelength_m**2 * rcs / ((4 * np.pi) ** 3 * r**4)
+    assert np.allclose(pt.power_w[order], expect, rtol=0.02)
+    assert np.isfinite(f.rdm_db).all()
+
+
+def test_thousand_point_targets_simulate(write_scene):
+    """1 000 targets once aborted inside Dr.Jit (one RCS call for all: ~100 GB of buffers)."""
+    check_point_fan(write_scene, 50, 20)
+
+
+def test_separated_point_targets_come_back_in_their_bins(write_scene):
+    from simtest.radar.simulator import RadarSimulator, frame_rng
+    from simtest.scenario import load_scene
+    from simtest.world.radio_scene import RadioScene
+
+    targets = [(8.0, 0.0, 3.0), (17.0, 15.0, -5.0), (29.0, -20.0, 8.0), (41.0, 5.0, 0.0)]  # range, az deg, v
+    objs = []
+    for i, (r, az_deg, v) in enumerate(targets):
+        az = np.radians(az_deg)
+        u = np.array([np.cos(az), np.sin(az), 0.0])
+        objs.append({"name": f"t{i}", "shape": "point", "rcs_m2": 30.0, "position_m": (r * u + [0, 0, 1.0]).tolist(),
+                     "velocity_mps": (-v * u).tolist()})
+    sc = load_scene(write_scene(objs, name="sep"))
+    p = sc.radar.preset
+    f = RadarSimulator(p)(RadioScene(sc), 0.0, frame_rng(sc.seed, 0))
+    rdm = f.rdm_db
+    ra, va = p.range_axis_m(), p.velocity_axis_mps()
+    for r, _, v in targets:
+        ri = int(np.argmin(np.abs(ra - r)))
+        di = int(np.argmin(np.abs(va - v)))
+        win = rdm[max(ri - 3, 0):ri + 4, max(di - 3, 0):di + 4]
+        pr, pd = np.unravel_index(np.argmax(win), win.shape)
+        pr, pd = pr + max(ri - 3, 0), pd + max(di - 3, 0)
+        assert abs(ra[pr] - r) <= p.range_resolution_m
+        assert abs(va[pd] - v) <= p.velocity_resolution_mps
+        assert win.max() > np.median(rdm) + 20  # well above the noise
+
+
+@pytest.mark.slow
+def test_thousand_point_targets_over_a_floor_with_bounces(write_scene):
+    """The batched RCS solver with reflections: 2 000 targets over a floor, depth 2."""
+    from simtest.radar.simulator import RadarSimulator, frame_rng
+    from simtest.scenario import load_scene
+    from simtest.world.radio_scene import RadioScene
+
+    objs, _ = fan_of_point_targets(100, 20, seed=1)
+    objs.append({"name": "floor", "shape": "plane", "size_m": [120.0, 120.0], "position_m": [30.0, 0.0, -10.0],
+                 "material": "concrete"})
+    sc = load_scene(write_scene(objs, solver={"rcs_samples": 2000, "max_depth": 2}, name="fanfloor"))
+    f = RadarSimulator(sc.radar.preset)(RadioScene(sc), 0.0, frame_rng(sc.seed, 0))
+    direct = f.paths.n_interactions == 1
+    assert len(np.unique(f.paths.objects[direct, 0])) == 2000
+    assert (~direct).any()  # floor bounces of the targets

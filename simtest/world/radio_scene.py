@@ -5,6 +5,21 @@ radar's position change, so nothing is reloaded. Mesh objects are traced by Sion
 ``PathSolver`` (specular + diffuse reflection); point scatterers (``shape = "point"``) are
 constant-RCS sensing targets traced by its ``RCSSolver``. Both results become one
 :class:`~simtest.radar.paths.RadarPaths` whose object ids are the scenario's.
+
+Point targets are solved in batches of at most :data:`RCS_BATCH` targets. Per scattering
+point, Sionna's candidate generator allocates a leg buffer of ``buffer_size_per_sp`` paths
+(default 1e6) and two specular-chain hash tables of at least 1e6 counters
+(``SBCandidateGenerator.MIN_SPEC_COUNT_SIZE``): about 100 MB per target, so 100 targets in one
+call need ~10 GB and abort inside Dr.Jit (``jit_free(): unknown address``) where an
+allocation fails; 1 000 need ~100 GB. Here the leg buffer holds the legs a point can have
+(two per ray and bounce, at most :data:`RCS_LEGS_PER_TARGET`), the hash tables have
+:data:`RCS_HASH_SIZE` counters (a new chain is lost on a collision, with probability about
+2 n / RCS_HASH_SIZE for n distinct chains of a point: 1e-3 for 100), and a batch solves the
+scattering points of its own targets only while every target stays in the scene, so targets
+of other batches still shadow and block legs exactly as in one call. All point targets
+share one unit-RCS scattering model and each path's field is scaled by sqrt(sigma) of its
+target afterwards (the field is linear in sqrt(sigma)): per-target models would make
+Sionna dispatch over one callable per target, whose kernels grow with the batch.
 """
 
 from __future__ import annotations
@@ -20,6 +35,32 @@ from simtest.world.model import World, build_world
 
 _INVALID = 0xFFFFFFFF
 _SENSING = 16
+RCS_BATCH = 128                 # point targets per RCSSolver call (memory per call, see module doc)
+RCS_LEGS_PER_TARGET = 100_000   # cap of the per-scattering-point leg buffer (unique specular chains)
+RCS_HASH_SIZE = 2**18           # specular-chain hash table per scattering point (Sionna: >= 1e6)
+
+
+class _TargetSubset:
+    """What ``RCSSolver._sensing_geometry`` reads of a scene, restricted to some targets."""
+
+    def __init__(self, targets: dict):
+        self.sensing_targets = targets
+
+
+def _batched_rcs_solver():
+    """An ``RCSSolver`` whose call solves only the targets in its ``batch`` (all when None)."""
+    from sionna.rt.rcs import RCSSolver
+
+    class BatchedRCSSolver(RCSSolver):
+        batch: list[str] | None = None
+
+        def _sensing_geometry(self, scene):
+            if self.batch is None:
+                return super()._sensing_geometry(scene)
+            every = scene.sensing_targets
+            return super()._sensing_geometry(_TargetSubset({n: every[n] for n in self.batch}))
+
+    return BatchedRCSSolver()
 
 
 class RadioScene:
@@ -41,14 +82,19 @@ class RadioScene:
         self._local: dict[int, np.ndarray] = {}
         self._sionna: dict[int, object] = {}
         self._targets: list[int] = []  # our ids of sensing targets, in sionna's order
+        self._rcs_m2: dict[int, float] = {}
         for obj in self.world.objects:
             radio = obj.radio
             self._local[obj.object_id] = np.asarray(radio.mesh_local.vertices, dtype=np.float64)
             verts = transform_points(obj.motion.pose(0.0), self._local[obj.object_id])
             mesh = self._mi_mesh(f"obj{obj.object_id}", verts, np.asarray(radio.mesh_local.faces))
             if radio.shape is Shape.POINT:
-                so = ConstantRCSSensingTarget(name=obj.name, sigma=radio.rcs_m2, mi_mesh=mesh)
+                so = ConstantRCSSensingTarget(name=obj.name, sigma=1.0, mi_mesh=mesh)
+                if self._targets:  # one shared unit-RCS model: see _point_target_paths
+                    first = self._sionna[self._targets[0]]
+                    so._rcs, so._cpm, so._scattering_model = first._rcs, first._cpm, first._scattering_model
                 self._targets.append(obj.object_id)
+                self._rcs_m2[obj.object_id] = float(radio.rcs_m2)
             else:
                 key = (radio.material, radio.scattering_coefficient, radio.thickness_m)
                 if key not in materials:
@@ -69,7 +115,7 @@ class RadioScene:
         self.scene.add(self.tx)
         self.scene.add(self.rx)
         self._path_solver = rt.PathSolver(deterministic=True)
-        self._rcs_solver = rt.rcs.RCSSolver() if self._targets else None
+        self._rcs_solver = _batched_rcs_solver() if self._targets else None
         self._moving = {o.object_id: o for o in self.world.objects if o.motion.moving}
         self._t: float | None = 0.0
         self._velocities_at: float | None = None
@@ -134,13 +180,34 @@ class RadioScene:
             parts.append(merge_diffuse(self._convert(paths), self.object_poses(t_s), cfg.scatterer_cell_m,
                                        self.scenario.seed))
         if self._rcs_solver is not None:
-            paths = self._rcs_solver(self.scene, max_depth=cfg.max_depth, samples_per_sp=cfg.rcs_samples,
-                                     synthetic_array=True, los=True, specular_reflection=cfg.specular,
-                                     refraction=cfg.refraction, seed=seed)
-            parts.append(self._convert(paths))
+            parts.extend(self._point_target_paths(seed))
         return RadarPaths.concat(parts)
 
-    def _convert(self, paths) -> RadarPaths:
+    def _point_target_paths(self, seed: int) -> list[RadarPaths]:
+        """Paths through the point targets, solved :data:`RCS_BATCH` targets at a time."""
+        cfg = self.scenario.solver
+        names = list(self.scene.sensing_targets)  # sionna's order, the order of self._targets
+        legs = min(2 * cfg.rcs_samples * max(cfg.max_depth - 1, 1) + 2, RCS_LEGS_PER_TARGET)
+        parts = []
+        # Sionna reads the hash-table floor from the class at call time; it is restored after
+        # the calls, so the mesh path solver keeps its own
+        from sionna.rt.path_solvers.sb_candidate_generator import SBCandidateGenerator
+
+        floor = SBCandidateGenerator.MIN_SPEC_COUNT_SIZE
+        SBCandidateGenerator.MIN_SPEC_COUNT_SIZE = RCS_HASH_SIZE
+        try:
+            for start in range(0, len(names), RCS_BATCH):
+                self._rcs_solver.batch = names[start:start + RCS_BATCH]
+                paths = self._rcs_solver(self.scene, max_depth=cfg.max_depth, samples_per_sp=cfg.rcs_samples,
+                                         buffer_size_per_sp=legs, synthetic_array=True, los=True,
+                                         specular_reflection=cfg.specular, refraction=cfg.refraction, seed=seed)
+                parts.append(self._convert(paths, self._targets[start:start + RCS_BATCH]))
+        finally:
+            SBCandidateGenerator.MIN_SPEC_COUNT_SIZE = floor
+        return parts
+
+    def _convert(self, paths, targets: list[int] | None = None) -> RadarPaths:
+        """Sionna paths -> RadarPaths; ``targets``: our ids of the sensing targets the call solved, in order."""
         valid = np.asarray(paths.valid).reshape(-1)
         a = (np.asarray(paths.a[0], dtype=np.float64) + 1j * np.asarray(paths.a[1], dtype=np.float64)).reshape(-1)
         tau = np.asarray(paths.tau, dtype=np.float64).reshape(-1)
@@ -164,8 +231,15 @@ class RadioScene:
         objects = np.full(shapes.shape, -1, dtype=np.int32)
         for sid, oid in self._by_sionna_id.items():
             objects[(shapes == sid) & (inter != _SENSING) & (inter > 0)] = oid
-        for k, oid in enumerate(self._targets):
-            objects[(shapes == k) & (inter == _SENSING)] = oid
+        sensing = inter == _SENSING
+        for k, oid in enumerate(self._targets if targets is None else targets):
+            objects[(shapes == k) & sensing] = oid
+        # every target is solved with a unit RCS; the field scales with sqrt(sigma)
+        rows, cols = np.nonzero(sensing)
+        if len(rows):
+            scale = np.ones(len(a))
+            scale[rows] = np.sqrt([self._rcs_m2[int(o)] for o in objects[rows, cols]])
+            a = a * scale
         keep = np.flatnonzero(valid & (np.abs(a) > 0) & np.isfinite(tau))
         # The solver's path order depends on its history; a canonical order makes every later
         # floating-point sum, and so a resumed run, bit-identical to an uninterrupted one.
