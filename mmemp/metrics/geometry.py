@@ -1,4 +1,4 @@
-"""Geometric point-cloud metrics (DESIGN.md, "Metric definitions") and ghost-removal scores.
+"""Geometric point-cloud metrics (docs/metrics.md) and ghost-removal scores.
 
 All distances are Euclidean, in metres, between points given in one common frame (the radar
 frame for radar clouds against radar-visible or camera truth clouds). Nearest-neighbour
