@@ -190,3 +190,24 @@ def test_thousand_point_targets_over_a_floor_with_bounces(write_scene):
     direct = f.paths.n_interactions == 1
     assert len(np.unique(f.paths.objects[direct, 0])) == 2000
     assert (~direct).any()  # floor bounces of the targets
+
+
+def test_dotted_object_names_simulate_and_keep_their_names(write_scene, tmp_path):
+    from simtest.pipeline import simulate_radar
+    from simtest.scenario import load_scene
+    from simtest.store import open_sequence
+
+    path = write_scene([
+        {"name": "car.1", "shape": "box", "size_m": [4.5, 1.8, 1.5], "position_m": [15.0, 0.0, 1.0],
+         "velocity_mps": [-5.0, 0.0, 0.0], "material": "metal", "scattering_coefficient": 0.3},
+        {"name": "sign.a.b", "shape": "point", "rcs_m2": 10.0, "position_m": [25.0, 4.0, 1.0]}], name="dots")
+    sc = load_scene(path)
+    r = open_sequence(simulate_radar(sc, tmp_path / "store", progress=False))
+    assert r.object_names == ["car.1", "sign.a.b"]
+    pt = r.paths(0)
+    first = pt.objects[:, 0]
+    car = pt.range_m[(first == 0) & (pt.n_interactions == 1)]
+    assert len(car) and np.all(np.abs(car - 12.75) < 1.0)  # the car's near face, 15 - 2.25 m
+    sign = pt.range_m[first == 1]
+    assert len(sign) and np.min(np.abs(sign - np.hypot(25.0, 4.0))) < 1e-3
+    assert r.manifest["objects"] == ["car.1", "sign.a.b"]

@@ -87,9 +87,12 @@ class RadioScene:
             radio = obj.radio
             self._local[obj.object_id] = np.asarray(radio.mesh_local.vertices, dtype=np.float64)
             verts = transform_points(obj.motion.pose(0.0), self._local[obj.object_id])
-            mesh = self._mi_mesh(f"obj{obj.object_id}", verts, np.asarray(radio.mesh_local.faces))
+            # Sionna and Mitsuba know an object by a safe id only: a user's name may hold '.',
+            # which Mitsuba reads as a parameter path separator. The truth keeps the user's names.
+            sid = f"obj{obj.object_id}"
+            mesh = self._mi_mesh(sid, verts, np.asarray(radio.mesh_local.faces))
             if radio.shape is Shape.POINT:
-                so = ConstantRCSSensingTarget(name=obj.name, sigma=1.0, mi_mesh=mesh)
+                so = ConstantRCSSensingTarget(name=sid, sigma=1.0, mi_mesh=mesh)
                 if self._targets:  # one shared unit-RCS model: see _point_target_paths
                     first = self._sionna[self._targets[0]]
                     so._rcs, so._cpm, so._scattering_model = first._rcs, first._cpm, first._scattering_model
@@ -101,7 +104,7 @@ class RadioScene:
                     materials[key] = rt.ITURadioMaterial(
                         f"itu-{radio.material}-{len(materials)}", radio.material, thickness=radio.thickness_m,
                         scattering_coefficient=radio.scattering_coefficient)
-                so = rt.SceneObject(mi_mesh=mesh, name=obj.name, radio_material=materials[key])
+                so = rt.SceneObject(mi_mesh=mesh, name=sid, radio_material=materials[key])
             self._sionna[obj.object_id] = so
             add.append(so)
         self.scene.edit(add=add)
