@@ -19,6 +19,22 @@ from simtest.scenario import Scenario
 _IMU_STREAM = 1_000_003  # seed tag of the IMU noise generator
 
 
+def check_finite_frame(frame, index: int, where: str) -> None:
+    """Raise :class:`SimtestError` if the RD cube or RDM of radar ``frame`` holds a NaN or inf.
+
+    A store never keeps such a frame: its record is not written, so the store stays
+    resumable once the cause (a non-finite preset or scene value) is fixed.
+    """
+    from simtest.errors import SimtestError
+
+    for name, a in (("radar/rd_cube", frame.rd_cube), ("radar/rdm_db", frame.rdm_db)):
+        bad = ~np.isfinite(a)
+        if bad.any():
+            raise SimtestError(f"{where}: radar frame {index}: {int(bad.sum())} of {a.size} values of {name} are "
+                               "NaN or inf, frame not written; check the radar preset and the scene for non-finite "
+                               "numbers")
+
+
 def _scenario_with(scenario: Scenario, n_frames: int | None, seed: int | None) -> Scenario:
     if seed is not None:
         scenario = replace(scenario, seed=seed)
@@ -131,7 +147,9 @@ def generate(scenario: Scenario, out: str | Path, n_frames: int | None = None, r
         radio = RadioScene(scenario, world)
         sim = RadarSimulator(scenario.radar.preset)
         for i in tqdm(todo, desc=f"radar  {scenario.name}", unit="frame", disable=not progress):
-            writer.write_radar_frame(i, sim(radio, float(t_radar[i]), frame_rng(scenario.seed, i)))
+            frame = sim(radio, float(t_radar[i]), frame_rng(scenario.seed, i))
+            check_finite_frame(frame, i, str(scenario.source))
+            writer.write_radar_frame(i, frame)
     writer.close()
 
     if len(t_cam) and len(writer.done("camera")) < len(t_cam):

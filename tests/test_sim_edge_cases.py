@@ -211,3 +211,30 @@ def test_dotted_object_names_simulate_and_keep_their_names(write_scene, tmp_path
     sign = pt.range_m[first == 1]
     assert len(sign) and np.min(np.abs(sign - np.hypot(25.0, 4.0))) < 1e-3
     assert r.manifest["objects"] == ["car.1", "sign.a.b"]
+
+
+def test_non_finite_rdm_is_never_written(write_scene, tmp_path, monkeypatch):
+    import simtest.radar.simulator as simulator
+    from simtest.errors import SimtestError
+    from simtest.pipeline import simulate_radar
+    from simtest.scenario import load_scene
+    from simtest.store import open_sequence
+
+    clean = simulator.thermal_noise
+
+    def noise_with_a_nan(preset, rng):
+        x = clean(preset, rng)
+        x[3, 5, 7] = np.nan  # one bad ADC sample spreads over a whole range row of the cube
+        return x
+
+    monkeypatch.setattr(simulator, "thermal_noise", noise_with_a_nan)
+    path = write_scene([{"name": "t", "shape": "point", "rcs_m2": 1.0, "position_m": [10.0, 0.0, 1.0]}], name="nan")
+    out = tmp_path / "store"
+    with pytest.raises(SimtestError, match=r"radar frame 0: .* radar/rd_cube are NaN or inf") as exc:
+        simulate_radar(load_scene(path), out, progress=False)
+    assert "\n" not in str(exc.value) and str(path) in str(exc.value)
+    assert open_sequence(out).complete_frames("radar") == []  # no record: the frame does not exist
+    monkeypatch.setattr(simulator, "thermal_noise", clean)
+    simulate_radar(load_scene(path), out, resume=True, progress=False)  # fixed cause: resume completes it
+    r = open_sequence(out)
+    assert r.complete_frames("radar") == [0] and np.isfinite(r.rd_cube(0)).all()
