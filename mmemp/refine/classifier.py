@@ -391,10 +391,10 @@ class GhostClassifier:
         return cls(model, threshold, config, info)
 
 
-def _estimator(seed: int):
+def _estimator(seed: int, trees: int = 300):
     from sklearn.ensemble import HistGradientBoostingClassifier
 
-    return HistGradientBoostingClassifier(max_iter=300, learning_rate=0.05, max_leaf_nodes=31, l2_regularization=1.0,
+    return HistGradientBoostingClassifier(max_iter=trees, learning_rate=0.05, max_leaf_nodes=31, l2_regularization=1.0,
                                           random_state=seed)
 
 
@@ -415,7 +415,7 @@ def _rates(prob: np.ndarray, y: np.ndarray, thr: float) -> dict[str, float]:
 def train_classifier(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *, config: FeatureConfig | None = None,
                      seed: int = 0, max_real_lost: float = 0.05,
                      validation: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-                     threads: int | None = 1) -> GhostClassifier:
+                     threads: int | None = 1, trees: int = 300) -> GhostClassifier:
     """Fit on all training points; the threshold on validation points, else out of fold (module doc).
 
     Args:
@@ -426,6 +426,7 @@ def train_classifier(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *, config
         validation: (X, y, groups) of validation sequences, not trained on, for the threshold.
         threads: OpenMP threads of the fits (None: all cores). One by default: on a shared 2-core
             machine two threads spinning against other work made a small fit 25x slower.
+        trees: boosting iterations at most (prediction time grows with them).
     """
     import contextlib
 
@@ -434,10 +435,10 @@ def train_classifier(X: np.ndarray, y: np.ndarray, groups: np.ndarray, *, config
     from mmemp.refine.stability import one_thread
 
     with one_thread(threads) if threads else contextlib.nullcontext():
-        return _train(X, y, groups, config, seed, max_real_lost, validation)
+        return _train(X, y, groups, config, seed, max_real_lost, validation, trees)
 
 
-def _train(X, y, groups, config, seed, max_real_lost, validation) -> GhostClassifier:
+def _train(X, y, groups, config, seed, max_real_lost, validation, trees=300) -> GhostClassifier:
     config = config or FeatureConfig()
     cols = [FEATURES.index(f) for f in config.features]
     X, y, groups = np.asarray(X, np.float32), np.asarray(y, bool), np.asarray(groups)
@@ -446,8 +447,9 @@ def _train(X, y, groups, config, seed, max_real_lost, validation) -> GhostClassi
     Xs = X[:, cols]
     n_groups = len(np.unique(groups))
     info: dict[str, Any] = {"n_points": int(len(y)), "ghost_fraction": float(y.mean()) if len(y) else 0.0,
-                            "sequences": int(n_groups), "seed": seed, "max_real_lost": max_real_lost}
-    model = _estimator(seed).fit(Xs, y)
+                            "sequences": int(n_groups), "seed": seed, "max_real_lost": max_real_lost,
+                            "max_trees": trees}
+    model = _estimator(seed, trees).fit(Xs, y)
     if validation is not None:
         Xv, yv, gv = np.asarray(validation[0], np.float32), np.asarray(validation[1], bool), np.asarray(validation[2])
         pv = model.predict_proba(Xv[:, cols])[:, 1]
@@ -458,7 +460,7 @@ def _train(X, y, groups, config, seed, max_real_lost, validation) -> GhostClassi
     elif n_groups >= 2:
         from sklearn.model_selection import GroupKFold, cross_val_predict
 
-        oof = cross_val_predict(_estimator(seed), Xs, y, groups=groups, cv=GroupKFold(min(n_groups, 5)),
+        oof = cross_val_predict(_estimator(seed, trees), Xs, y, groups=groups, cv=GroupKFold(min(n_groups, 5)),
                                 method="predict_proba")[:, 1]
         per_group = {str(g): threshold_at_real_loss(oof[groups == g], y[groups == g], max_real_lost)
                      for g in np.unique(groups)}

@@ -267,6 +267,10 @@ def write_readme(summary: dict, path: Path) -> None:
          f"(5 % of the pooled validation real points marked). Learned rows: mean ± std over seeds "
          f"{proto['seeds']} ({len(proto['seeds'])} models per feature set, each with its own threshold). "
          "`position-free` (the default) leaves out absolute range/azimuth/elevation; `all` keeps them.",
+         f"- Trees of the classifier: {summary['trees_choice']['chosen']}, chosen on validation among "
+         f"{summary['trees_choice']['choices']} ({summary['trees_choice']['rule']}; validation recall "
+         + ", ".join(f"{k}: {100 * v:.1f} %" for k, v in summary["trees_choice"]["validation_recall"].items())
+         + ").",
          "- `oracle`: a rule's best recall with at most 5 % real points lost over its threshold sweep, picked "
          "with the test labels — an upper bound, not a result a deployment can reach.", ""]
     L += ["## Ghost removal at the fixed operating points (test, flow alignment)", "",
@@ -327,10 +331,19 @@ def write_readme(summary: dict, path: Path) -> None:
     path.write_text("\n".join(L) + "\n")
 
 
+TREE_CHOICES = (100, 300)
+
+
 def train_models(data: Path, train: list[Path], validation: list[Path], seeds: list[int], points: tuple[str, ...],
-                 refit: bool = False) -> dict[str, list]:
+                 refit: bool = False) -> tuple[dict[str, list], dict]:
     """Ghost classifiers per feature set and seed, trained on ``train`` with the threshold on ``validation``;
-    kept as DATA/models/ghost_<set>_s<seed>.skops and reused when present (``refit``: train again)."""
+    kept as DATA/models/ghost_<set>_s<seed>.skops and reused when present (``refit``: train again).
+
+    The number of trees is chosen on validation too (prediction time grows with it): the first seed's
+    position-free model is fitted with each of :data:`TREE_CHOICES`, and the smallest count whose
+    validation recall (at its own validation threshold) is within 1 point of the best is used for all.
+    Returns (feature set -> classifiers, the choice's record).
+    """
     from mmemp.refine.classifier import (
         FeatureConfig,
         FeatureSet,
@@ -339,28 +352,37 @@ def train_models(data: Path, train: list[Path], validation: list[Path], seeds: l
         train_classifier,
     )
 
-    out: dict[str, list] = {}
     sets = (FeatureSet.POSITION_FREE, FeatureSet.ALL)
     paths = {(fs, s): data / "models" / f"ghost_{fs.value}_s{s}.skops" for fs in sets for s in seeds}
-    if refit or not all(p.exists() for p in paths.values()):
+    choice_path = data / "models" / "trees.json"
+    if refit or not choice_path.exists() or not all(p.exists() for p in paths.values()):
         cfg = FeatureConfig()  # the evidence of every feature set is the same array (the sets pick columns)
         X, y, g, _ = collect_training_set(train, cfg, points)
         Xv, yv, gv, _ = collect_training_set(validation, cfg, points)
+
+        def fit(fs, seed, trees):
+            t0 = time.time()
+            clf = train_classifier(X, y, g, config=FeatureConfig(features=fs.names), seed=seed,
+                                   validation=(Xv, yv, gv), trees=trees)
+            clf.info.update({"stores": [p.name for p in train], "validation_stores": [p.name for p in validation],
+                             "points": list(points), "transforms": cfg.transforms, "feature_set": fs.value,
+                             "fit_s": round(time.time() - t0, 1)})
+            return clf
+
+        trial = {t: fit(FeatureSet.POSITION_FREE, seeds[0], t) for t in TREE_CHOICES}
+        recall = {t: c.info["validation"]["recall"] for t, c in trial.items()}
+        best = max(recall.values())
+        trees = min(t for t in TREE_CHOICES if recall[t] >= best - 0.01)
+        choice = {"choices": list(TREE_CHOICES), "validation_recall": {str(t): r for t, r in recall.items()},
+                  "chosen": trees, "rule": "smallest count within 1 point of the best validation recall"}
         for fs in sets:
-            fcfg = FeatureConfig(features=fs.names)
             for s in seeds:
-                if paths[fs, s].exists() and not refit:
-                    continue
-                t0 = time.time()
-                clf = train_classifier(X, y, g, config=fcfg, seed=s, validation=(Xv, yv, gv))
-                clf.info.update({"stores": [p.name for p in train], "validation_stores": [p.name for p in validation],
-                                 "points": list(points), "transforms": fcfg.transforms, "feature_set": fs.value,
-                                 "fit_s": round(time.time() - t0, 1)})
+                clf = trial[trees] if (fs, s) == (FeatureSet.POSITION_FREE, seeds[0]) else fit(fs, s, trees)
                 clf.save(paths[fs, s])
-                print(f"trained {paths[fs, s].name}: threshold {clf.threshold:.3f}", file=sys.stderr)
-    for fs in sets:
-        out[fs.value] = [GhostClassifier.load(paths[fs, s]) for s in seeds]
-    return out
+                print(f"trained {paths[fs, s].name}: {trees} trees, threshold {clf.threshold:.3f}", file=sys.stderr)
+        choice_path.write_text(json.dumps(choice, indent=1) + "\n")
+    out = {fs.value: [GhostClassifier.load(paths[fs, s]) for s in seeds] for fs in sets}
+    return out, json.loads(choice_path.read_text())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -407,8 +429,8 @@ def main(argv: list[str] | None = None) -> int:
     flow = FlowModel.load()
     have_inertial = DEFAULT_WEIGHTS.exists()
     points = ("ca-cfar", "os-cfar")
-    classifiers = train_models(data, [data / s.name for s in parts["train"]],
-                               [data / s.name for s in parts["validation"]], args.seeds, points, args.refit)
+    classifiers, trees = train_models(data, [data / s.name for s in parts["train"]],
+                                      [data / s.name for s in parts["validation"]], args.seeds, points, args.refit)
     shipped = classifiers["position-free"][0]
     if args.ship:
         shutil.copyfile(data / "models" / f"ghost_position-free_s{args.seeds[0]}.skops", CLF_WEIGHTS)
@@ -427,6 +449,7 @@ def main(argv: list[str] | None = None) -> int:
                                                                       for k in ("recall", "real_lost")}}
              for c in clfs] for fs, clfs in classifiers.items()}
     summary["ghost_classifier"] = shipped.info
+    summary["trees_choice"] = trees
     if have_inertial:
         summary["inertial_model"] = InertialModel.load().info
     all_curves, trajs = {}, {}
