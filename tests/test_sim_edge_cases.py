@@ -177,19 +177,25 @@ def test_separated_point_targets_come_back_in_their_bins(write_scene):
 
 @pytest.mark.slow
 def test_thousand_point_targets_over_a_floor_with_bounces(write_scene):
-    """The batched RCS solver with reflections: 2 000 targets over a floor, depth 2."""
+    """The batched RCS solver with reflections: 1 000 targets over a floor (below all of them), depth 2."""
     from simtest.radar.simulator import RadarSimulator, frame_rng
     from simtest.scenario import load_scene
     from simtest.world.radio_scene import RadioScene
 
-    objs, _ = fan_of_point_targets(100, 20, seed=1)
-    objs.append({"name": "floor", "shape": "plane", "size_m": [120.0, 120.0], "position_m": [30.0, 0.0, -10.0],
+    objs, r = fan_of_point_targets(50, 20, seed=1)
+    n = len(objs)
+    objs.append({"name": "floor", "shape": "plane", "size_m": [150.0, 150.0], "position_m": [30.0, 0.0, -20.0],
                  "material": "concrete"})
     sc = load_scene(write_scene(objs, solver={"rcs_samples": 2000, "max_depth": 2}, name="fanfloor"))
     f = RadarSimulator(sc.radar.preset)(RadioScene(sc), 0.0, frame_rng(sc.seed, 0))
-    direct = f.paths.n_interactions == 1
-    assert len(np.unique(f.paths.objects[direct, 0])) == 2000
-    assert (~direct).any()  # floor bounces of the targets
+    pt = f.paths
+    first = pt.objects[:, 0]
+    direct = (pt.n_interactions == 1) & (first < n)
+    assert sorted(first[direct].tolist()) == list(range(n))  # each target once by line of sight
+    assert np.allclose(pt.range_m[direct][np.argsort(first[direct])], r, atol=1e-3)
+    # and target-floor bounces: paths touching a target and the floor
+    bounce = (pt.n_interactions == 2) & (pt.objects < n).any(axis=1) & (pt.objects == n).any(axis=1)
+    assert len(np.unique(pt.objects[bounce][pt.objects[bounce] < n])) > n // 2
 
 
 def test_dotted_object_names_simulate_and_keep_their_names(write_scene, tmp_path):
