@@ -1,0 +1,170 @@
+"""README's results table, made from the reports' JSON: ``python scripts/results_table.py [--check]``.
+
+Every figure in the table is read from a report's JSON file (never typed), with the split and the
+operating point it was measured at. The table sits in README.md between the two marker lines below;
+``--check`` exits 1 when README.md differs from what the reports give (a test runs it).
+
+Reports not yet rerun under the frozen protocol (docs/protocol.md) say so in their row.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BEGIN = "<!-- results table: made by `python scripts/results_table.py` from the reports' JSON; do not edit -->"
+END = "<!-- end of results table -->"
+
+
+def _load(rel: str) -> dict | None:
+    p = ROOT / rel
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+def _pm(d: dict | None, key: str) -> str:
+    """'mean ± std' in percent of a seeds summary's key."""
+    v = None if d is None else d.get(key)
+    return "-" if v is None else f"{100 * v['mean']:.0f} ± {100 * v['std']:.0f} %"
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f} %"
+
+
+def refine_rows() -> list[tuple[str, str, str]]:
+    s = _load("reports/refine/summary.json")
+    if s is None or "protocol" not in s:
+        return []
+    pr = s["protocol"]
+    pooled = s["pooled"]
+    alpha_key = next(k for k in pooled["all"] if k.startswith("expected_alpha"))
+    seen, unseen = pooled.get("seen", {}), pooled.get("unseen", {})
+    lp = "learned_position-free"
+    la = "learned_all"
+    ans = (f"test split, {len(pr['test'])} drives, thresholds fixed on validation, {len(pr['seeds'])} classifier "
+           f"seeds: the learned rule removes {_pm(seen.get(lp), 'recall')} of the ghosts at "
+           f"{_pm(seen.get(lp), 'real_lost')} real points lost on new drives through training streets, "
+           f"{_pm(unseen.get(lp), 'recall')} at {_pm(unseen.get(lp), 'real_lost')} in unseen geometry "
+           f"({', '.join(pr['unseen'])}); with absolute-position features {_pm(seen.get(la), 'recall')} / "
+           f"{_pm(unseen.get(la), 'recall')}. The paper's 5th-percentile rule removes "
+           f"{_pct(pooled['all']['published_adaptive_p5']['recall'])} (at "
+           f"{_pct(pooled['all']['published_adaptive_p5']['real_lost'])} lost), the expected-count rule "
+           f"{_pct(pooled['all'][alpha_key]['recall'])} (at {_pct(pooled['all'][alpha_key]['real_lost'])} lost)")
+    rows = [("Does spatial stability remove multipath ghosts?", ans, "[`reports/refine/`](reports/refine/README.md)")]
+    seqs = s["sequences"]
+    flow = sorted(v["ego_motion"]["flow"]["trans_cm_median"] for v in seqs.values())
+    ate_keys = list(next(iter(seqs.values()))["ate"])
+    raw = next(k for k in ate_keys if k.startswith("raw"))
+
+    def med(key):
+        v = sorted(sec["ate"][key]["rmse_m"] for sec in seqs.values())
+        return v[len(v) // 2] if len(v) % 2 else 0.5 * (v[len(v) // 2 - 1] + v[len(v) // 2])
+
+    better = sum(sec["ate"]["refined"]["rmse_m"] < sec["ate"][raw]["rmse_m"] for sec in seqs.values())
+    rows.append(("Does refinement help radar odometry (the paper: ATE 5.62 -> 2.19 m)?",
+                 f"test split: Kabsch-chain ATE median {med(raw):.2f} m from raw {raw.split()[1]} points, "
+                 f"{med('refined'):.2f} m from refined points (better on {better} of {len(seqs)} drives), "
+                 f"{med('truth cloud'):.2f} m from the truth cloud; frame alignment by the flow network "
+                 f"{flow[0]:.1f}-{flow[-1]:.1f} cm per frame (median)",
+                 "[`reports/refine/`](reports/refine/README.md)"))
+    return rows
+
+
+def generator_rows() -> list[tuple[str, str, str]]:
+    c = _load("reports/generator/comparison.json")
+    if c is None:
+        return []
+    cells = []
+    for store in ("urban_crossing_s101", "street_canyon_s101"):
+        st = c["stores"].get(store)
+        if st is None:
+            continue
+        g, o = st["gan-roll-moving8"]["at"]["50"], st["os-cfar"]["at"]["50"]
+        cells.append(f"{store.rsplit('_s', 1)[0]}: RPCDL {g['rpcdl_pct']:.0f} % (generator) vs {o['rpcdl_pct']:.0f} % "
+                     f"(OS-CFAR), on moving objects {g['moving_rpcdl_pct']:.0f} % vs {o['moving_rpcdl_pct']:.0f} %")
+    lab = _load("reports/generator/labels/comparison.json")
+    vi = []
+    for store, st in (lab or {}).get("stores", {}).items():
+        at = {k: v["at"].get("50") for k, v in st.items()}
+        if all(at.get(k) for k in ("labels-dvir", "labels-conventional", "os-cfar")):
+            vi.append(f"{store.rsplit('_s', 1)[0]} {at['labels-dvir']['rpcdl_pct']:.0f} % (DVIR labels) / "
+                      f"{at['labels-conventional']['rpcdl_pct']:.0f} % (conventional) vs "
+                      f"{at['os-cfar']['rpcdl_pct']:.0f} %")
+    if vi:
+        cells.append("trained on the method's own VI labels instead, at the same clutter, RPCDL " + ", ".join(vi))
+    ans = ("**earlier protocol, not yet rerun on the frozen split**: a generator trained on simulator *truth* "
+           "labels (which a deployment never has), its moving weight chosen on these test scenes; each method's "
+           "threshold set on the test sequence to 50 clutter points per frame (a matched-clutter comparison, "
+           "not a deployable operating point). " + "; ".join(cells))
+    return [("Does the generator beat CFAR?", ans, "[`reports/generator/`](reports/generator/README.md)")]
+
+
+def ablation_rows() -> list[tuple[str, str, str]]:
+    a = _load("reports/ablation/learned/ablation.json")
+    if a is None:
+        return []
+    rows = {(r["model"], r["refinement"]): r for r in a["rows"]}
+
+    def rp(m, ref):
+        r = rows.get((m, ref))
+        return "-" if r is None else f"{r['rpcdl_pct']:.1f} %"
+
+    ans = ("**earlier protocol, not yet rerun on the frozen split**, one test sequence, one seed, exact truth: "
+           f"RPCDL with DVIR labels {rp('dvir', False)} (refined {rp('dvir', True)}), conventional labels "
+           f"{rp('conventional', False)} ({rp('conventional', True)}), truth labels {rp('truth', False)} "
+           f"({rp('truth', True)}); the paper reports 74.39 / 78.64 (DVIR) against 59.07 / 68.68 (conventional)")
+    return [("Do VI labels (DVIR) help the generator, and does refinement help (Table I)?", ans,
+             "[`reports/ablation/`](reports/ablation/README.md)")]
+
+
+def dvir_rows() -> list[tuple[str, str, str]]:
+    d = _load("reports/dvir/dvir.json")
+    if d is None:
+        return []
+    src = d["tables"]["drift"]["sources"]
+    ans = (f"urban_crossing (a test sequence; no learned part, nothing tuned on it), exact instance masks and a "
+           f"drifting VIO stand-in (docs/stand-ins.md): the paper's two-frame formulation is degenerate (scale "
+           f"free; median 3-D error {src['paper-literal']['dyn_cam_median_m']:.1f} m as printed), the ground-plane "
+           f"variant reaches {src['ground-plane']['dyn_cam_median_m']:.2f} m, conventional triangulation "
+           f"{src['conventional']['dyn_cam_median_m']:.1f} m on the moving features")
+    return [("Can the paper's DVIR recover moving features?", ans, "[`reports/dvir/`](reports/dvir/dvir.md)")]
+
+
+def table() -> str:
+    rows = [("Does the radar simulator get range, Doppler, power and multipath right?",
+             "checked by the test suite on every run: point targets come back within a range and Doppler bin and "
+             "at the radar equation's power (`tests/test_radar_physics.py`, `tests/test_sim_edge_cases.py`), the "
+             "cell truth equals the RDM of each path alone; the coherent per-cell RDM still depends on the ray "
+             "count (speckle), the per-cell energy converges",
+             "[`reports/example/`](reports/example/README.md)")]
+    rows += refine_rows() + generator_rows() + ablation_rows() + dvir_rows()
+    lines = [BEGIN, "", "| question | answer, with its split and operating point | report |", "|---|---|---|"]
+    lines += [f"| {q} | {a} | {r} |" for q, a, r in rows]
+    return "\n".join(lines + ["", END])
+
+
+def main(argv: list[str]) -> int:
+    readme = ROOT / "README.md"
+    text = readme.read_text()
+    if BEGIN not in text or END not in text:
+        print(f"error: {readme}: no results-table markers; put the two marker lines where the table goes",
+              file=sys.stderr)
+        return 2
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    new = head + table() + tail
+    if "--check" in argv:
+        if new != text:
+            print("README.md's results table differs from the reports; run `python scripts/results_table.py`",
+                  file=sys.stderr)
+            return 1
+        return 0
+    readme.write_text(new)
+    print(f"wrote the results table of {readme}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
