@@ -52,6 +52,7 @@ from mmemp.pipeline.truth import (
     MULTIPATH_THRESHOLD,
     label_points,
     noise_detections,
+    truth_noise_power_w,
     visible_snr_db,
     visible_truth,
 )
@@ -73,6 +74,7 @@ __all__ = [
     "run_baseline",
     "run_sweep",
     "save_evaluation",
+    "truth_noise_power_w",
     "visible_snr_db",
     "visible_truth",
 ]
