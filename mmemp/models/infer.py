@@ -102,6 +102,7 @@ class Enhancer:
         """JSON-ready description (``points.json`` parameters)."""
         m = self.checkpoint.meta
         return {"model": m.get("source_path"), "mode": m.get("mode"), "labels": m.get("labels"),
+                "train_stores": m.get("train_stores"), "val_stores": m.get("val_stores"),
                 "features": self.features.value, "epoch": m.get("epoch"),
                 "threshold": self.threshold if threshold is None else float(threshold),
                 "threshold_source": "argument" if threshold is not None else "checkpoint (validation F1)",

@@ -16,6 +16,38 @@ def _f(x, spec=".2f") -> str:
     return "-" if x is None else format(x, spec)
 
 
+def _names(v) -> list[str]:
+    """Store names of a list of store paths (checkpoint metadata may hold the list or its text)."""
+    if isinstance(v, str):
+        v = [x.strip(" '\"") for x in v.strip("[]").split(",") if x.strip()]
+    return [Path(str(x)).name for x in (v or [])]
+
+
+def provenance(points_dir: Path) -> str:
+    """How a points directory's method was made: no training, or its label source and training stores
+    (from points.json, which carries what the model file says)."""
+    try:
+        doc = json.loads((points_dir / "points.json").read_text())
+    except (OSError, ValueError):
+        return "-"
+    p = doc.get("parameters") or {}
+    method = doc.get("method", "?")
+    if method in ("ca-cfar", "os-cfar"):
+        return "CFAR, no training"
+    if method == "generator":
+        train = _names(p.get("train_stores"))
+        return (f"learned; labels: **{p.get('labels', '?')}**; trained on {', '.join(train) or '?'}; threshold: "
+                f"{p.get('threshold_source', '?')}")
+    if method == "refine":
+        clf = p.get("classifier")
+        rule = f"rule {p.get('rule')}, alignment {p.get('transforms')}"
+        if not clf:
+            return f"{rule}; no training"
+        return (f"{rule}; ghost classifier on exact multipath labels of {', '.join(clf.get('trained_on') or ['?'])}"
+                f"; threshold: {clf.get('threshold_method', '?')}")
+    return method
+
+
 def collect_metrics(data: Path) -> list[tuple[str, dict]]:
     """(points directory name, metrics.json) of every scored points directory under DATA/points."""
     rows = []
@@ -26,8 +58,31 @@ def collect_metrics(data: Path) -> list[tuple[str, dict]]:
             continue  # sweep members are summarised by the sweep figures
         doc = json.loads(m.read_text())
         truth = doc.get("truth", "radar")
+        doc = {**doc, "provenance": provenance(m.parent)}
         rows.append((str(rel) + ("" if truth == "radar" else f" ({truth} truth)"), doc))
     return rows
+
+
+def _split_note(man: dict) -> list[str]:
+    """Where the sequence sits in the frozen split (docs/protocol.md), found by its scene hash."""
+    try:
+        from mmemp.split import load_split
+
+        split = load_split()
+        hits = [q for q in split.all if q.scene_hash == man.get("scene_sha256")]
+    except Exception:  # a report of a store must not fail on the split file
+        return []
+    if not hits:
+        return ["Split: this sequence's scene is in no part of the frozen split (not a sequence of the project's "
+                "studies).", ""]
+    parts = sorted({q.split for q in hits})
+    geom = [q for q in split.sequences("train") + split.sequences("validation")
+            if q.geometry_hash == hits[0].geometry_hash]
+    note = (f"Split: **{', '.join(parts)}** in the frozen split ({', '.join(q.name for q in hits)}). "
+            + (f"Its static geometry is also in training/validation drives of other seeds and speeds "
+               f"({', '.join(q.name for q in geom)}): a learned row below has seen these streets, not this drive."
+               if geom else "Its static geometry is in no training or validation drive."))
+    return [note, ""]
 
 
 def write_summary(data: str | Path, report: str | Path) -> Path:
@@ -38,7 +93,7 @@ def write_summary(data: str | Path, report: str | Path) -> Path:
     man = open_sequence(data).manifest  # the checked manifest (digest sidecar), not the raw file
     lines = [f"# {man.get('scene')}: pipeline report", "",
              f"Sequence `{data}`: {man.get('n_frames')} radar frames, seed {man.get('seed')}, "
-             f"scene file sha256 `{man.get('scene_sha256', '')[:12]}`.", ""]
+             f"scene file sha256 `{man.get('scene_sha256', '')[:12]}`.", ""] + _split_note(man)
     if (report / "README.md").exists() and (report / "rdm_truth.png").exists():
         lines += ["Simulator truth: [RDM with truth](rdm_truth.png), [preview](preview.png), "
                   "[truth summary](truth_summary.json).", "", "![preview](preview.png)", ""]
@@ -57,8 +112,8 @@ def write_summary(data: str | Path, report: str | Path) -> Path:
                   "plain detector.", "",
                   "| points | pts/frame | clutter/frame | RPCDL % | Chamfer m | mod. Hausdorff m | median NN p->t m "
                   "| empty frames (no points / no truth) | ghosts % | noise % | checked frames | ghost precision "
-                  "| ghost recall | real lost % |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| ghost recall | real lost % | how it was made |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, m in rows:
             o = m["overall"]
 
@@ -72,7 +127,7 @@ def write_summary(data: str | Path, report: str | Path) -> Path:
                          f"{_f(o.get('modified_hausdorff_m'))} | {_f(o.get('median_nn_pred_to_truth_m'))} | {empty} | "
                          f"{pct('ghost_fraction')} | {pct('noise_fraction')} | {_f(o.get('n_checked_frames'), 'd')} | "
                          f"{_f(o.get('ghost_precision_checked_frames'))} | {_f(o.get('ghost_recall_checked_frames'))} "
-                         f"| {pct('real_lost_checked_frames')} |")
+                         f"| {pct('real_lost_checked_frames')} | {m.get('provenance', '-')} |")
         lines.append("")
     figs = sorted((data / "points").glob("*.png"))
     if figs:
