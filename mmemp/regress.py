@@ -210,21 +210,13 @@ STORE_FIGURES = ("truth_per_frame", "paths_per_frame", "multipath_energy_fractio
 def build_project_store(out: str | Path, scene: str | Path = PROJECT_SCENE, progress: bool = False) -> Path:
     """Simulate the CI scene into ``out`` (radar and IMU) and return the store directory.
 
-    Dr.Jit runs on one thread meanwhile: with several, frames 4 and 5 of the CI scene come out with
-    float32 differences of about 1e-8 relative from run to run (summation order of the parallel
-    kernels), which changes the truth digest; on one thread the store is bit-identical.
+    With the default thread counts: the simulator is bit-identical run to run
+    (``tests/test_determinism.py``).
     """
-    import drjit as dr
-
     from simtest.pipeline import generate
     from simtest.scenario import load_scene
 
-    threads = dr.thread_count()
-    dr.set_thread_count(1)
-    try:
-        return Path(generate(load_scene(scene), out, progress=progress, sensors=("radar", "imu")))
-    finally:
-        dr.set_thread_count(threads)
+    return Path(generate(load_scene(scene), out, progress=progress, sensors=("radar", "imu")))
 
 
 def store_figures(data: str | Path) -> dict[str, Any]:

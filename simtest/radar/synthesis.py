@@ -106,7 +106,10 @@ def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, e
     b = 2 * np.pi * (np.mod(f_fast / preset.sample_rate_hz + 0.5, 1.0) - 0.5)
     # FINUFFT's modes run -N/2 .. N/2-1; shift them to 0 .. N-1
     w = w * np.exp(1j * (K // 2 * a + S // 2 * b))[:, None]
-    adc = finufft.nufft2d1(a, b, np.ascontiguousarray(w.T), n_modes=(K, S), eps=eps, isign=1)
+    # one thread: multithreaded type-1 spreading adds the threads' subgrids in the order they
+    # finish, so the cube is not bit-reproducible (flatironinstitute/finufft#428) and would depend
+    # on the core count; at a frame's path counts one thread costs at most ~10 ms (2e4 paths)
+    adc = finufft.nufft2d1(a, b, np.ascontiguousarray(w.T), n_modes=(K, S), eps=eps, isign=1, nthreads=1)
     return adc.reshape(C, K, S).astype(dtype)
 
 

@@ -60,7 +60,11 @@ def _batched_rcs_solver():
             every = scene.sensing_targets
             return super()._sensing_geometry(_TargetSubset({n: every[n] for n in self.batch}))
 
-    return BatchedRCSSolver()
+    # Sionna's default candidate generator keeps, of the rays that find one specular chain, the
+    # first to reach a shared hash table: with several Dr.Jit threads that is a race, and the
+    # chain's path comes out an ulp apart from run to run. The deterministic one keeps the
+    # lowest ray index (the mesh solver below is built deterministic for the same reason).
+    return BatchedRCSSolver(deterministic=True)
 
 
 class RadioScene:
