@@ -26,7 +26,7 @@ def _load(rel: str) -> dict | None:
 def _pm(d: dict | None, key: str) -> str:
     """'mean ± std' in percent of a seeds summary's key."""
     v = None if d is None else d.get(key)
-    return "-" if v is None else f"{100 * v['mean']:.0f} ± {100 * v['std']:.0f} %"
+    return "-" if v is None else f"{100 * v['mean']:.1f} ± {100 * v['std']:.1f} %"
 
 
 def _pct(x) -> str:
@@ -52,6 +52,10 @@ def refine_rows() -> list[tuple[str, str, str]]:
            f"{_pct(pooled['all']['published_adaptive_p5']['recall'])} (at "
            f"{_pct(pooled['all']['published_adaptive_p5']['real_lost'])} lost), the expected-count rule "
            f"{_pct(pooled['all'][alpha_key]['recall'])} (at {_pct(pooled['all'][alpha_key]['real_lost'])} lost)")
+    lost = {n: sec["ghosts_flow_transforms"]["fixed"][lp]["real_lost"]["mean"] for n, sec in s["sequences"].items()}
+    worst = max(lost, key=lost.get)
+    ans += (f"; the learned rule's worst drive at its validation threshold is {worst}, "
+            f"{100 * lost[worst]:.1f} % real points lost")
     rows = [("Does spatial stability remove multipath ghosts?", ans, "[`reports/refine/`](reports/refine/README.md)")]
     seqs = s["sequences"]
     flow = sorted(v["ego_motion"]["flow"]["trans_cm_median"] for v in seqs.values())
