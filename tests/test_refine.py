@@ -203,19 +203,25 @@ def test_ghost_classifier_refuses_foreign_and_malformed_files(tmp_path):
     meta["feature_config"]["features"] = meta["feature_config"]["features"][:5]
     sio.dump({"format": FORMAT, "format_version": 1, "model": shipped.model, "meta_json": json.dumps(meta)},
              tmp_path / "fewer.skops")
-    with pytest.raises(MmempError, match="reads 14 features, its metadata lists 5"):
+    with pytest.raises(MmempError, match=f"reads {len(shipped.config.features)} features, its metadata lists 5"):
         GhostClassifier.load(tmp_path / "fewer.skops")
 
 
 def test_shipped_classifier_carries_its_feature_configuration():
-    from mmemp.refine.classifier import FEATURES, GhostClassifier
+    from mmemp.refine.classifier import FEATURES, FeatureSet, GhostClassifier
     from mmemp.refine.evaluate import RefineConfig
     from mmemp.refine.stability import StabilityConfig
 
     clf = GhostClassifier.load()
-    # trained with all 14 features and without the current frame's own neighbours
-    assert clf.config.features == FEATURES and clf.config.include_current is False
-    assert clf.config.transforms == "flow" and clf.info["threshold_method"] == "out-of-fold-median"
+    # trained on the frozen split's train drives with the position-free features, without the current
+    # frame's own neighbours, its threshold chosen on the validation drives
+    assert clf.config.features == FeatureSet.POSITION_FREE.names and clf.config.include_current is False
+    assert clf.config.transforms == "flow" and clf.info["threshold_method"] == "validation-pooled"
+    from mmemp.split import load_split
+
+    split = load_split()
+    assert set(clf.info["stores"]) == {q.name for q in split.sequences("train", uses="refine")}
+    assert set(clf.info["validation_stores"]) == {q.name for q in split.sequences("validation", uses="refine")}
     X = np.zeros((3, len(FEATURES)), np.float32)
     clf.predict(X, clf.config.refine_config())
     # the fast prediction path gives scikit-learn's own probabilities, bit for bit
@@ -225,7 +231,7 @@ def test_shipped_classifier_carries_its_feature_configuration():
     from mmemp.refine.stability import one_thread
 
     with one_thread():  # (only for speed: two OpenMP threads on a busy 2-core machine take seconds)
-        reference = clf.model.predict_proba(Xr)[:, 1]
+        reference = clf.model.predict_proba(Xr[:, [FEATURES.index(f) for f in clf.config.features]])[:, 1]
     assert np.array_equal(clf.predict(Xr), reference)
     from mmemp.errors import MmempError
 
