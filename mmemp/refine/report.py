@@ -314,6 +314,15 @@ def write_readme(summary: dict, path: Path) -> None:
     for n, sec in seqs.items():
         L.append(f"| {n} | " + " | ".join(f"{v['trans_cm_median']:.1f} / {v['rot_deg_median']:.3f}"
                                           for v in sec["ego_motion"].values()) + " |")
+    dp = summary.get("doppler_prior_validation")
+    if dp:
+        L += ["", "## The Doppler ego velocity's vertical-velocity prior, re-checked on validation", "",
+              f"Per-frame translation error of the Doppler velocity x dt on the validation drives ({dp['rule']}); "
+              f"the shipped prior sigma is {dp['shipped']} m/s (chosen earlier on drives that are now test "
+              f"drives); validation picks **{dp['validation_choice']}**.", "",
+              "| vertical sigma [m/s] | median cm | p90 cm |", "|---|---|---|"]
+        for k, v in dp["per_sigma"].items():
+            L.append(f"| {'none' if k == 'None' else k} | {v['median_cm']:.2f} | {v['p90_cm']:.2f} |")
     keys = list(first["ate"])
     L += ["", "## Radar odometry: ATE RMSE [m] of Kabsch chains (evo)", "",
           f"`refined`: the points the shipped classifier (position-free, seed {proto['seeds'][0]}) keeps at its "
@@ -329,6 +338,31 @@ def write_readme(summary: dict, path: Path) -> None:
               f"transform {ne['anees_rel_mean']:.2f}; 95 % band [{ne['band_95'][0]:.2f}, {ne['band_95'][1]:.2f}] "
               "(6 dof). `ekf_nees.png`."]
     path.write_text("\n".join(L) + "\n")
+
+
+PRIOR_SIGMAS = (None, 0.1, 0.3, 1.0)
+
+
+def doppler_prior_check(seqs: dict, sigmas=PRIOR_SIGMAS) -> dict:
+    """The Doppler ego velocity's vertical-velocity prior (``vertical_sigma_mps`` of
+    :func:`~mmemp.odometry.sceneflow.doppler_ego_velocity`, shipped 0.3 m/s) re-checked on VALIDATION drives:
+    per candidate sigma, the per-frame translation error of ``v dt`` against the exact transforms (median and
+    90th percentile, cm, pooled over the drives); the choice rule is the lowest pooled 90th percentile."""
+    from mmemp.odometry.sceneflow import doppler_ego_velocity
+    from mmemp.refine.evaluate import frame_transforms
+
+    errs: dict = {str(s): [] for s in sigmas}
+    for seq in seqs.values():
+        T_true = frame_transforms(seq, "truth")
+        for k in range(1, len(seq.clouds)):
+            c, dt = seq.clouds[k - 1], seq.time_s[k] - seq.time_s[k - 1]
+            for sg in sigmas:
+                v = doppler_ego_velocity(c.xyz_m, c.radial_velocity_mps, vertical_sigma_mps=sg)[0]
+                errs[str(sg)].append(100 * np.linalg.norm(-v * dt - T_true[k - 1, :3, 3]))
+    out = {k: {"median_cm": _r(np.median(v), 2), "p90_cm": _r(np.percentile(v, 90), 2)} for k, v in errs.items()}
+    best = min(out, key=lambda k: out[k]["p90_cm"])
+    return {"per_sigma": out, "validation_choice": best, "shipped": "0.3",
+            "rule": "lowest 90th-percentile translation error pooled over the validation frames"}
 
 
 TREE_CHOICES = (100, 300)
@@ -452,6 +486,8 @@ def main(argv: list[str] | None = None) -> int:
     summary["trees_choice"] = trees
     if have_inertial:
         summary["inertial_model"] = InertialModel.load().info
+    summary["doppler_prior_validation"] = doppler_prior_check(
+        {s.name: load_sequence(data / s.name, cfar=args.points) for s in parts["validation"]})
     all_curves, trajs = {}, {}
     for s in parts["test"]:
         d = data / s.name
