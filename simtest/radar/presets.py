@@ -15,6 +15,7 @@ import numpy as np
 from scipy.constants import Boltzmann, speed_of_light
 
 from simtest.config import Table, preset_names, preset_path, read_toml
+from simtest.radar.hardware import ADC, Coupling, Hardware, IFFilter, IQImbalance, PhaseNoise
 
 PRESET_DIR = Path(__file__).with_name("presets")
 MAX_ELEMENTS = 64             # TX or RX antennas of one preset
@@ -41,6 +42,7 @@ class RadarPreset:
     temperature_k: float
     tx_positions_m: np.ndarray  # [n_tx, 3]
     rx_positions_m: np.ndarray  # [n_rx, 3]
+    hardware: Hardware | None = None  # receiver effects (simtest.radar.hardware); None = ideal
 
     # -- derived figures ---------------------------------------------------------
     @property
@@ -197,6 +199,7 @@ def load_preset(name_or_path: str | Path) -> RadarPreset:
         noise_figure_db=pw.float("noise_figure_db", min=0.0, max=50.0, unit="dB"),
         temperature_k=pw.float("temperature_k", positive=True, max=1000.0, unit="K"),
         tx_positions_m=positions("tx"), rx_positions_m=positions("rx"),
+        hardware=_hardware(top, rf),
     )
     for t in (top, rf, pw, arr):
         t.done()
@@ -211,3 +214,59 @@ def load_preset(name_or_path: str | Path) -> RadarPreset:
                 f"{preset.n_virtual} channels has {n} samples, above the limit of {MAX_FRAME_SAMPLES}; "
                 "use fewer samples, chirps or antennas", "samples_per_chirp")
     return preset
+
+
+def _hardware(top: Table, rf: Table) -> Hardware | None:
+    """The optional ``[hardware]`` table: each sub-table present switches one effect on."""
+    if not top.has("hardware"):
+        return None
+    hw = top.table("hardware")
+    fs = rf.float("sample_rate_hz", positive=True, max=1e10, unit="Hz")
+    parts = {}
+    if hw.has("coupling"):
+        t = hw.table("coupling")
+        delays, levels = t.raw("delays_s"), t.raw("levels_dbm")
+        for key, v in (("delays_s", delays), ("levels_dbm", levels)):
+            if not isinstance(v, list) or not 1 <= len(v) <= 16:
+                t.fail("must be a list of 1 to 16 numbers", key)
+        if len(delays) != len(levels):
+            t.fail(f"has {len(levels)} entries but delays_s has {len(delays)}: give one level per delay",
+                   "levels_dbm")
+        d = tuple(t._number(v, f"delays_s[{i}]") for i, v in enumerate(delays))
+        lv = tuple(t._number(v, f"levels_dbm[{i}]") for i, v in enumerate(levels))
+        for i, x in enumerate(d):
+            t._bounds(x, f"delays_s[{i}]", 0.0, 1e-5, False, "s")
+        for i, x in enumerate(lv):
+            t._bounds(x, f"levels_dbm[{i}]", -200.0, 30.0, False, "dBm")
+        parts["coupling"] = Coupling(
+            delays_s=d, levels_dbm=lv,
+            jitter_rad=t.float("jitter_rad", 0.0, min=0.0, max=math.pi, unit="rad"),
+            jitter_hold_chirps=t.int("jitter_hold_chirps", 1, min=1, max=4096))
+        t.done()
+    if hw.has("phase_noise"):
+        t = hw.table("phase_noise")
+        parts["phase_noise"] = PhaseNoise(t.float("freq_jitter_hz", min=0.0, max=1e9, unit="Hz"))
+        t.done()
+    if hw.has("if_filter"):
+        t = hw.table("if_filter")
+        hp = t.float("highpass_hz", None, positive=True, max=fs, unit="Hz") if t.has("highpass_hz") else None
+        lp = t.float("lowpass_hz", None, positive=True, max=10 * fs, unit="Hz") if t.has("lowpass_hz") else None
+        if hp is None and lp is None:
+            t.fail("names neither highpass_hz nor lowpass_hz: give at least one corner or drop the table")
+        if hp is not None and lp is not None and not hp < lp:
+            t.fail(f"highpass_hz ({hp:g}) must lie below lowpass_hz ({lp:g})", "highpass_hz")
+        parts["if_filter"] = IFFilter(
+            highpass_hz=hp, highpass_order=t.int("highpass_order", 1, min=1, max=12),
+            lowpass_hz=lp, lowpass_order=t.int("lowpass_order", 4, min=1, max=24))
+        t.done()
+    if hw.has("iq"):
+        t = hw.table("iq")
+        parts["iq"] = IQImbalance(t.float("image_rejection_db", min=0.0, max=200.0, unit="dB"))
+        t.done()
+    if hw.has("adc"):
+        t = hw.table("adc")
+        parts["adc"] = ADC(bits=t.int("bits", min=1, max=24),
+                           full_scale_dbm=t.float("full_scale_dbm", min=-200.0, max=30.0, unit="dBm"))
+        t.done()
+    hw.done()
+    return Hardware(**parts)

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from simtest.radar.hardware import apply_hardware
 from simtest.radar.paths import RadarPaths
 from simtest.radar.presets import RadarPreset
 from simtest.radar.processing import integrate, range_doppler, to_db
@@ -43,6 +44,8 @@ class RadarSimulator:
         adc = synthesize_adc(paths, self.preset)
         if self.noise:
             adc += thermal_noise(self.preset, rng)
+        # coupling, LO phase noise, IF filters (which shape the front-end noise too), IQ, ADC
+        adc = apply_hardware(adc, self.preset, rng)
         t1 = time.perf_counter()
         rd = range_doppler(adc)
         rdm = to_db(integrate(rd))

@@ -1,0 +1,198 @@
+"""Receiver hardware effects on the ADC cube. Pure functions on arrays.
+
+What a real FMCW front end adds to the ideal beat signal of :mod:`simtest.radar.synthesis`,
+each effect with a physical parameter and each absent unless the preset names it (a preset
+without ``[hardware]`` gives the ideal cube bit for bit). Order, as the signal flows:
+
+1. **TX->RX coupling** (``coupling``): leakage from the transmit to the receive antennas
+   over the board and the radome, a tone at each coupling delay ``tau_i`` [s] with
+   received power ``level_dbm`` per channel. Its slow-time phase jitters (rms
+   ``jitter_rad``, held over ``jitter_hold_chirps`` chirps of one TX), which spreads it over
+   Doppler with a sinc^2 envelope whose nulls sit ``chirps_per_tx / hold`` bins apart.
+2. **LO phase noise** (``phase_noise``): the chirp-to-chirp frequency error ``df_k`` of the
+   LO (rms ``freq_jitter_hz``) leaves a residual phase ``2 pi df_k tau`` after mixing with
+   the echo delayed by ``tau``: range-correlated, zero at zero delay, growing with delay.
+   Applied per range bin (bin r has delay tau_r = r fs / (N S)).
+3. Thermal noise of the front end is added by the caller *before* the IF filters (the LNA
+   and mixer noise is filtered with the signal, which is what rolls the floor off).
+4. **IF filters** (``if_filter``): Butterworth high-pass (``highpass_hz``, order) and
+   anti-alias low-pass (``lowpass_hz``, order) magnitude responses at the beat frequency of
+   each range bin, f_r = r fs / N (complex sampling, beat frequencies in [0, fs)). Applied
+   as a circular frequency response over fast time (the chirp is treated as one period).
+5. **IQ imbalance** (``iq``): the image of every tone at -f with power ``image_rejection_db``
+   below it (x + g conj(x), |g|^2 = 10^(-IRR/10)).
+6. **ADC** (``adc``): I and Q clipped to +-A_fs, where a full-scale complex tone has power
+   ``full_scale_dbm`` (A_fs = sqrt(P_fs)), then rounded to a mid-rise grid of step
+   Delta = 2 A_fs / 2^bits: quantisation noise Delta^2 / 12 per rail, white, after the filters.
+
+Units: the cube is in sqrt(W) at the ADC as everywhere in :mod:`simtest.radar`; axis
+order [channel C, chirp K, sample S], channel c = tx * n_rx + rx.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Coupling:
+    delays_s: tuple[float, ...]     # coupling delays [s]
+    levels_dbm: tuple[float, ...]   # received power of each tap per channel [dBm]
+    jitter_rad: float = 0.0         # rms slow-time phase jitter [rad]
+    jitter_hold_chirps: int = 1     # chirps of one TX over which the jitter is constant
+
+
+@dataclass(frozen=True)
+class PhaseNoise:
+    freq_jitter_hz: float           # rms chirp-to-chirp LO frequency error [Hz]
+
+
+@dataclass(frozen=True)
+class IFFilter:
+    highpass_hz: float | None = None
+    highpass_order: int = 1
+    lowpass_hz: float | None = None
+    lowpass_order: int = 4
+
+
+@dataclass(frozen=True)
+class IQImbalance:
+    image_rejection_db: float       # image power below the tone [dB]
+
+
+@dataclass(frozen=True)
+class ADC:
+    bits: int                       # resolution of each of I and Q
+    full_scale_dbm: float           # power of a full-scale complex tone [dBm]
+
+    @property
+    def full_scale(self) -> float:
+        """Clip level of each rail [sqrt(W)]."""
+        return math.sqrt(1e-3 * 10 ** (self.full_scale_dbm / 10))
+
+    @property
+    def step(self) -> float:
+        """Quantisation step Delta [sqrt(W)]."""
+        return 2 * self.full_scale / 2**self.bits
+
+
+@dataclass(frozen=True)
+class Hardware:
+    """The hardware model of a preset; every field None = that effect absent."""
+
+    coupling: Coupling | None = None
+    phase_noise: PhaseNoise | None = None
+    if_filter: IFFilter | None = None
+    iq: IQImbalance | None = None
+    adc: ADC | None = None
+
+    @property
+    def empty(self) -> bool:
+        return all(v is None for v in (self.coupling, self.phase_noise, self.if_filter, self.iq, self.adc))
+
+
+def beat_frequencies_hz(n_samples: int, sample_rate_hz: float) -> np.ndarray:
+    """[S] beat frequency of each range bin, r fs / S [Hz] (complex sampling, [0, fs))."""
+    return np.arange(n_samples) * sample_rate_hz / n_samples
+
+
+def coupling_signal(shape: tuple[int, int, int], n_tx: int, sample_rate_hz: float, slope_hz_per_s: float,
+                    fc_hz: float, c: Coupling, rng: np.random.Generator) -> np.ndarray:
+    """Coupling leakage [C, K, S] complex64 [sqrt(W)] of ``c`` for an ADC cube of ``shape``.
+
+    Tap i is a_i exp(j 2 pi (fc tau_i + S tau_i t_s)) with |a_i|^2 = level_i; the jitter
+    phase phi[tx, k] is Gaussian (rms jitter_rad), one draw per block of
+    ``jitter_hold_chirps`` chirps of each TX, shared by that TX's RX channels.
+    """
+    C, K, S = shape
+    t = np.arange(S) / sample_rate_hz
+    fast = np.zeros(S, complex)
+    for tau, lvl in zip(c.delays_s, c.levels_dbm):
+        amp = math.sqrt(1e-3 * 10 ** (lvl / 10))
+        fast += amp * np.exp(2j * np.pi * (np.mod(fc_hz * tau, 1.0) + slope_hz_per_s * tau * t))
+    n_rx = C // n_tx
+    if c.jitter_rad > 0:
+        blocks = -(-K // c.jitter_hold_chirps)
+        phi = rng.standard_normal((n_tx, blocks)) * c.jitter_rad
+        phi = np.repeat(phi, c.jitter_hold_chirps, axis=1)[:, :K]
+    else:
+        phi = np.zeros((n_tx, K))
+    slow = np.repeat(np.exp(1j * phi), n_rx, axis=0)          # [C, K]
+    return (slow[:, :, None] * fast[None, None, :]).astype(np.complex64)
+
+
+def apply_phase_noise(adc: np.ndarray, sample_rate_hz: float, slope_hz_per_s: float, p: PhaseNoise,
+                      rng: np.random.Generator) -> np.ndarray:
+    """Residual LO phase noise: range bin r of chirp k turned by 2 pi df_k tau_r. [C, K, S] -> same.
+
+    df_k ~ N(0, freq_jitter_hz^2), one LO for all channels (the cascade shares its LO);
+    tau_r = f_r / slope is the delay whose beat frequency is bin r's.
+    """
+    C, K, S = adc.shape
+    tau = beat_frequencies_hz(S, sample_rate_hz) / slope_hz_per_s       # [S]
+    df = rng.standard_normal(K) * p.freq_jitter_hz                      # [K]
+    rot = np.exp(2j * np.pi * np.outer(df, tau))                       # [K, S]
+    spec = np.fft.fft(adc, axis=2) * rot[None]
+    return np.fft.ifft(spec, axis=2).astype(adc.dtype)
+
+
+def if_response(f_hz: np.ndarray, f: IFFilter) -> np.ndarray:
+    """Magnitude response |H(f)| of the IF chain (Butterworth high-pass x low-pass), [same as f_hz]."""
+    f_hz = np.asarray(f_hz, dtype=float)
+    h = np.ones_like(f_hz)
+    if f.highpass_hz is not None:
+        x = np.maximum(f_hz, 1e-30) / f.highpass_hz
+        h = h * np.sqrt(x ** (2 * f.highpass_order) / (1 + x ** (2 * f.highpass_order)))
+    if f.lowpass_hz is not None:
+        h = h / np.sqrt(1 + (f_hz / f.lowpass_hz) ** (2 * f.lowpass_order))
+    return h
+
+
+def apply_if_filter(adc: np.ndarray, sample_rate_hz: float, f: IFFilter) -> np.ndarray:
+    """Filter every chirp by |H(f_r)| over fast time (circular). [C, K, S] -> same."""
+    h = if_response(beat_frequencies_hz(adc.shape[2], sample_rate_hz), f)
+    return np.fft.ifft(np.fft.fft(adc, axis=2) * h[None, None, :], axis=2).astype(adc.dtype)
+
+
+def apply_iq_imbalance(adc: np.ndarray, q: IQImbalance) -> np.ndarray:
+    """x + g conj(x) with |g|^2 = 10^(-IRR/10): an image at -f, IRR dB down. [C, K, S] -> same."""
+    g = 10 ** (-q.image_rejection_db / 20)
+    return (adc + g * np.conj(adc)).astype(adc.dtype)
+
+
+def quantise(adc: np.ndarray, a: ADC) -> np.ndarray:
+    """Clip I and Q to +-A_fs and round to the mid-rise grid of step Delta. [C, K, S] -> same."""
+    fs, step = a.full_scale, a.step
+    top = fs - step / 2                      # highest mid-rise level
+
+    def rail(x):
+        return np.clip((np.floor(x / step) + 0.5) * step, -top, top)
+
+    return (rail(adc.real) + 1j * rail(adc.imag)).astype(adc.dtype)
+
+
+def apply_hardware(adc: np.ndarray, preset, rng: np.random.Generator) -> np.ndarray:
+    """All of ``preset.hardware`` on a cube that already holds paths and thermal noise.
+
+    ``adc`` [C, K, S] sqrt(W); returns a new cube, the input is not modified. With no effect
+    present the input itself is returned (bit-identical old path).
+    """
+    hw: Hardware | None = getattr(preset, "hardware", None)
+    if hw is None or hw.empty:
+        return adc
+    out = adc
+    if hw.coupling is not None:
+        out = out + coupling_signal(adc.shape, preset.n_tx, preset.sample_rate_hz, preset.slope_hz_per_s,
+                                    preset.fc_hz, hw.coupling, rng)
+    if hw.phase_noise is not None:
+        out = apply_phase_noise(out, preset.sample_rate_hz, preset.slope_hz_per_s, hw.phase_noise, rng)
+    if hw.if_filter is not None:
+        out = apply_if_filter(out, preset.sample_rate_hz, hw.if_filter)
+    if hw.iq is not None:
+        out = apply_iq_imbalance(out, hw.iq)
+    if hw.adc is not None:
+        out = quantise(out, hw.adc)
+    return out
