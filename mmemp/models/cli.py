@@ -76,6 +76,10 @@ def _cmd_enhance(args) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
+    from mmemp.datasets import Layout, detect_layout
+
+    if detect_layout(args.data) is not Layout.STORE:
+        return _enhance_folder(args)
     if args.sweep is None:
         if args.delta_m is not None or args.truth_snr_db is not None:
             raise MmempError("--delta-m and --truth-snr-db go with --sweep (to score one run, `mmemp evaluate`)")
@@ -104,6 +108,25 @@ def _cmd_enhance(args) -> int:
         print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
     out = Path(args.output) if args.output else Path(args.data) / "points" / "generator_sweep"
     print(f"wrote {out / 'sweep.json'}")
+    return 0
+
+
+def _enhance_folder(args) -> int:
+    """``mmemp enhance FOLDER``: marked cells of a frame folder (mmEMP / cube layouts)."""
+    from mmemp.models.infer import enhance_folder
+
+    for flag, value in (("--sweep", args.sweep), ("--delta-m", args.delta_m), ("--truth-snr-db", args.truth_snr_db)):
+        if value is not None:
+            raise MmempError(f"{flag} needs a sequence store (its truth); {args.data} is a frame folder")
+    doc = enhance_folder(args.data, args.model, args.output, threshold=args.threshold, device=args.device,
+                         progress=not args.quiet)
+    frames = doc["frames"]
+    n = [f["n_cells"] for f in frames]
+    p = doc["parameters"]
+    out = args.output or str(Path(args.data).resolve().parent / f"{Path(args.data).name}_cells")
+    print(f"wrote {out}: {len(frames)} {doc['layout']} frames, {sum(n) / max(len(n), 1):.1f} marked cells per frame "
+          f"(min {min(n)}, max {max(n)}), model {Path(p['model']).name} ({p['features']} features, threshold "
+          f"{p['threshold']:.2f}); score with `mmemp evaluate {args.data} --points {out}`")
     return 0
 
 
@@ -163,12 +186,18 @@ def add_commands(subparsers) -> None:
         "enhance", help="generator point clouds of every radar frame (or a threshold sweep)",
         description="Run a trained generator on every radar frame's RDM, estimate the angles of the marked cells "
                     "and write a points directory (NNNNNN.npz + points.json, as `mmemp baseline`), which "
-                    "`mmemp evaluate DATA --points P` scores.")
-    e.add_argument("data", metavar="DATA", help="sequence store")
+                    "`mmemp evaluate DATA --points P` scores. On a frame folder (recorded frames, "
+                    "mmemp.datasets) it writes a cells directory instead (default FOLDER_cells beside it), "
+                    "which `mmemp evaluate FOLDER --points CELLS` scores cell by cell against the folder's labels.")
+    e.add_argument("data", metavar="DATA",
+                   help="sequence store, or a frame folder in a public layout (mmEMP's data/*.mat, a cube folder "
+                        "with radar.json): then the marked cells of every frame go to a cells directory")
     e.add_argument("--model", metavar="CKPT",
-                   help="generator checkpoint (best.pt of a run; default: the shipped model)")
+                   help="generator checkpoint (best.pt of a run; default: the shipped model that fits the input: "
+                        "'cube' features for stores and cube folders, the RDM-only model for integrated maps)")
     e.add_argument("-o", "--output", metavar="POINTS_DIR",
-                   help="output directory (default DATA/points/generator, with --sweep DATA/points/generator_sweep)")
+                   help="output directory (default DATA/points/generator, with --sweep DATA/points/generator_sweep; "
+                        "for a frame folder DATA_cells beside it)")
     e.add_argument("--threshold", type=float, help="probability threshold (default: the checkpoint's)")
     e.add_argument("--sweep", metavar="A:B:STEP|T1,T2,...",
                    help="probability thresholds to sweep; writes one points directory each, metrics and sweep.json")

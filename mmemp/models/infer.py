@@ -24,10 +24,13 @@ if TYPE_CHECKING:
     from mmemp.pointcloud import PointCloud
     from simtest.radar.presets import RadarPreset
 
-__all__ = ["DEFAULT_MODEL", "Enhancer", "enhance_sequence", "parse_thresholds", "sweep_sequence"]
+__all__ = ["DEFAULT_MODEL", "RDM_MODEL", "Enhancer", "enhance_folder", "enhance_path", "enhance_sequence",
+           "parse_thresholds", "sweep_sequence"]
 
 #: the shipped model (``mmemp/models/weights/``; how it was made: the README there)
 DEFAULT_MODEL = Path(__file__).resolve().parent / "weights" / "generator_small.pt"
+#: the shipped RDM-only model (integrated map only), for frames without the per-channel cube
+RDM_MODEL = Path(__file__).resolve().parent / "weights" / "generator_rdm.pt"
 
 
 class Enhancer:
@@ -222,3 +225,95 @@ def sweep_sequence(data: str | Path, model: str | Path | None, thresholds: Seque
                         parameters=params)
     sweep.save(out)
     return sweep
+
+
+# -- frame folders (recorded data in public layouts, mmemp.datasets) ------------------------------------
+
+
+def enhance_path(data: str | Path, model: str | Path | None = None, out_dir: str | Path | None = None, *,
+                 threshold: float | None = None, device: str = "cpu", progress: bool = True):
+    """``mmemp enhance`` on any path: a store (:func:`enhance_sequence`) or a frame folder (:func:`enhance_folder`).
+
+    Returns:
+        (layout name, PointsDirectory for a store or the cells.json document for a folder).
+    """
+    from mmemp.datasets import Layout, detect_layout
+
+    layout = detect_layout(data)
+    if layout is Layout.STORE:
+        return layout.value, enhance_sequence(data, model, out_dir, threshold=threshold, device=device,
+                                              progress=progress)
+    return layout.value, enhance_folder(data, model, out_dir, threshold=threshold, device=device, progress=progress)
+
+
+def pick_model(model: str | Path | None, has_cube: bool) -> Path:
+    """The checkpoint for frames with (``has_cube``) or without the per-channel RD cube."""
+    if model is not None:
+        return Path(model)
+    return DEFAULT_MODEL if has_cube else RDM_MODEL
+
+
+def enhance_folder(folder: str | Path, model: str | Path | None = None, out_dir: str | Path | None = None, *,
+                   threshold: float | None = None, device: str = "cpu", progress: bool = True) -> dict[str, Any]:
+    """Marked cells of every frame of a frame folder (mmEMP, cube-folder layouts; ``mmemp.datasets``).
+
+    The model defaults to one that fits the folder: the shipped ``cube`` generator where the frames
+    carry the per-channel cube, the RDM-only one where they hold the integrated map only (mmEMP's
+    released frames). Its input is the map over the frame's median-based noise estimate, so the
+    arbitrary dB reference of recorded maps drops out. Where the cube is there, the marked cells'
+    angles are estimated too and each frame's point cloud (radar frame, unlabelled) is written to
+    ``OUT/points/NNNNNN.npz``.
+
+    Args:
+        folder: frame folder.
+        model: checkpoint (default: chosen as above).
+        out_dir: cells directory (default ``FOLDER/../<folder name>_cells``; FOLDER may be read-only).
+        threshold: decision threshold (default: the checkpoint's).
+
+    Returns:
+        The cells.json document (``mmemp.datasets.cells``).
+    """
+    from mmemp.datasets import open_folder
+    from mmemp.datasets.cells import CellsWriter
+    from mmemp.pipeline.points import progress_bar
+
+    reader = open_folder(folder)
+    frames = reader.frames()
+    if not frames:
+        raise MmempError(f"{folder}: no frames")
+    if reader.preset is None:
+        raise MmempError(f"{folder}: {reader.layout} maps come from a radar that is no testbed preset (grid, "
+                         "waveform); the generators do not apply. Put the cubes in a cube folder with the preset "
+                         "they fit (mmemp.datasets.cube_folder)")
+    first = reader.frame(frames[0])
+    has_cube = first.rd_cube is not None
+    path = pick_model(model, has_cube)
+    ckpt = load_generator(path, device)
+    ckpt.meta["source_path"] = str(path)
+    if FeatureSet.parse(ckpt.features).needs_cube and not has_cube:
+        raise MmempError(f"{path}: the model needs the per-channel RD cube ('cube' features) and {folder} holds "
+                         f"only integrated maps; use an RDM-only model (default: {RDM_MODEL.name})")
+    grid = tuple(first.rdm_db.shape)
+    if ckpt.grid != grid:
+        raise MmempError(f"{path}: the model was trained on a {ckpt.grid[0]} x {ckpt.grid[1]} RD grid, the frames of "
+                         f"{folder} are {grid[0]} x {grid[1]}")
+    enh = Enhancer(ckpt, reader.preset, threshold, device)
+    out = Path(out_dir) if out_dir is not None else Path(folder).resolve().parent / f"{Path(folder).name}_cells"
+    params = {**enh.parameters(threshold), "preset": reader.preset.name,
+              "input": "integrated map over the frame's median-based noise estimate (mmemp.data.frame_features): "
+                       "the map's dB reference drops out"}
+    for k in ("labels_of_points",):
+        params.pop(k, None)
+    writer = CellsWriter(out, reader.layout, folder, "generator", params)
+    for i in progress_bar(frames, len(frames), "enhance", progress):
+        fr = first if i == frames[0] else reader.frame(i)
+        if tuple(fr.rdm_db.shape) != grid:
+            raise MmempError(f"{folder}: frame {fr.name} is {list(fr.rdm_db.shape)}, the first was {list(grid)}")
+        prob = enh.probability(enh.features_of(fr.rdm_db, fr.rd_cube))
+        mask = prob >= enh.threshold
+        writer.add(i, fr.name, mask, prob)
+        if fr.rd_cube is not None:
+            cloud = enh.cloud(fr.rd_cube, fr.rdm_db, prob)
+            (out / "points").mkdir(exist_ok=True)
+            cloud.save(out / "points" / f"{i:06d}.npz")
+    return writer.close()

@@ -1,0 +1,74 @@
+"""What every dataset reader returns: frames of range-Doppler data with what is known about them.
+
+A *frame folder* is a directory of recorded (or exported) radar frames in some public layout.
+Its reader gives, per frame, a :class:`RealFrame`:
+
+- ``rdm_db`` [R, D] float64: channel-integrated power in dB of the layout's own reference (dBW
+  for the testbed, an arbitrary reference for recorded data). Zero Doppler at column ``D // 2``,
+  as in the testbed; readers whose layout stores it elsewhere move it there.
+- ``rd_cube`` [C, R, D] complex64 or None: the per-channel RD cube, where the layout has it.
+- ``label`` [R, D] bool or None: a cell label matrix shipped with the layout.
+
+Nothing downstream depends on the dB reference: the generator's input is the power over the
+frame's median-based noise estimate (:func:`mmemp.data.frame_features`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from mmemp.errors import MmempError
+
+if TYPE_CHECKING:
+    from simtest.radar.presets import RadarPreset
+
+__all__ = ["DatasetError", "FrameFolder", "RealFrame", "rdm_db_of_cube"]
+
+
+class DatasetError(MmempError):
+    """A file or folder is not in the layout it claims (one line: the file, the key, the fix)."""
+
+
+@dataclass(frozen=True, eq=False)
+class RealFrame:
+    """One radar frame read from a dataset layout (see the module notes for units and axes)."""
+
+    index: int
+    name: str
+    rdm_db: np.ndarray
+    rd_cube: np.ndarray | None = None
+    label: np.ndarray | None = None
+    time_s: float | None = None
+
+
+class FrameFolder(Protocol):
+    """A reader of one layout: frame indices, frames, and the radar preset where it is known."""
+
+    root: Path
+    layout: str
+    preset: RadarPreset | None
+
+    def frames(self) -> list[int]: ...
+
+    def frame(self, index: int) -> RealFrame: ...
+
+
+def rdm_db_of_cube(rd_cube: np.ndarray) -> np.ndarray:
+    """[R, D] channel-integrated power ``10 log10 sum_c |x_c|^2`` of a [C, R, D] cube [dB of |x|^2]."""
+    power = np.sum(np.abs(np.asarray(rd_cube)) ** 2, axis=0, dtype=np.float64)
+    return 10.0 * np.log10(np.maximum(power, np.finfo(np.float64).tiny))
+
+
+def check_rdm(rdm: np.ndarray, path: Path, key: str) -> np.ndarray:
+    """A finite real 2-D map as float64, or DatasetError naming the file and key."""
+    a = np.asarray(rdm)
+    if a.ndim != 2 or not np.issubdtype(a.dtype, np.number) or np.iscomplexobj(a):
+        raise DatasetError(f"{path}: [{key}] is {a.dtype} {list(a.shape)}, expected a real [range, Doppler] map")
+    a = a.astype(np.float64)
+    if not np.all(np.isfinite(a)):
+        raise DatasetError(f"{path}: [{key}] holds NaN or infinite values; re-export the frame")
+    return a

@@ -1,0 +1,137 @@
+"""CLI of the dataset layouts: ``mmemp export`` and the frame-folder branch of ``mmemp evaluate``.
+
+``mmemp export DATA --layout mmemp|ghost|cube -o OUT`` writes a store in a public layout.
+``mmemp evaluate FOLDER --points CELLS`` (FOLDER a frame folder, CELLS what ``mmemp enhance FOLDER``
+wrote) scores the marked cells against the folder's label matrices; on a store, ``evaluate`` is
+unchanged. Heavy modules load inside the commands.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mmemp.errors import MmempError
+
+__all__ = ["add_commands"]
+
+LAYOUTS = ("mmemp", "ghost", "cube")
+
+
+def _cmd_export(args) -> int:
+    from mmemp.datasets import Layout, detect_layout
+
+    if detect_layout(args.data) is not Layout.STORE:
+        raise MmempError(f"{args.data}: export reads a sequence store (manifest.json)")
+    if args.layout == "ghost":
+        if args.points is None:
+            raise MmempError("--layout ghost needs --points P (the detections to label: `mmemp baseline DATA`)")
+        from mmemp.datasets.ghost_dataset import export_ghost
+
+        out = Path(args.output)
+        if out.suffix not in (".h5", ".hdf5"):
+            out = out / (Path(args.points).name + ".h5")
+        path = export_ghost(args.data, args.points, out, main_object=args.main_object, progress=not args.quiet)
+        import h5py
+        import numpy as np
+
+        with h5py.File(path, "r") as f:
+            lab = f["radar"]["label_id"]
+            main = f.attrs["main_object"]
+        real = int(np.sum(np.abs(lab) % 100 == 11))
+        mp = int(np.sum((lab > 0) & (lab % 100 != 11)))
+        print(f"wrote {path}: {len(lab)} detections, {real} real road-user, {mp} road-user multipath, "
+              f"{int(np.sum(lab == 0))} background, {int(np.sum(lab == -2))} noise (main object '{main}')")
+        return 0
+    for flag, value in (("--points", args.points), ("--main-object", args.main_object)):
+        if value is not None:
+            raise MmempError(f"{flag} goes with --layout ghost")
+    if args.layout == "mmemp":
+        from mmemp.datasets.mmemp_layout import export_mmemp
+
+        out = export_mmemp(args.data, args.output, args.labels, db_offset=args.db_offset, progress=not args.quiet)
+        n = len(list((out / "data").glob("*.mat")))
+        print(f"wrote {out}: {n} frames (data/*.mat DopplerFFTOutinte, label/*.mat binary_matrix from "
+              f"'{args.labels}' labels, poses.txt, vinspointcloudout/)")
+        return 0
+    from mmemp.datasets.cube_folder import write_cube_folder
+    from simtest.store import open_sequence
+    from simtest.store.zarr_store import preset_to_dict
+
+    reader = open_sequence(args.data)
+    out = Path(args.output)
+    if out.exists() and any(out.iterdir()):
+        raise MmempError(f"{out}: exists and is not empty; choose a new output folder")
+    frames = reader.complete_frames()
+    period = float(reader.time_s(frames[1]) - reader.time_s(frames[0])) if len(frames) > 1 else None
+    write_cube_folder(out, {i: reader.rd_cube(i) for i in frames}, preset_to_dict(reader.preset),
+                      frame_period_s=period if period and period > 0 else None)
+    print(f"wrote {out}: {len(frames)} RD cubes (NNNNNN.npy [C, R, D] complex64) and radar.json")
+    return 0
+
+
+def _evaluate_folder(args) -> int:
+    from mmemp.datasets import open_folder
+    from mmemp.datasets.cells import score_cells
+
+    for flag, value, default in (("--truth", args.truth, "radar"), ("--delta-m", args.delta_m, 1.0),
+                                 ("--truth-snr-db", args.truth_snr_db, None)):
+        if value != default:
+            raise MmempError(f"{flag} needs a sequence store; {args.data} is a frame folder (cell-level score only)")
+    res = score_cells(open_folder(args.data), args.points)
+
+    def f(x):
+        return "-" if x is None else f"{x:.3f}"
+
+    rows = [[r["name"], str(r["marked"]), str(r["labelled"]), str(r["true_positive"]), f(r["precision"]),
+             f(r["recall"]), f(r["f1"])] for r in res["frames"]]
+    o = res["overall"]
+    rows.append(["all", str(o["marked"]), str(o["labelled"]), str(o["true_positive"]), f(o["precision"]),
+                 f(o["recall"]), f(o["f1"])])
+    header = ["frame", "marked", "labelled", "both", "precision", "recall", "F1"]
+    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(header)]
+    print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
+    for r in rows:
+        print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
+    print(f"note: {res['labels_note']}")
+    print(f"wrote {Path(args.points) / 'metrics_cells.json'}")
+    return 0
+
+
+def _folder_aware(store_func):
+    def run(args) -> int:
+        from mmemp.datasets import Layout, detect_layout
+
+        if Path(args.data).is_dir() and detect_layout(args.data) is not Layout.STORE:
+            return _evaluate_folder(args)
+        return store_func(args)
+
+    return run
+
+
+def add_commands(subparsers) -> None:
+    """Register ``export`` and route ``evaluate`` on a frame folder to the cell-level score."""
+    p = subparsers.add_parser(
+        "export", help="write a store in a public dataset layout (mmEMP, Radar Ghost Dataset, RD-cube folder)",
+        description="mmemp: data/*.mat (DopplerFFTOutinte, dBW), label/*.mat (binary_matrix), poses.txt, "
+                    "vinspointcloudout/ as mmEMP's public training code reads them. ghost: the detections of a "
+                    "points directory with exact labels in the Radar Ghost Dataset's CMTO code, HDF5. cube: one "
+                    ".npy RD cube per frame and radar.json (docs/datasets.md).")
+    p.add_argument("data", metavar="DATA", help="sequence store")
+    p.add_argument("--layout", required=True, choices=LAYOUTS, help="output layout")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="output folder (ghost: a .h5 file, or a folder to hold POINTS_NAME.h5)")
+    p.add_argument("--labels", choices=("truth", "dvir", "conventional"), default="truth",
+                   help="mmemp: source of label/*.mat (default truth)")
+    p.add_argument("--db-offset", type=float, default=0.0,
+                   help="mmemp: dB added to every map (default 0: dBW; the public code min-max normalises)")
+    p.add_argument("--points", metavar="P", help="ghost: points directory to label")
+    p.add_argument("--main-object", metavar="NAME",
+                   help="ghost: the main object (default: the road user with the most real detections)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_export)
+    ev = subparsers.choices.get("evaluate")
+    if ev is not None:
+        ev.set_defaults(func=_folder_aware(ev.get_default("func")))
+        ev.description = (ev.description or "") + (" On a frame folder (mmEMP layout) with --points CELLS from "
+                                                   "`mmemp enhance FOLDER`: cell-level precision / recall / F1 "
+                                                   "against the folder's label matrices (metrics_cells.json).")
