@@ -29,7 +29,11 @@ How a detection gets its label (a points directory made from the store):
    real or not: the dataset annotates road users only. The main object is the one named, or by
    default the non-static object with the most real detections in the sequence.
 4. Type: 1 when the path's last interaction is on its object, 2 when it is on a surface; 3 when
-   candidates of both types lie within one azimuth resolution of the detection's direction.
+   candidates of both types lie within one azimuth resolution of the detection's direction. A
+   MIMO array sees a path at the mean of its departure and arrival directions, so a second-order
+   pair A -> B, B -> A appears at one angle: such detections are "type 1 or 2" (T = 3), as the
+   convention has it for an object on the line between radar and mirror; a third-order path
+   surface -> object -> surface departs and arrives via the surface (type 2).
    Order: the path's interaction count (1, 2, 3 -> 1, 2, 4), undecided above 3.
 
 The output is an HDF5 file with a ``radar`` compound dataset of the dataset's field names
@@ -50,7 +54,7 @@ import numpy as np
 
 from mmemp.datasets.base import DatasetError
 
-__all__ = ["CLASS_CODES", "GhostLabels", "decode_label", "export_ghost", "ghost_labels"]
+__all__ = ["CLASS_CODES", "GhostLabels", "decode_label", "export_ghost", "ghost_labels", "path_cell_energy"]
 
 #: the dataset's class digit of the testbed's object kinds (static objects have none)
 CLASS_CODES = {"pedestrian": 1, "cyclist": 2, "car": 3, "truck": 4, "large_vehicle": 4, "motorcycle": 5}
@@ -94,6 +98,22 @@ def _path_bins(paths, preset) -> tuple[np.ndarray, np.ndarray]:
     return beta_r, beta_d
 
 
+def path_cell_energy(paths, preset, range_bin: np.ndarray, doppler_bin: np.ndarray) -> np.ndarray:
+    """[P, N] per-channel energy [W] of each path in each of N cells: ``power_w |W_r|^2 |W_d|^2``.
+
+    Summed over single-bounce (multipath) paths and times the channel count, this is the cell
+    truth's ``energy_real_w`` (``energy_multipath_w``) of :mod:`simtest.truth.radar`.
+    """
+    from simtest.radar.processing import hann_power_response
+
+    beta_r, beta_d = _path_bins(paths, preset)
+    rb = np.asarray(range_bin, np.float64)
+    db = np.asarray(doppler_bin, np.float64)
+    return (np.asarray(paths.power_w, np.float64)[:, None]
+            * hann_power_response(rb[None, :] - beta_r[:, None], preset.samples_per_chirp)
+            * hann_power_response(db[None, :] - beta_d[:, None], preset.chirps_per_tx))
+
+
 def _azimuth_resolution_rad(preset) -> float:
     y = np.asarray(preset.virtual_positions_m)[:, 1]
     aperture = float(y.max() - y.min()) + preset.wavelength_m / 2
@@ -111,20 +131,12 @@ def ghost_labels(cloud, paths, preset, T_world_radar: np.ndarray, kinds: list[st
         kinds: object kind per object id (``static``, ``car``, ``pedestrian``, ...).
         main_id: the main object's id (None: no main object).
     """
-    from simtest.radar.processing import hann_power_response
-
     n = len(cloud)
     out = GhostLabels(n)
     if n == 0:
         return out
     static = np.array([k not in CLASS_CODES for k in kinds] + [True])  # index -1 -> True
-    beta_r, beta_d = _path_bins(paths, preset)
-    R, D = preset.samples_per_chirp, preset.chirps_per_tx
-    rb = np.asarray(cloud.range_bin, np.float64)
-    db = np.asarray(cloud.doppler_bin, np.float64)
-    # [P, N] energy of each path in each detection's cell
-    e = (np.asarray(paths.power_w, np.float64)[:, None] * hann_power_response(rb[None, :] - beta_r[:, None], R)
-         * hann_power_response(db[None, :] - beta_d[:, None], D))
+    e = path_cell_energy(paths, preset, cloud.range_bin, cloud.doppler_bin)
     T = np.asarray(T_world_radar, np.float64)
     app = (np.asarray(paths.apparent_position_world_m, np.float64) - T[:3, 3]) @ T[:3, :3]
     u_path = app / np.maximum(np.linalg.norm(app, axis=1, keepdims=True), 1e-9)
