@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+COUPLING_PHASE_SEED = 2243   # the fixed per-pair coupling phases (see coupling_signal)
+
 
 @dataclass(frozen=True)
 class Coupling:
@@ -94,6 +96,25 @@ class Hardware:
         return all(v is None for v in (self.coupling, self.phase_noise, self.if_filter, self.iq, self.adc))
 
 
+def hardware_from_dict(d: dict | None) -> Hardware | None:
+    """Inverse of ``dataclasses.asdict`` on a :class:`Hardware` (a store manifest's ``preset.hardware``)."""
+    if d is None:
+        return None
+    if not isinstance(d, dict) or set(d) - {"coupling", "phase_noise", "if_filter", "iq", "adc"}:
+        raise ValueError(f"hardware must be a table of coupling, phase_noise, if_filter, iq, adc; got {d!r:.80}")
+    kinds = {"coupling": Coupling, "phase_noise": PhaseNoise, "if_filter": IFFilter, "iq": IQImbalance, "adc": ADC}
+    parts = {}
+    for key, value in d.items():
+        if value is None:
+            continue
+        value = dict(value)
+        for k in ("delays_s", "levels_dbm"):
+            if k in value:
+                value[k] = tuple(float(x) for x in value[k])
+        parts[key] = kinds[key](**value)
+    return Hardware(**parts)
+
+
 def beat_frequencies_hz(n_samples: int, sample_rate_hz: float) -> np.ndarray:
     """[S] beat frequency of each range bin, r fs / S [Hz] (complex sampling, [0, fs))."""
     return np.arange(n_samples) * sample_rate_hz / n_samples
@@ -109,10 +130,14 @@ def coupling_signal(shape: tuple[int, int, int], n_tx: int, sample_rate_hz: floa
     """
     C, K, S = shape
     t = np.arange(S) / sample_rate_hz
-    fast = np.zeros(S, complex)
-    for tau, lvl in zip(c.delays_s, c.levels_dbm):
+    # each TX-RX pair couples over its own path: a fixed phase per pair and tap, the same in
+    # every frame (a property of the board), so the taps add incoherently over channels
+    board = np.random.default_rng(COUPLING_PHASE_SEED).uniform(0, 2 * np.pi, (C, len(c.delays_s)))
+    fast = np.zeros((C, S), complex)
+    for i, (tau, lvl) in enumerate(zip(c.delays_s, c.levels_dbm)):
         amp = math.sqrt(1e-3 * 10 ** (lvl / 10))
-        fast += amp * np.exp(2j * np.pi * (np.mod(fc_hz * tau, 1.0) + slope_hz_per_s * tau * t))
+        tone = np.exp(2j * np.pi * (np.mod(fc_hz * tau, 1.0) + slope_hz_per_s * tau * t))
+        fast += amp * np.exp(1j * board[:, i])[:, None] * tone[None, :]
     n_rx = C // n_tx
     if c.jitter_rad > 0:
         blocks = -(-K // c.jitter_hold_chirps)
@@ -121,7 +146,7 @@ def coupling_signal(shape: tuple[int, int, int], n_tx: int, sample_rate_hz: floa
     else:
         phi = np.zeros((n_tx, K))
     slow = np.repeat(np.exp(1j * phi), n_rx, axis=0)          # [C, K]
-    return (slow[:, :, None] * fast[None, None, :]).astype(np.complex64)
+    return (slow[:, :, None] * fast[:, None, :]).astype(np.complex64)
 
 
 def apply_phase_noise(adc: np.ndarray, sample_rate_hz: float, slope_hz_per_s: float, p: PhaseNoise,

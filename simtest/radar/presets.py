@@ -15,7 +15,7 @@ import numpy as np
 from scipy.constants import Boltzmann, speed_of_light
 
 from simtest.config import Table, preset_names, preset_path, read_toml
-from simtest.radar.hardware import ADC, Coupling, Hardware, IFFilter, IQImbalance, PhaseNoise
+from simtest.radar.hardware import ADC, Coupling, Hardware, IFFilter, IQImbalance, PhaseNoise, hardware_from_dict
 
 PRESET_DIR = Path(__file__).with_name("presets")
 MAX_ELEMENTS = 64             # TX or RX antennas of one preset
@@ -43,6 +43,10 @@ class RadarPreset:
     tx_positions_m: np.ndarray  # [n_tx, 3]
     rx_positions_m: np.ndarray  # [n_rx, 3]
     hardware: Hardware | None = None  # receiver effects (simtest.radar.hardware); None = ideal
+
+    def __post_init__(self):
+        if isinstance(self.hardware, dict):   # read back from a store manifest
+            object.__setattr__(self, "hardware", hardware_from_dict(self.hardware))
 
     # -- derived figures ---------------------------------------------------------
     @property
@@ -257,7 +261,7 @@ def _hardware(top: Table, rf: Table) -> Hardware | None:
             t.fail(f"highpass_hz ({hp:g}) must lie below lowpass_hz ({lp:g})", "highpass_hz")
         parts["if_filter"] = IFFilter(
             highpass_hz=hp, highpass_order=t.int("highpass_order", 1, min=1, max=12),
-            lowpass_hz=lp, lowpass_order=t.int("lowpass_order", 4, min=1, max=24))
+            lowpass_hz=lp, lowpass_order=t.int("lowpass_order", 4, min=1, max=64))
         t.done()
     if hw.has("iq"):
         t = hw.table("iq")

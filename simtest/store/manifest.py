@@ -180,7 +180,7 @@ def _check_preset(d: dict, path: Path, bad) -> None:
     from simtest.radar.presets import RadarPreset
 
     names = {f.name: str(f.type) for f in fields(RadarPreset)}
-    for name in sorted(set(names) - set(d)):
+    for name in sorted(set(names) - set(d) - {"hardware"}):  # hardware: optional (older stores lack it)
         raise StoreError(f"{path}: [preset.{name}] missing; {_REGENERATE}")
     for name in sorted(set(d) - set(names)):
         raise StoreError(f"{path}: [preset.{name}] unknown preset field; {_REGENERATE}")
