@@ -355,3 +355,22 @@ def test_export_cli(ghost_store, tmp_path):
     r = _mmemp("export", str(ghost_store), "--layout", "mmemp", "-o", str(tmp_path / "m"), "-q")
     assert r.returncode == 2 and "not an empty directory" in r.stderr
     shutil.rmtree(tmp_path / "m")
+
+
+def test_parquet_table_holds_the_points(ghost_store, tmp_path):
+    import pyarrow.parquet as pq
+
+    from mmemp.pipeline import PointsDirectory
+
+    r = _mmemp("export", str(ghost_store), "--layout", "parquet", "--points", str(ghost_store / "points" / "ca"),
+               "-o", str(tmp_path), "-q")
+    assert r.returncode == 0, r.stderr
+    t = pq.read_table(tmp_path / "ca.parquet")
+    pdir = PointsDirectory.open(ghost_store / "points" / "ca")
+    clouds = [pdir.load(i)[0] for i in pdir.frames]
+    assert t.num_rows == sum(len(c) for c in clouds)
+    np.testing.assert_array_equal(t.column("x_m").to_numpy(), np.concatenate([c.xyz_m[:, 0] for c in clouds]))
+    np.testing.assert_array_equal(t.column("is_multipath").to_numpy(), np.concatenate([c.is_multipath for c in clouds]))
+    np.testing.assert_array_equal(t.column("frame").to_numpy(), np.concatenate(
+        [np.full(len(c), i) for c, i in zip(clouds, pdir.frames)]))
+    assert json.loads(t.schema.metadata[b"mmemp.points"])["method"] == "ca-cfar"

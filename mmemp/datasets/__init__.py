@@ -8,6 +8,8 @@ One module per layout:
 - :mod:`~mmemp.datasets.cube_folder`: one ``.npy`` RD cube per frame with a ``radar.json``.
 - :mod:`~mmemp.datasets.ghost_dataset`: detections with exact labels in the Radar Ghost Dataset's
   CMTO label code (HDF5).
+- :mod:`~mmemp.datasets.parquet`: a points directory as one Arrow / Parquet table.
+- :mod:`~mmemp.datasets.cells`: marked cells of a frame folder and their cell-level score.
 
 :func:`detect_layout` names the layout of a path; :func:`open_folder` opens a frame folder of any
 reader layout (a :class:`~mmemp.datasets.base.FrameFolder`). Names load lazily, so importing the
@@ -82,7 +84,7 @@ def open_folder(path: str | Path):
 def __getattr__(name: str) -> Any:
     lazy = {"DatasetError": "base", "RealFrame": "base", "MmempFolder": "mmemp_layout",
             "export_mmemp": "mmemp_layout", "RadialFolder": "radial", "CubeFolder": "cube_folder",
-            "export_ghost": "ghost_dataset", "ghost_labels": "ghost_dataset"}
+            "export_ghost": "ghost_dataset", "ghost_labels": "ghost_dataset", "export_parquet": "parquet"}
     if name in lazy:
         return getattr(importlib.import_module(f"mmemp.datasets.{lazy[name]}"), name)
     raise AttributeError(f"module 'mmemp.datasets' has no attribute {name!r}")

@@ -14,7 +14,7 @@ from mmemp.errors import MmempError
 
 __all__ = ["add_commands"]
 
-LAYOUTS = ("mmemp", "ghost", "cube")
+LAYOUTS = ("mmemp", "ghost", "cube", "parquet")
 
 
 def _cmd_export(args) -> int:
@@ -42,9 +42,25 @@ def _cmd_export(args) -> int:
         print(f"wrote {path}: {len(lab)} detections, {real} real road-user, {mp} road-user multipath, "
               f"{int(np.sum(lab == 0))} background, {int(np.sum(lab == -2))} noise (main object '{main}')")
         return 0
+    if args.layout == "parquet":
+        if args.points is None:
+            raise MmempError("--layout parquet needs --points P (the points directory to write as a table)")
+        from mmemp.datasets.parquet import export_parquet
+        from mmemp.pipeline import PointsDirectory
+        from simtest.store import open_sequence
+
+        PointsDirectory.open(args.points).check_store(open_sequence(args.data))
+        out = Path(args.output)
+        if out.suffix != ".parquet":
+            out = out / (Path(args.points).name + ".parquet")
+        import pyarrow.parquet as pq
+
+        path = export_parquet(args.points, out)
+        print(f"wrote {path}: {pq.read_metadata(path).num_rows} detections, one row each")
+        return 0
     for flag, value in (("--points", args.points), ("--main-object", args.main_object)):
         if value is not None:
-            raise MmempError(f"{flag} goes with --layout ghost")
+            raise MmempError(f"{flag} goes with --layout ghost or parquet")
     if args.layout == "mmemp":
         from mmemp.datasets.mmemp_layout import export_mmemp
 
@@ -115,16 +131,18 @@ def add_commands(subparsers) -> None:
         description="mmemp: data/*.mat (DopplerFFTOutinte, dBW), label/*.mat (binary_matrix), poses.txt, "
                     "vinspointcloudout/ as mmEMP's public training code reads them. ghost: the detections of a "
                     "points directory with exact labels in the Radar Ghost Dataset's CMTO code, HDF5. cube: one "
-                    ".npy RD cube per frame and radar.json (docs/datasets.md).")
+                    ".npy RD cube per frame and radar.json. parquet: a points directory as one Arrow/Parquet "
+                    "table (docs/datasets.md).")
     p.add_argument("data", metavar="DATA", help="sequence store")
     p.add_argument("--layout", required=True, choices=LAYOUTS, help="output layout")
     p.add_argument("-o", "--output", required=True, metavar="OUT",
-                   help="output folder (ghost: a .h5 file, or a folder to hold POINTS_NAME.h5)")
+                   help="output folder (ghost / parquet: a .h5 / .parquet file, or a folder to hold POINTS_NAME.h5 / "
+                        ".parquet)")
     p.add_argument("--labels", choices=("truth", "dvir", "conventional"), default="truth",
                    help="mmemp: source of label/*.mat (default truth)")
     p.add_argument("--db-offset", type=float, default=0.0,
                    help="mmemp: dB added to every map (default 0: dBW; the public code min-max normalises)")
-    p.add_argument("--points", metavar="P", help="ghost: points directory to label")
+    p.add_argument("--points", metavar="P", help="ghost / parquet: the points directory to write")
     p.add_argument("--main-object", metavar="NAME",
                    help="ghost: the main object (default: the road user with the most real detections)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
