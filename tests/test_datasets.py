@@ -374,3 +374,35 @@ def test_parquet_table_holds_the_points(ghost_store, tmp_path):
     np.testing.assert_array_equal(t.column("frame").to_numpy(), np.concatenate(
         [np.full(len(c), i) for c, i in zip(clouds, pdir.frames)]))
     assert json.loads(t.schema.metadata[b"mmemp.points"])["method"] == "ca-cfar"
+
+
+def test_mmemp_export_takes_labels_of_another_source(tiny_radar_store, tmp_path):
+    """Labels from a stored source (here 'conventional', written by hand): label/*.mat is that matrix and
+    the VI text files are its points moved to the world frame."""
+    from mmemp.datasets.mmemp_layout import MmempFolder, export_mmemp
+    from mmemp.labels import LabelMatrix, LabelWriter
+    from simtest.store import open_sequence
+
+    store = tmp_path / "store"
+    shutil.copytree(tiny_radar_store, store)
+    reader = open_sequence(store)
+    shape = (reader.preset.samples_per_chirp, reader.preset.chirps_per_tx)
+    writer = LabelWriter(store, "conventional", shape, reader.preset.name)
+    rng = np.random.default_rng(0)
+    made = {}
+    for i in reader.complete_frames():
+        label = rng.random(shape) < 0.01
+        pts = rng.normal(size=(5, 3)).astype(np.float32) + [10, 0, 0]
+        writer.write(LabelMatrix(source="conventional", index=i, time_s=reader.time_s(i), label=label,
+                                 points_radar_m=pts, radial_velocity_mps=np.zeros(5, np.float32),
+                                 object_id=np.zeros(5, np.int32), range_bin=np.zeros(5, np.int32),
+                                 doppler_bin=np.zeros(5, np.int32)))
+        made[i] = (label, pts)
+    out = export_mmemp(store, tmp_path / "seq", "conventional")
+    folder = MmempFolder(out, preset=reader.preset)
+    clouds = dict(folder.vi_clouds())
+    for i, (label, pts) in made.items():
+        np.testing.assert_array_equal(folder.frame(i).label, label)
+        T = reader.T_world_radar(i)
+        np.testing.assert_allclose(clouds[round(reader.time_s(i) * 1e9)], pts @ T[:3, :3].T + T[:3, 3], atol=2e-6)
+    assert json.loads((out / "export.json").read_text())["labels"] == "conventional"
