@@ -141,6 +141,16 @@ def _cmd_verify(args) -> int:
     return 0
 
 
+def _cmd_compare_real(args) -> int:
+    from simtest.compare_real import compare_real
+
+    js, png, cmp = compare_real(args.store, args.real_dir, args.output)
+    print(f"wrote {js}, {png}: range profile max |diff| {cmp['range_profile_max_abs_diff_db']:.2f} dB "
+          f"(bin {cmp['range_profile_worst_bin']}), {cmp['range_profile_bins_within_2db']} bins within 2 dB, "
+          f"floor IQR diff {cmp['floor_iqr_diff_db']:+.2f} dB")
+    return 0
+
+
 def _simulation_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", help="scene file (scenes/*.toml)")
     p.add_argument("-o", "--output", required=True, help="output store directory")
@@ -187,6 +197,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="output .mcap (default DIR/<scene>.mcap)")
     p.add_argument("--min-snr-db", type=float, default=0.0, help="truth paths below this SNR are left out")
     p.set_defaults(func=_cmd_export)
+    p = sub.add_parser("compare-real", help="RDM statistics of a store beside real frames (PNG and JSON)")
+    p.add_argument("store", help="simulated sequence store")
+    p.add_argument("real_dir", help="folder of real RDMs (*.mat with DopplerFFTOutinte, or its data/)")
+    p.add_argument("-o", "--output", required=True, help="output directory")
+    p.set_defaults(func=_cmd_compare_real)
     p = sub.add_parser("verify", help="check a store's integrity")
     p.add_argument("directory")
     p.set_defaults(func=_cmd_verify)

@@ -255,14 +255,14 @@ def _hardware(top: Table, rf: Table) -> Hardware | None:
         t = hw.table("if_filter")
         hp = t.float("highpass_hz", None, positive=True, max=fs, unit="Hz") if t.has("highpass_hz") else None
         lp = t.float("lowpass_hz", None, positive=True, max=10 * fs, unit="Hz") if t.has("lowpass_hz") else None
+        ho = t.int("highpass_order", 1, min=1, max=12)
+        lo = t.int("lowpass_order", 4, min=1, max=64)
+        t.done()
         if hp is None and lp is None:
             t.fail("names neither highpass_hz nor lowpass_hz: give at least one corner or drop the table")
         if hp is not None and lp is not None and not hp < lp:
             t.fail(f"highpass_hz ({hp:g}) must lie below lowpass_hz ({lp:g})", "highpass_hz")
-        parts["if_filter"] = IFFilter(
-            highpass_hz=hp, highpass_order=t.int("highpass_order", 1, min=1, max=12),
-            lowpass_hz=lp, lowpass_order=t.int("lowpass_order", 4, min=1, max=64))
-        t.done()
+        parts["if_filter"] = IFFilter(highpass_hz=hp, highpass_order=ho, lowpass_hz=lp, lowpass_order=lo)
     if hw.has("iq"):
         t = hw.table("iq")
         parts["iq"] = IQImbalance(t.float("image_rejection_db", min=0.0, max=200.0, unit="dB"))
