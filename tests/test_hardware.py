@@ -7,16 +7,29 @@ import dataclasses
 import numpy as np
 import pytest
 from scipy.signal import butter, freqs
+from test_synthesis import random_paths
 
 from simtest.errors import ScenarioError
-from simtest.radar.hardware import (ADC, Coupling, Hardware, IFFilter, IQImbalance, PhaseNoise, apply_hardware,
-                                    apply_if_filter, apply_iq_imbalance, apply_phase_noise, coupling_signal,
-                                    hardware_from_dict, if_response, quantise)
+from simtest.radar.hardware import (
+    ADC,
+    Coupling,
+    Hardware,
+    IFFilter,
+    IQImbalance,
+    PhaseNoise,
+    apply_hardware,
+    apply_if_filter,
+    apply_iq_imbalance,
+    apply_phase_noise,
+    coupling_signal,
+    hardware_from_dict,
+    if_response,
+    quantise,
+)
 from simtest.radar.presets import load_preset
 from simtest.radar.processing import integrate, range_doppler
 from simtest.radar.simulator import RadarSimulator
 from simtest.radar.synthesis import synthesize_adc, thermal_noise
-from test_synthesis import random_paths
 
 P = load_preset("default")   # 12 channels, 256 samples x 64 chirps
 C, K, S = P.n_virtual, P.chirps_per_tx, P.samples_per_chirp
