@@ -42,7 +42,10 @@ class CellsWriter:
         index = self.directory / "cells.json"
         if self.directory.exists() and not index.exists() and any(self.directory.iterdir()):
             raise DatasetError(f"{self.directory}: not empty and holds no cells.json; choose another output")
-        self.directory.mkdir(parents=True, exist_ok=True)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DatasetError(f"{self.directory}: cannot create it ({exc.strerror}); give an output with -o") from None
         for old in self.directory.glob("[0-9]" * 6 + ".npz"):
             old.unlink()
         (self.directory / "metrics_cells.json").unlink(missing_ok=True)

@@ -123,7 +123,7 @@ def _enhance_folder(args) -> int:
     frames = doc["frames"]
     n = [f["n_cells"] for f in frames]
     p = doc["parameters"]
-    out = args.output or str(Path(args.data).resolve().parent / f"{Path(args.data).name}_cells")
+    out = args.output
     print(f"wrote {out}: {len(frames)} {doc['layout']} frames, {sum(n) / max(len(n), 1):.1f} marked cells per frame "
           f"(min {min(n)}, max {max(n)}), model {Path(p['model']).name} ({p['features']} features, threshold "
           f"{p['threshold']:.2f}); score with `mmemp evaluate {args.data} --points {out}`")
@@ -187,7 +187,7 @@ def add_commands(subparsers) -> None:
         description="Run a trained generator on every radar frame's RDM, estimate the angles of the marked cells "
                     "and write a points directory (NNNNNN.npz + points.json, as `mmemp baseline`), which "
                     "`mmemp evaluate DATA --points P` scores. On a frame folder (recorded frames, "
-                    "mmemp.datasets) it writes a cells directory instead (default FOLDER_cells beside it), "
+                    "mmemp.datasets) it writes a cells directory instead (-o CELLS, required), "
                     "which `mmemp evaluate FOLDER --points CELLS` scores cell by cell against the folder's labels.")
     e.add_argument("data", metavar="DATA",
                    help="sequence store, or a frame folder in a public layout (mmEMP's data/*.mat, a cube folder "
@@ -197,7 +197,7 @@ def add_commands(subparsers) -> None:
                         "'cube' features for stores and cube folders, the RDM-only model for integrated maps)")
     e.add_argument("-o", "--output", metavar="POINTS_DIR",
                    help="output directory (default DATA/points/generator, with --sweep DATA/points/generator_sweep; "
-                        "for a frame folder DATA_cells beside it)")
+                        "required for a frame folder: its cells directory)")
     e.add_argument("--threshold", type=float, help="probability threshold (default: the checkpoint's)")
     e.add_argument("--sweep", metavar="A:B:STEP|T1,T2,...",
                    help="probability thresholds to sweep; writes one points directory each, metrics and sweep.json")

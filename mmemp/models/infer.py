@@ -267,7 +267,7 @@ def enhance_folder(folder: str | Path, model: str | Path | None = None, out_dir:
     Args:
         folder: frame folder.
         model: checkpoint (default: chosen as above).
-        out_dir: cells directory (default ``FOLDER/../<folder name>_cells``; FOLDER may be read-only).
+        out_dir: cells directory (required: nothing is written beside recorded data unasked).
         threshold: decision threshold (default: the checkpoint's).
 
     Returns:
@@ -298,7 +298,9 @@ def enhance_folder(folder: str | Path, model: str | Path | None = None, out_dir:
         raise MmempError(f"{path}: the model was trained on a {ckpt.grid[0]} x {ckpt.grid[1]} RD grid, the frames of "
                          f"{folder} are {grid[0]} x {grid[1]}")
     enh = Enhancer(ckpt, reader.preset, threshold, device)
-    out = Path(out_dir) if out_dir is not None else Path(folder).resolve().parent / f"{Path(folder).name}_cells"
+    if out_dir is None:  # recorded data often sits on read-only or shared disks: never write beside it unasked
+        raise MmempError(f"{folder}: a frame folder; name the cells directory to write (-o CELLS)")
+    out = Path(out_dir)
     params = {**enh.parameters(threshold), "preset": reader.preset.name,
               "input": "integrated map over the frame's median-based noise estimate (mmemp.data.frame_features): "
                        "the map's dB reference drops out"}
