@@ -406,3 +406,30 @@ def test_mmemp_export_takes_labels_of_another_source(tiny_radar_store, tmp_path)
         T = reader.T_world_radar(i)
         np.testing.assert_allclose(clouds[round(reader.time_s(i) * 1e9)], pts @ T[:3, :3].T + T[:3, 3], atol=2e-6)
     assert json.loads((out / "export.json").read_text())["labels"] == "conventional"
+
+
+def test_mmemp_export_doppler_flip(tiny_radar_store, tmp_path):
+    """--doppler-flip mirrors maps and labels about column D // 2 (zero Doppler stays there): the moving
+    target's Doppler bin b goes to D - b; the real frames have their clutter ridge on the low side."""
+    from mmemp.datasets.mmemp_layout import MmempFolder, export_mmemp, flip_doppler
+    from simtest.store import open_sequence
+
+    reader = open_sequence(tiny_radar_store)
+    plain = MmempFolder(export_mmemp(tiny_radar_store, tmp_path / "a"), preset=reader.preset)
+    flipped = MmempFolder(export_mmemp(tiny_radar_store, tmp_path / "b", doppler_flip=True), preset=reader.preset)
+    D = reader.preset.chirps_per_tx
+    for i in plain.frames():
+        a, b = plain.frame(i), flipped.frame(i)
+        np.testing.assert_array_equal(flip_doppler(b.rdm_db), a.rdm_db)
+        np.testing.assert_array_equal(flip_doppler(b.label), a.label)
+        np.testing.assert_array_equal(b.rdm_db[:, D // 2], a.rdm_db[:, D // 2])
+        cells = reader.cells(i)
+        e = np.where(np.asarray(cells.dominant_object) == 0, cells.energy_real_w, 0)  # object 0: the target
+        r, d = np.unravel_index(np.argmax(e), e.shape)
+        assert d > D // 2  # the target approaches (-3 m/s along x): above the centre in the testbed
+        assert a.rdm_db[r, d] == b.rdm_db[r, D - d] > np.median(a.rdm_db) + 10
+    if REAL.is_dir():
+        x = MmempFolder(REAL).frame(340).rdm_db
+        occ = (x > np.median(x) + 6).mean(axis=0)
+        occ[30:35] = 0
+        assert occ[:32].sum() > 0.8 * occ.sum()

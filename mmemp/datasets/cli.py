@@ -64,7 +64,8 @@ def _cmd_export(args) -> int:
     if args.layout == "mmemp":
         from mmemp.datasets.mmemp_layout import export_mmemp
 
-        out = export_mmemp(args.data, args.output, args.labels, db_offset=args.db_offset, progress=not args.quiet)
+        out = export_mmemp(args.data, args.output, args.labels, db_offset=args.db_offset,
+                           doppler_flip=args.doppler_flip, progress=not args.quiet)
         n = len(list((out / "data").glob("*.mat")))
         print(f"wrote {out}: {n} frames (data/*.mat DopplerFFTOutinte, label/*.mat binary_matrix from "
               f"'{args.labels}' labels, poses.txt, vinspointcloudout/)")
@@ -142,6 +143,9 @@ def add_commands(subparsers) -> None:
                    help="mmemp: source of label/*.mat (default truth)")
     p.add_argument("--db-offset", type=float, default=0.0,
                    help="mmemp: dB added to every map (default 0: dBW; the public code min-max normalises)")
+    p.add_argument("--doppler-flip", action="store_true",
+                   help="mmemp: approaching returns below the centre Doppler column, as the released frames appear "
+                        "to have them (default: above it, the testbed's orientation)")
     p.add_argument("--points", metavar="P", help="ghost / parquet: the points directory to write")
     p.add_argument("--main-object", metavar="NAME",
                    help="ghost: the main object (default: the road user with the most real detections)")

@@ -13,10 +13,17 @@ that order and min-max normalises each map, so the dB reference does not matter 
 released labels are ``DopplerFFTOutinte > 100`` (checked on all 12 public frames), a threshold of
 the map itself, not a visual-inertial label.
 
+The sign of the released maps' Doppler axis is not documented. In every released frame the
+moving cart's static-clutter ridge peaks at column 6 or 7 and 85 % of the cells 6 dB over the
+median (columns 30-34 left out) lie below column 32: approaching returns sit below the centre
+(unless the cart drove backwards or the clutter aliases), the opposite of the testbed, whose
+approaching returns lie above ``D // 2``.
+
 Export (:func:`export_mmemp`) writes a store in that layout: ``data/`` holds ``rdm_db`` of each
-complete radar frame (dBW, float64, zero Doppler at column ``D // 2``, positive Doppler = approaching,
-the testbed's orientation), ``radar/doppler_reshape_256_64_192`` is a link to it (the raw dataset's
-folder name for the same maps), ``label/`` the label matrices of one source (truth, dvir,
+complete radar frame (dBW, float64, zero Doppler at column ``D // 2``, approaching above it, the
+testbed's orientation, or below it with ``doppler_flip``, as the released frames appear to have
+it), ``radar/doppler_reshape_256_64_192`` is a link to it (the raw dataset's folder name for the
+same maps), ``label/`` the label matrices of one source (truth, dvir,
 conventional), ``poses.txt`` the radar pose per frame and ``vinspointcloudout/`` the points that
 made each label matrix, in the world frame (for ``truth`` labels: the radar-visible truth points).
 """
@@ -37,7 +44,8 @@ from mmemp.datasets.base import DatasetError, RealFrame, check_rdm
 if TYPE_CHECKING:
     from simtest.radar.presets import RadarPreset
 
-__all__ = ["DATA_KEY", "LABEL_KEY", "MmempFolder", "export_mmemp", "is_mmemp_layout", "read_vi_clouds"]
+__all__ = ["DATA_KEY", "LABEL_KEY", "MmempFolder", "export_mmemp", "flip_doppler", "is_mmemp_layout",
+           "read_vi_clouds"]
 
 DATA_KEY = "DopplerFFTOutinte"
 LABEL_KEY = "binary_matrix"
@@ -171,8 +179,14 @@ def read_vi_clouds(root: str | Path) -> list[tuple[int, np.ndarray]]:
 # -- export -----------------------------------------------------------------------------------------
 
 
+def flip_doppler(a: np.ndarray) -> np.ndarray:
+    """[R, D] map with the Doppler axis reversed about column ``D // 2`` (column k -> (D - k) mod D)."""
+    a = np.asarray(a)
+    return a[:, (-np.arange(a.shape[1])) % a.shape[1]]
+
+
 def export_mmemp(data: str | Path, out: str | Path, labels: str = "truth", *, db_offset: float = 0.0,
-                 progress: bool = False) -> Path:
+                 doppler_flip: bool = False, progress: bool = False) -> Path:
     """Write a store's complete radar frames in mmEMP's layout (see the module notes).
 
     Args:
@@ -181,6 +195,8 @@ def export_mmemp(data: str | Path, out: str | Path, labels: str = "truth", *, db
         labels: label source of ``label/*.mat`` (``truth``, ``dvir``, ``conventional``).
         db_offset: added to every map [dB] (0: dBW as stored). The public code min-max normalises
             each map, so this only matters to tools that threshold the dB values.
+        doppler_flip: reverse the Doppler axis of maps and labels about column ``D // 2`` (approaching
+            returns below the centre column instead of above it; see the module notes).
         progress: progress bar.
 
     Returns:
@@ -214,8 +230,10 @@ def export_mmemp(data: str | Path, out: str | Path, labels: str = "truth", *, db
     for i in progress_bar(frames, len(frames), "export mmemp", progress):
         name = f"{i:05d}.mat"
         rdm = np.asarray(reader.rdm_db(i), dtype=np.float64) + float(db_offset)
-        scipy.io.savemat(out / "data" / name, {DATA_KEY: rdm}, do_compression=True)
         mask = label_matrix(reader, i, source, stored)
+        if doppler_flip:
+            rdm, mask = flip_doppler(rdm), flip_doppler(mask)
+        scipy.io.savemat(out / "data" / name, {DATA_KEY: rdm}, do_compression=True)
         scipy.io.savemat(out / "label" / name, {LABEL_KEY: mask.astype(np.int64)}, do_compression=True)
         T = np.asarray(reader.T_world_radar(i), dtype=np.float64)
         t_s = reader.time_s(i)
@@ -231,7 +249,8 @@ def export_mmemp(data: str | Path, out: str | Path, labels: str = "truth", *, db
     meta = {"format": "mmemp-layout-export", "store": str(Path(data).resolve()), "labels": source.value,
             "label_dir": stored, "frames": frames, "files": [f"{i:05d}.mat" for i in frames],
             "data": f"{DATA_KEY}: float64 [R, D] integrated power [dBW] + db_offset, zero Doppler at column D // 2, "
-                    "positive Doppler approaching", "db_offset": float(db_offset),
+                    + ("approaching below it (doppler_flip)" if doppler_flip else "approaching above it"),
+            "db_offset": float(db_offset), "doppler_flip": bool(doppler_flip),
             "preset": reader.preset.name, "grid": [int(reader.preset.samples_per_chirp),
                                                    int(reader.preset.chirps_per_tx)],
             "vi_points": "truth: radar-visible truth points; dvir / conventional: the points of the label "
