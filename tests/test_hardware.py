@@ -202,3 +202,17 @@ def test_bad_hardware_tables_give_one_line_errors(tmp_path, table, message):
     with pytest.raises(ScenarioError) as e:
         load_preset(f)
     assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_common_mode_interference_integrates_over_tx_slots_only():
+    """Shared by the RX of a TX slot: the integrated cell is a sum of n_tx, not C, exponentials."""
+    from simtest.radar.hardware import Interference, common_mode_noise
+    from simtest.radar.processing import noise_cell_power_w
+
+    x = common_mode_noise((C, K, S), P.n_tx, P.noise_power_w, Interference(3.0), np.random.default_rng(4))
+    cell = integrate(range_doppler(x))[8:-8].astype(np.float64)
+    expect = C * noise_cell_power_w(P.noise_power_w * 10 ** 0.3, S, K)
+    assert cell.mean() == pytest.approx(expect, rel=0.03)
+    assert cell.var() / cell.mean() ** 2 == pytest.approx(1 / P.n_tx, rel=0.15)
+    th = integrate(range_doppler(thermal_noise(P, np.random.default_rng(4))))[8:-8].astype(np.float64)
+    assert th.var() / th.mean() ** 2 == pytest.approx(1 / C, rel=0.15)

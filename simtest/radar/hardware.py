@@ -9,6 +9,9 @@ without ``[hardware]`` gives the ideal cube bit for bit). Order, as the signal f
    received power ``level_dbm`` per channel. Its slow-time phase jitters (rms
    ``jitter_rad``, held over ``jitter_hold_chirps`` chirps of one TX), which spreads it over
    Doppler with a sinc^2 envelope whose nulls sit ``chirps_per_tx / hold`` bins apart.
+   **Common-mode interference** (``interference``): complex white noise shared by every RX
+   channel of a TX slot, ``level_db`` over the thermal noise per sample; it integrates over
+   n_tx draws, not C, so it widens the floor's spread (what real cascade floors show).
 2. **LO phase noise** (``phase_noise``): the chirp-to-chirp frequency error ``df_k`` of the
    LO (rms ``freq_jitter_hz``) leaves a residual phase ``2 pi df_k tau`` after mixing with
    the echo delayed by ``tau``: range-correlated, zero at zero delay, growing with delay.
@@ -45,6 +48,11 @@ class Coupling:
     levels_dbm: tuple[float, ...]   # received power of each tap per channel [dBm]
     jitter_rad: float = 0.0         # rms slow-time phase jitter [rad]
     jitter_hold_chirps: int = 1     # chirps of one TX over which the jitter is constant
+
+
+@dataclass(frozen=True)
+class Interference:
+    level_db: float                 # common-mode noise power over the thermal noise per sample [dB]
 
 
 @dataclass(frozen=True)
@@ -86,6 +94,7 @@ class Hardware:
     """The hardware model of a preset; every field None = that effect absent."""
 
     coupling: Coupling | None = None
+    interference: Interference | None = None
     phase_noise: PhaseNoise | None = None
     if_filter: IFFilter | None = None
     iq: IQImbalance | None = None
@@ -93,16 +102,18 @@ class Hardware:
 
     @property
     def empty(self) -> bool:
-        return all(v is None for v in (self.coupling, self.phase_noise, self.if_filter, self.iq, self.adc))
+        return all(v is None for v in (self.coupling, self.interference, self.phase_noise, self.if_filter, self.iq,
+                                       self.adc))
 
 
 def hardware_from_dict(d: dict | None) -> Hardware | None:
     """Inverse of ``dataclasses.asdict`` on a :class:`Hardware` (a store manifest's ``preset.hardware``)."""
     if d is None:
         return None
-    if not isinstance(d, dict) or set(d) - {"coupling", "phase_noise", "if_filter", "iq", "adc"}:
-        raise ValueError(f"hardware must be a table of coupling, phase_noise, if_filter, iq, adc; got {d!r:.80}")
-    kinds = {"coupling": Coupling, "phase_noise": PhaseNoise, "if_filter": IFFilter, "iq": IQImbalance, "adc": ADC}
+    kinds = {"coupling": Coupling, "interference": Interference, "phase_noise": PhaseNoise, "if_filter": IFFilter,
+             "iq": IQImbalance, "adc": ADC}
+    if not isinstance(d, dict) or set(d) - set(kinds):
+        raise ValueError(f"hardware must be a table of {', '.join(kinds)}; got {d!r:.80}")
     parts = {}
     for key, value in d.items():
         if value is None:
@@ -147,6 +158,22 @@ def coupling_signal(shape: tuple[int, int, int], n_tx: int, sample_rate_hz: floa
         phi = np.zeros((n_tx, K))
     slow = np.repeat(np.exp(1j * phi), n_rx, axis=0)          # [C, K]
     return (slow[:, :, None] * fast[:, None, :]).astype(np.complex64)
+
+
+def common_mode_noise(shape: tuple[int, int, int], n_tx: int, noise_power_w: float, i: Interference,
+                      rng: np.random.Generator) -> np.ndarray:
+    """Complex white noise [C, K, S] common to all RX channels of one TX slot [sqrt(W)].
+
+    Power 10^(level_db/10) x the thermal noise per sample. Every RX of the cascade sees the
+    same sample (noise coupled in through the shared LO distribution and supply), each TX slot
+    (its own chirps) a new one: integrated over the C channels it averages over n_tx draws
+    only, not C, so it widens the floor's spread as thermal noise cannot.
+    """
+    C, K, S = shape
+    sigma = math.sqrt(noise_power_w * 10 ** (i.level_db / 10) / 2)
+    n = (rng.standard_normal((n_tx, K, S), dtype=np.float32)
+         + 1j * rng.standard_normal((n_tx, K, S), dtype=np.float32)) * sigma
+    return np.repeat(n.astype(np.complex64), C // n_tx, axis=0)
 
 
 def apply_phase_noise(adc: np.ndarray, sample_rate_hz: float, slope_hz_per_s: float, p: PhaseNoise,
@@ -212,6 +239,8 @@ def apply_hardware(adc: np.ndarray, preset, rng: np.random.Generator) -> np.ndar
     if hw.coupling is not None:
         out = out + coupling_signal(adc.shape, preset.n_tx, preset.sample_rate_hz, preset.slope_hz_per_s,
                                     preset.fc_hz, hw.coupling, rng)
+    if hw.interference is not None:
+        out = out + common_mode_noise(adc.shape, preset.n_tx, preset.noise_power_w, hw.interference, rng)
     if hw.phase_noise is not None:
         out = apply_phase_noise(out, preset.sample_rate_hz, preset.slope_hz_per_s, hw.phase_noise, rng)
     if hw.if_filter is not None:

@@ -15,7 +15,16 @@ import numpy as np
 from scipy.constants import Boltzmann, speed_of_light
 
 from simtest.config import Table, preset_names, preset_path, read_toml
-from simtest.radar.hardware import ADC, Coupling, Hardware, IFFilter, IQImbalance, PhaseNoise, hardware_from_dict
+from simtest.radar.hardware import (
+    ADC,
+    Coupling,
+    Hardware,
+    IFFilter,
+    Interference,
+    IQImbalance,
+    PhaseNoise,
+    hardware_from_dict,
+)
 
 PRESET_DIR = Path(__file__).with_name("presets")
 MAX_ELEMENTS = 64             # TX or RX antennas of one preset
@@ -246,6 +255,10 @@ def _hardware(top: Table, rf: Table) -> Hardware | None:
             delays_s=d, levels_dbm=lv,
             jitter_rad=t.float("jitter_rad", 0.0, min=0.0, max=math.pi, unit="rad"),
             jitter_hold_chirps=t.int("jitter_hold_chirps", 1, min=1, max=4096))
+        t.done()
+    if hw.has("interference"):
+        t = hw.table("interference")
+        parts["interference"] = Interference(t.float("level_db", min=-60.0, max=30.0, unit="dB"))
         t.done()
     if hw.has("phase_noise"):
         t = hw.table("phase_noise")
