@@ -185,6 +185,8 @@ def _check_preset(d: dict, path: Path, bad) -> None:
     for name in sorted(set(d) - set(names)):
         raise StoreError(f"{path}: [preset.{name}] unknown preset field; {_REGENERATE}")
     for name, typ in names.items():
+        if name not in d:  # only the optional hardware table can be absent here
+            continue
         v = d[name]
         if typ == "str" and not isinstance(v, str):
             raise bad(f"preset.{name}", "a string", v)
