@@ -216,3 +216,28 @@ def test_common_mode_interference_integrates_over_tx_slots_only():
     assert cell.var() / cell.mean() ** 2 == pytest.approx(1 / P.n_tx, rel=0.15)
     th = integrate(range_doppler(thermal_noise(P, np.random.default_rng(4))))[8:-8].astype(np.float64)
     assert th.var() / th.mean() ** 2 == pytest.approx(1 / C, rel=0.15)
+
+
+def test_compare_real_statistics_are_floor_aligned_and_self_consistent():
+    from simtest.compare_real import compare, rdm_statistics
+
+    rng = np.random.default_rng(0)
+    maps = 10 * np.log10(rng.exponential(size=(3, 256, 64)) + 1e-3) - 100.0
+    maps[:, 2, :] += 30.0                           # a coupling-like row
+    a, b = rdm_statistics(maps), rdm_statistics(maps + 57.3)   # arbitrary dB reference
+    assert b["floor_db"] == pytest.approx(a["floor_db"] + 57.3)
+    np.testing.assert_allclose(a["range_profile_db"], b["range_profile_db"], atol=1e-9)
+    assert a["range_profile_db"][2] == pytest.approx(30.0 + np.median(maps[:, 2, :] - 30.0) - a["floor_db"])
+    assert a["floor_iqr_db"] == pytest.approx(b["floor_iqr_db"])
+    c = compare(a, b)
+    assert c["range_profile_max_abs_diff_db"] < 1e-9 and c["goal_range_profile_2db"] and c["goal_floor_iqr_0p5db"]
+    assert np.sum(a["histogram_density"]) * 0.25 == pytest.approx(1.0, abs=0.02)
+
+
+def test_compare_real_cli_errors_are_one_line(tmp_path, capsys):
+    from simtest.cli import main
+
+    (tmp_path / "x.mat").write_bytes(b"not a mat file")
+    assert main(["compare-real", str(tmp_path), str(tmp_path), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "\n" not in err
