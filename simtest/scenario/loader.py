@@ -64,6 +64,13 @@ class Shape(enum.Enum):
     POINT = "point"  # a point scatterer of constant radar cross-section
 
 
+class DiffuseModel(enum.StrEnum):
+    """How diffuse returns become paths (``simtest/radar/diffuse.py``, ``simtest/radar/scatterers.py``)."""
+
+    RAYS = "rays"              # the rays' hit points, merged into cells of ``scatterer_cell_m``
+    SCATTERERS = "scatterers"  # fixed surface scatterers carrying the rays' converged energy
+
+
 @dataclass(frozen=True)
 class ObjectConfig:
     """One scene object. Pose of the object's centre in the world at t = 0; SI units."""
@@ -122,6 +129,7 @@ class SolverConfig:
     refraction: bool = False
     rcs_samples: int = 100_000
     scatterer_cell_m: float = 0.2   # diffuse returns merge into fixed scatterers of this size
+    diffuse_model: DiffuseModel = DiffuseModel.RAYS
 
 
 @dataclass(frozen=True)
@@ -301,7 +309,9 @@ def load_scene(path: str | Path) -> Scenario:
                           specular=so.bool("specular", True), diffuse=so.bool("diffuse", True),
                           refraction=so.bool("refraction", False),
                           rcs_samples=so.int("rcs_samples", 100_000, min=1000, max=L.MAX_SAMPLES),
-                          scatterer_cell_m=so.float("scatterer_cell_m", 0.2, min=0.0, max=L.MAX_CELL_M, unit="m"))
+                          scatterer_cell_m=so.float("scatterer_cell_m", 0.2, min=0.0, max=L.MAX_CELL_M, unit="m"),
+                          diffuse_model=DiffuseModel(so.str("diffuse_model", "rays",
+                                                            choices=tuple(m.value for m in DiffuseModel))))
     if not objects and not rig_kw["actors"] and "traffic" not in rig_kw:
         top.fail("the scene has no [[objects]], [[actors]] or [traffic]")
     scenario = Scenario(name=scene_name, description=description, seed=seed,

@@ -28,13 +28,17 @@ import numpy as np
 
 from simtest.frames import transform_points
 from simtest.llvm import import_mitsuba
+from simtest.radar.diffuse import SPACING_PER_RANGE_RES, scatterer_paths, seed_scatterers, anchored_diffuse
 from simtest.radar.paths import RadarPaths
+from simtest.radar.processing import noise_cell_power_w
 from simtest.radar.scatterers import merge_diffuse
 from simtest.scenario import Scenario, Shape
+from simtest.scenario.loader import DiffuseModel
 from simtest.world.model import World, build_world
 
 _INVALID = 0xFFFFFFFF
 _SENSING = 16
+MIN_SCATTERER_SNR = 1e-2       # fixed diffuse scatterers weaker than this x one cell's noise are left out
 RCS_BATCH = 128                 # point targets per RCSSolver call (memory per call, see module doc)
 RCS_LEGS_PER_TARGET = 100_000   # cap of the per-scattering-point leg buffer (unique specular chains)
 RCS_HASH_SIZE = 2**18           # specular-chain hash table per scattering point (Sionna: >= 1e6)
@@ -126,6 +130,7 @@ class RadioScene:
         self._moving = {o.object_id: o for o in self.world.objects if o.motion.moving}
         self._t: float | None = 0.0
         self._velocities_at: float | None = None
+        self._fields = None  # fixed diffuse scatterers, seeded on first use (diffuse_model = "scatterers")
 
     def _mi_mesh(self, name: str, verts: np.ndarray, faces: np.ndarray):
         mi, dr = self._mi, self._dr
@@ -184,11 +189,47 @@ class RadioScene:
                 max_num_paths_per_src=max(1_000_000, samples_per_src or cfg.samples_per_src),
                 synthetic_array=True, los=False, specular_reflection=cfg.specular,
                 diffuse_reflection=cfg.diffuse, refraction=cfg.refraction, seed=seed)
-            parts.append(merge_diffuse(self._convert(paths), self.object_poses(t_s), cfg.scatterer_cell_m,
-                                       self.scenario.seed))
+            traced, poses = self._convert(paths), self.object_poses(t_s)
+            if cfg.diffuse_model is DiffuseModel.SCATTERERS:
+                one = anchored_diffuse(traced)
+                parts.append(self._scatterer_paths(traced.select(one), poses, t_s))
+                traced = traced.select(~one)
+            parts.append(merge_diffuse(traced, poses, cfg.scatterer_cell_m, self.scenario.seed))
         if self._rcs_solver is not None:
             parts.extend(self._point_target_paths(seed))
         return RadarPaths.concat(parts)
+
+    def _scatterer_paths(self, rays: RadarPaths, poses: dict[int, np.ndarray], t_s: float) -> RadarPaths:
+        """The fixed surface scatterers that carry the energy of the single-bounce diffuse ``rays``."""
+        if self._fields is None:
+            spacing = SPACING_PER_RANGE_RES * self.scenario.radar.preset.range_resolution_m
+            self._fields = {o.object_id: seed_scatterers(o.object_id, self._local[o.object_id],
+                                                         np.asarray(o.radio.mesh_local.faces), spacing,
+                                                         self.scenario.seed)
+                            for o in self.world.objects if o.radio.shape is not Shape.POINT}
+        pre = self.scenario.radar.preset
+        # a scatterer 20 dB below one cell's noise even on boresight is left out (module doc of diffuse)
+        floor = MIN_SCATTERER_SNR * noise_cell_power_w(pre.noise_power_w, pre.samples_per_chirp, pre.chirps_per_tx) / (
+            pre.tx_power_w * 10 ** ((pre.tx_gain_dbi + pre.rx_gain_dbi) / 10))
+        v_obj = {oid: obj.motion.point_velocity(t_s, obj.radio.mesh_local.bounds.mean(axis=0))
+                 for oid, obj in self._moving.items()}
+        return scatterer_paths(rays, self._fields, poses, self.world.T_world_radar(t_s)[:3, 3],
+                               self.R_world_radar, np.asarray(self.world.radar_velocity(t_s), dtype=np.float64),
+                               v_obj, self.scenario.radar.preset.wavelength_m, self._unoccluded,
+                               seed=self.scenario.seed, min_energy=floor)
+
+    def _unoccluded(self, origin_m: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+        """[N] True where the scene's first intersection from ``origin_m`` [3] towards ``points_m`` [N, 3] is the point."""
+        mi = self._mi
+        d = points_m - origin_m
+        dist = np.linalg.norm(d, axis=1)
+        u = (d / np.maximum(dist, 1e-12)[:, None]).astype(np.float32)
+        o = np.broadcast_to(np.asarray(origin_m, dtype=np.float32), d.shape)
+        ray = mi.Ray3f(mi.Point3f(mi.Float(o[:, 0].copy()), mi.Float(o[:, 1].copy()), mi.Float(o[:, 2].copy())),
+                       mi.Vector3f(mi.Float(u[:, 0]), mi.Float(u[:, 1]), mi.Float(u[:, 2])))
+        t = np.asarray(self.scene.mi_scene.ray_intersect(ray).t, dtype=np.float64)
+        # float32 geometry: a hit within a few mm (1e-5 relative) before the point is the point's own facet
+        return t >= dist * (1 - 1e-5) - 5e-3
 
     def _point_target_paths(self, seed: int) -> list[RadarPaths]:
         """Paths through the point targets, solved :data:`RCS_BATCH` targets at a time."""
