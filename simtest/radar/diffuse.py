@@ -111,13 +111,14 @@ def seed_scatterers(object_id: int, vertices_local_m: np.ndarray, faces: np.ndar
 
     r1, r2 = np.sqrt(uniform(1)), uniform(2)  # uniform in the triangle
     pts = (1 - r1)[:, None] * a[face] + (r1 * (1 - r2))[:, None] * b[face] + (r1 * r2)[:, None] * c[face]
+    phase = 2 * np.pi * uniform(3)
     nodes, w = _trilinear(pts, calibration_m)
-    keys = _pack(nodes)
-    order = np.argsort(keys.reshape(-1), kind="stable")
-    sk = keys.reshape(-1)[order]
+    node_keys = _pack(nodes)
+    order = np.argsort(node_keys.reshape(-1), kind="stable")
+    sk = node_keys.reshape(-1)[order]
     _, start, inv = np.unique(sk, return_index=True, return_inverse=True)
     node_w = np.add.reduceat(w.reshape(-1)[order], start) if len(sk) else np.zeros(0)
-    return SurfaceScatterers(object_id, pts, normal[face], 2 * np.pi * uniform(3), calibration_m, keys, w,
+    return SurfaceScatterers(object_id, pts, normal[face], phase, calibration_m, node_keys, w,
                              sk, order, node_w[inv] if len(sk) else np.zeros(0))
 
 
