@@ -241,3 +241,17 @@ def test_compare_real_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["compare-real", str(tmp_path), str(tmp_path), "-o", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and "\n" not in err
+
+
+def test_combined_hardware_pass_equals_the_effects_one_by_one():
+    hw = Hardware(coupling=Coupling((bin_delay_s(3),), (-60.0,), 0.2, 4), phase_noise=PhaseNoise(3e5),
+                  if_filter=IFFilter(highpass_hz=0.4e6, lowpass_hz=17e6, lowpass_order=8),
+                  iq=IQImbalance(20.0), adc=ADC(12, -30.0))
+    x = thermal_noise(P, np.random.default_rng(0))
+    got = apply_hardware(x, dataclasses.replace(P, hardware=hw), np.random.default_rng(1))
+    rng = np.random.default_rng(1)
+    y = x + coupling_signal(x.shape, P.n_tx, P.sample_rate_hz, P.slope_hz_per_s, P.fc_hz, hw.coupling, rng)
+    y = apply_phase_noise(y, P.sample_rate_hz, P.slope_hz_per_s, hw.phase_noise, rng)
+    y = quantise(apply_iq_imbalance(apply_if_filter(y, P.sample_rate_hz, hw.if_filter), hw.iq), hw.adc)
+    # the quantiser may round a sample an ulp from a step edge differently: compare off the edges
+    assert np.mean(np.abs(got - y) > 1e-3 * hw.adc.step) < 1e-4

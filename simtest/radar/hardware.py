@@ -176,6 +176,14 @@ def common_mode_noise(shape: tuple[int, int, int], n_tx: int, noise_power_w: flo
     return np.repeat(n.astype(np.complex64), C // n_tx, axis=0)
 
 
+def phase_noise_rotation(n_chirps: int, n_samples: int, sample_rate_hz: float, slope_hz_per_s: float,
+                         p: PhaseNoise, rng: np.random.Generator) -> np.ndarray:
+    """[K, S] factor exp(j 2 pi df_k tau_r) of chirp k, range bin r; df_k ~ N(0, freq_jitter_hz^2)."""
+    tau = beat_frequencies_hz(n_samples, sample_rate_hz) / slope_hz_per_s   # [S]
+    df = rng.standard_normal(n_chirps) * p.freq_jitter_hz                   # [K]
+    return np.exp(2j * np.pi * np.outer(df, tau))
+
+
 def apply_phase_noise(adc: np.ndarray, sample_rate_hz: float, slope_hz_per_s: float, p: PhaseNoise,
                       rng: np.random.Generator) -> np.ndarray:
     """Residual LO phase noise: range bin r of chirp k turned by 2 pi df_k tau_r. [C, K, S] -> same.
@@ -184,9 +192,7 @@ def apply_phase_noise(adc: np.ndarray, sample_rate_hz: float, slope_hz_per_s: fl
     tau_r = f_r / slope is the delay whose beat frequency is bin r's.
     """
     C, K, S = adc.shape
-    tau = beat_frequencies_hz(S, sample_rate_hz) / slope_hz_per_s       # [S]
-    df = rng.standard_normal(K) * p.freq_jitter_hz                      # [K]
-    rot = np.exp(2j * np.pi * np.outer(df, tau))                       # [K, S]
+    rot = phase_noise_rotation(K, S, sample_rate_hz, slope_hz_per_s, p, rng)
     spec = np.fft.fft(adc, axis=2) * rot[None]
     return np.fft.ifft(spec, axis=2).astype(adc.dtype)
 
@@ -241,10 +247,17 @@ def apply_hardware(adc: np.ndarray, preset, rng: np.random.Generator) -> np.ndar
                                     preset.fc_hz, hw.coupling, rng)
     if hw.interference is not None:
         out = out + common_mode_noise(adc.shape, preset.n_tx, preset.noise_power_w, hw.interference, rng)
-    if hw.phase_noise is not None:
-        out = apply_phase_noise(out, preset.sample_rate_hz, preset.slope_hz_per_s, hw.phase_noise, rng)
-    if hw.if_filter is not None:
-        out = apply_if_filter(out, preset.sample_rate_hz, hw.if_filter)
+    if hw.phase_noise is not None or hw.if_filter is not None:
+        # both are per-bin factors over fast time: one FFT pair for the two (the same as
+        # apply_phase_noise then apply_if_filter, tests/test_hardware.py)
+        S = adc.shape[2]
+        factor = np.ones((1, S))
+        if hw.phase_noise is not None:
+            factor = phase_noise_rotation(adc.shape[1], S, preset.sample_rate_hz, preset.slope_hz_per_s,
+                                          hw.phase_noise, rng)
+        if hw.if_filter is not None:
+            factor = factor * if_response(beat_frequencies_hz(S, preset.sample_rate_hz), hw.if_filter)[None]
+        out = np.fft.ifft(np.fft.fft(out, axis=2) * factor[None], axis=2).astype(adc.dtype)
     if hw.iq is not None:
         out = apply_iq_imbalance(out, hw.iq)
     if hw.adc is not None:
