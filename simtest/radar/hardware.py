@@ -15,9 +15,12 @@ without ``[hardware]`` gives the ideal cube bit for bit). Order, as the signal f
 2. **LO phase noise** (``phase_noise``): the chirp-to-chirp frequency error ``df_k`` of the
    LO (rms ``freq_jitter_hz``) leaves a residual phase ``2 pi df_k tau`` after mixing with
    the echo delayed by ``tau``: range-correlated, zero at zero delay, growing with delay.
-   Applied per range bin (bin r has delay tau_r = r fs / (N S)).
-3. Thermal noise of the front end is added by the caller *before* the IF filters (the LNA
-   and mixer noise is filtered with the signal, which is what rolls the floor off).
+   Applied per range bin (bin r has delay tau_r = r fs / (N S)), one draw per chirp
+   repetition shared by its TX slots (they are 14 us apart, short against the jitter's
+   correlation time); a unit factor per bin leaves the white thermal noise white.
+3. Thermal noise of the front end is added by the caller before this module runs, so it
+   passes the IF filters (the LNA and mixer noise is filtered with the signal, which is what
+   rolls the floor off); additive terms commute, so its place before the coupling is immaterial.
 4. **IF filters** (``if_filter``): Butterworth high-pass (``highpass_hz``, order) and
    anti-alias low-pass (``lowpass_hz``, order) magnitude responses at the beat frequency of
    each range bin, f_r = r fs / N (complex sampling, beat frequencies in [0, fs)). Applied
