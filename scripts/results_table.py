@@ -136,6 +136,39 @@ def dvir_rows() -> list[tuple[str, str, str]]:
     return [("Can the paper's DVIR recover moving features?", ans, "[`reports/dvir/`](reports/dvir/dvir.md)")]
 
 
+def real_rows() -> list[tuple[str, str, str]]:
+    b, a = _load("reports/real/before/compare_real.json"), _load("reports/real/after/compare_real.json")
+    e = _load("reports/real/enhance/real_frames.json")
+    rows = []
+    if a and b:
+        cb, ca = b["comparison"], a["comparison"]
+        rows.append(("Does the simulated cascade radar look like the paper's real frames?",
+                     f"12 real frames against a lab scene of our own (4 frames): range-bin median profile within ±2 dB "
+                     f"of the real one in {ca['range_profile_bins_within_2db']} of 256 bins with the hardware model "
+                     f"({cb['range_profile_bins_within_2db']} without; worst {ca['range_profile_max_abs_diff_db']:.1f} "
+                     f"dB at bin {ca['range_profile_worst_bin']}, goal: all within 2 dB, not met); floor "
+                     f"interquartile range {ca['floor_iqr_diff_db']:+.2f} dB from the real one "
+                     f"({cb['floor_iqr_diff_db']:+.2f} dB without; goal ±0.5 dB, met)",
+                     "[`reports/real/`](reports/real/README.md)"))
+    if e:
+        fr = e["frames"]
+
+        def mean(det, key):
+            return sum(r[det][key] for r in fr) / len(fr)
+
+        def f1(det):
+            return sum(r[det]["against_labels"]["f1"] for r in fr) / len(fr)
+
+        rows.append(("What does the sim-trained generator find on the real frames?",
+                     f"{mean('generator', 'n_cells'):.0f} cells per frame (CA-CFAR {mean('ca_cfar', 'n_cells'):.0f}); "
+                     f"F1 {f1('generator'):.2f} against the released labels (CA-CFAR {f1('ca_cfar'):.2f}), which are "
+                     f"only a > 100 dB threshold of the map; {100 * mean('generator', 'near_range_share'):.0f} % of "
+                     "its cells lie in the first 8 range bins, the coupling band a simulator without coupling never "
+                     "showed it",
+                     "[`reports/real/enhance/`](reports/real/enhance/README.md)"))
+    return rows
+
+
 def table() -> str:
     rows = [("Does the radar simulator get range, Doppler, power and multipath right?",
              "checked by the test suite on every run: point targets come back within a range and Doppler bin and "
@@ -143,7 +176,7 @@ def table() -> str:
              "cell truth equals the RDM of each path alone; the coherent per-cell RDM still depends on the ray "
              "count (speckle), the per-cell energy converges",
              "[`reports/example/`](reports/example/README.md)")]
-    rows += refine_rows() + generator_rows() + ablation_rows() + dvir_rows()
+    rows += refine_rows() + generator_rows() + ablation_rows() + dvir_rows() + real_rows()
     lines = [BEGIN, "", "| question | answer, with its split and operating point | report |", "|---|---|---|"]
     lines += [f"| {q} | {a} | {r} |" for q, a, r in rows]
     return "\n".join(lines + ["", END])
