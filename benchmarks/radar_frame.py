@@ -1,6 +1,8 @@
 """Seconds per radar frame on a scene, split by stage (median over frames).
 
-    python benchmarks/radar_frame.py [scene.toml] [frames]
+    python benchmarks/radar_frame.py [scene.toml] [frames] [rays|scatterers]
+
+The third argument overrides the scene's ``[solver] diffuse_model``.
 
 The first frame (Dr.Jit kernel compilation) is reported apart and left out of the medians.
 Last line: ``synthesis_over_paths=R total_s=T`` (goal on a 2-core CPU: R <= 0.25, T <= 3).
@@ -21,6 +23,13 @@ def main() -> None:
     scene = sys.argv[1] if len(sys.argv) > 1 else "scenes/street_canyon.toml"
     n = int(sys.argv[2]) if len(sys.argv) > 2 else 6
     sc = load_scene(scene)
+    if len(sys.argv) > 3:
+        from dataclasses import replace
+
+        from simtest.scenario.loader import DiffuseModel
+
+        sc = replace(sc, solver=replace(sc.solver, diffuse_model=DiffuseModel(sys.argv[3])))
+    print(f"diffuse_model={sc.solver.diffuse_model.value}")
     t0 = time.perf_counter()
     world = RadioScene(sc)
     print(f"scene build: {time.perf_counter() - t0:.2f} s ({len(sc.objects)} objects)")

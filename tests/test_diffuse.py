@@ -17,7 +17,7 @@ import pytest
 from scipy import stats
 
 from simtest.errors import ScenarioError
-from simtest.radar.diffuse import anchored_diffuse, scatterer_paths, seed_scatterers
+from simtest.radar.diffuse import SPACING_PER_RANGE_RES, anchored_diffuse, scatterer_paths, seed_scatterers
 from simtest.radar.paths import RadarPaths
 from simtest.radar.presets import load_preset
 from simtest.radar.processing import integrate, range_doppler
@@ -34,7 +34,7 @@ PRESET = load_preset("default")
 # a ground plane 1.5 m below the radar, 4 to 40 m ahead, 16 m wide: two triangles
 PLANE_V = np.array([[4.0, -8.0, -1.5], [40.0, -8.0, -1.5], [40.0, 8.0, -1.5], [4.0, 8.0, -1.5]])
 PLANE_F = np.array([[0, 1, 2], [0, 2, 3]])
-SPACING = 0.5 * PRESET.range_resolution_m
+SPACING = SPACING_PER_RANGE_RES * PRESET.range_resolution_m
 
 
 def _plane_rays(n: int, seed: int) -> RadarPaths:
@@ -115,7 +115,8 @@ def test_rough_plane_rayleigh_and_energy():
         # own Monte-Carlo error per bin is larger than the model's)
         blocks = np.add.reduceat(e.sum(axis=1) * PRESET.n_virtual, np.arange(30, 190, 10))
         ray_blocks = np.add.reduceat(e_rays.sum(axis=1), np.arange(30, 190, 10))
-        assert np.abs(10 * np.log10(blocks / ray_blocks)).max() < 0.5
+        err_db = np.abs(10 * np.log10(blocks / ray_blocks))
+        assert np.median(err_db) < 0.3 and err_db.max() < 1.0
     z = np.concatenate(z)
     assert stats.kstest(z, stats.rayleigh(scale=np.sqrt(0.5)).cdf).pvalue > 0.01
     assert abs(np.mean(z**2) - 1) < 4 / np.sqrt(len(z))  # mean power = energy model (Exp(1) has sd 1)

@@ -11,28 +11,40 @@ point scatterers, seeded once per facet of every mesh in the object's own frame:
   scene seed): the phase of the roughness there. It replaces 2 pi fc tau, so a scatterer's
   phase does not move with sub-millimetre changes of the geometry.
 
-In a frame, scatterer s on object o at x_s is *visible* when the ray tracer's first
-intersection along radar -> x_s is x_s itself (Mitsuba ``ray_intersect``, the scene Sionna
-traces, so other objects shadow it). A visible scatterer returns one single-bounce path
-with exact geometry: tau = 2 |x_s - r| / c, u_tx = u_rx = (x_s - r) / |x_s - r|,
-f_D = -2 u . (v_o - v_r) / lambda (v_o: the object's velocity, as Sionna is given it), and
-energy |a_s|^2 = c_o(x_s) g_s with the geometric shape g_s = cos^2(theta_s) / |x_s - r|^4
-(Lambertian scattering of an incidence at theta_s from the facet normal, two-way spreading).
-The calibration c_o carries the ray tracer's energy: the energies e_r of Sionna's
-single-bounce diffuse paths on o and the shapes g_s of o's visible scatterers are spread
-onto a grid of nodes :data:`CALIBRATION_M` apart (trilinear weights w in o's frame),
-c_o(node) = sum_r w e_r / sum_s w g_s, c_o(x_s) is its trilinear interpolation, and a
-final factor per object makes sum_s |a_s|^2 = sum_r e_r exactly. The material's angular
-reflectivity and the scattering coefficient come in through c_o, which varies on the
-scale of metres; the rays decide only that smooth factor, so doubling them moves each
-scatterer's energy by the Monte-Carlo error of a node (many rays), not of a handful.
+The scatterers carry the diffuse energy the ray tracer finds. Sionna's diffuse paths end
+with their one diffuse interaction (on object o, the *anchor*); they are grouped by their
+interaction chain (objects and types). For a group, the wave reaches o from a source
+point S: the radar for a single bounce, else the radar's image in the specular chain
+(the unfolded incoming legs of each ray end there; their energy-weighted mean). A
+scatterer at x_s of o then returns one path with tau = (|x_s - S| + |x_s - r|) / c,
+u_rx = (x_s - r) / |x_s - r| (and u_tx = u_rx for a single bounce), energy
+|a_s|^2 = c(x_s) g_s with the bistatic Lambertian shape
+g_s = cos(theta_in) cos(theta_out) / (|x_s - S|^2 |x_s - r|^2), and a calibration c that
+carries the rays: the energies e_r of the group's rays and the shapes g_s of its
+scatterers are spread onto a grid of nodes :data:`CALIBRATION_M` apart in o's frame
+(trilinear weights w), c(node) = sum_r w e_r / sum_s w g_s, c(x_s) = sum_nodes w c(node),
+and a last factor per group makes sum_s |a_s|^2 equal the rays' energy. The material's
+angular reflectivity and the scattering coefficient come in through c, which varies on
+the scale of metres; the rays only decide that smooth factor, so doubling them moves a
+scatterer's energy by the Monte-Carlo error of a node (tens to hundreds of rays), not of
+the handful of rays that hit one spot.
 
-Left out: paths with two or more interactions ending in a diffuse one (about 1 % of the
-diffuse energy on ``street_canyon``) are kept as the ``rays`` model makes them
+Visibility: for a single bounce, a scatterer is lit when the scene's first intersection
+along radar -> x_s is x_s itself (Mitsuba ``ray_intersect`` on the scene Sionna traces);
+for a longer chain, when the group's rays reached one of its nodes. Doppler: a single
+bounce's is exact for the object's translation, f_D = -2 u . (v_o - v_r) / lambda; a longer
+chain's is the group's energy-weighted mean, as are its u_tx and earlier vertices. A
+longer chain's scatterer phase is phi_s plus a hash of the chain.
+
+Left out: paths with two or more diffuse interactions (well under 1 % of the diffuse
+energy on ``street_canyon``) stay as the ``rays`` model makes them
 (:func:`simtest.radar.scatterers.merge_diffuse`); specular paths are exact and untouched.
-Scatterers of a moving object keep their phases (they move with it), but a visible
-scatterer's Doppler is that of the object's translation only (as Sionna's). Shadow edges
-are sharp at the scatterer, while c_o blurs the rays' energy over CALIBRATION_M.
+Scatterers weaker than ``min_energy`` (the simulator sets 20 dB below one cell's noise on
+boresight, ``simtest.world.radio_scene.MIN_SCATTERER_SNR``) are not made, nor are the
+scatterers of calibration nodes whose energy per scatterer is below that floor / 8
+(their energy is dropped with them). Rotation of an object does not enter the Doppler
+(as in Sionna's). Shadow edges of a longer chain, and the energy of every chain, are
+blurred over CALIBRATION_M.
 """
 
 from __future__ import annotations
@@ -46,7 +58,7 @@ from scipy.constants import speed_of_light
 from simtest.radar.paths import RadarPaths
 from simtest.radar.scatterers import DIFFUSE, hash_rows
 
-SPACING_PER_RANGE_RES = 0.5  # scatterer spacing s over the range resolution
+SPACING_PER_RANGE_RES = 1.25  # scatterer spacing s over the range resolution (see module doc)
 CALIBRATION_M = 2.0          # node spacing of the ray-energy calibration c_o
 _U64 = 2.0**64
 
