@@ -1,0 +1,173 @@
+"""Run a campaign on Ray: one task per sequence, an index row per finished sequence.
+
+Each task runs :func:`simtest.pipeline.generate` in a Ray worker process (Ray starts its
+workers as fresh processes, never by forking the driver, so each owns its Dr.Jit state). A
+task always resumes a store it finds, so a retried task (a worker killed mid-sequence)
+continues where the killed one stopped and ends with the same store. ``DIR/index.json`` is
+rewritten atomically after each finished sequence.
+
+Digests, from the store's records (no array is re-read): ``truth_digest`` is the SHA-256 over
+the truth stream's digest and the digests of every radar frame's ``truth/`` arrays in frame
+order; ``store_digest`` over every record's digest (truth, IMU, radar and camera frames).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from simtest.campaign.spec import Campaign
+from simtest.campaign.variant import write_variant
+from simtest.errors import UsageError
+
+INDEX = "index.json"
+FORMAT = "simtest-campaign-index"
+
+
+def store_digests(root: Path) -> dict[str, Any]:
+    """(truth_digest, store_digest, frame count) of the store ``root`` from its records."""
+    frames = root / "frames"
+    truth = json.loads((frames / "truth.json").read_text())
+    radar = [json.loads(p.read_text()) for p in sorted((frames / "radar").glob("*.json"))]
+    h = hashlib.sha256(truth["digest"].encode())
+    for r in radar:
+        for k in sorted(r["digests"]):
+            if k.startswith("truth/"):
+                h.update(f"{r['index']}:{k}:{r['digests'][k]}".encode())
+    s = hashlib.sha256()
+    records = [frames / "truth.json", frames / "imu.json"] + sorted(frames.glob("*/*.json"))
+    for p in records:
+        if p.is_file():
+            s.update(f"{p.relative_to(frames)}:{json.loads(p.read_text())['digest']}".encode())
+    return {"truth_digest": h.hexdigest(), "store_digest": s.hexdigest(), "frames": len(radar)}
+
+
+def run_sequence(scene_file: str, out: str) -> dict[str, Any]:
+    """Generate one store (resuming whatever is there); the Ray task body. Errors become a row, not a raise."""
+    from simtest.errors import SimtestError
+
+    t0 = time.perf_counter()
+    try:
+        from simtest.llvm import configure_llvm
+        from simtest.pipeline import generate
+        from simtest.scenario import load_scene
+
+        configure_llvm()
+        scenario = load_scene(scene_file)
+        generate(scenario, out, resume=Path(out).exists(), progress=False)
+        row = store_digests(Path(out))
+        row["status"] = "done"
+    except SimtestError as exc:
+        row = {"status": "failed", "error": str(exc).splitlines()[0] if str(exc) else type(exc).__name__}
+    except Exception as exc:  # noqa: BLE001 - a sequence's failure is recorded, the others go on
+        msg = str(exc).splitlines()[0] if str(exc) else ""
+        row = {"status": "failed", "error": f"{type(exc).__name__}: {msg}"}
+    row["seconds"] = round(time.perf_counter() - t0, 3)
+    row["pid"] = os.getpid()
+    return row
+
+
+def _write_index(out: Path, campaign: Campaign, rows: dict[str, dict]) -> None:
+    doc = {"format": FORMAT, "campaign": campaign.name, "campaign_file": str(campaign.source),
+           "campaign_sha256": campaign.sha256, "sequences": [rows[q.name] for q in campaign.sequences]}
+    tmp = out / (INDEX + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    os.replace(tmp, out / INDEX)
+
+
+def write_scenes(campaign: Campaign, out: Path) -> dict[str, dict]:
+    """Write every sequence's scene under ``out/scenes``; returns the pending index rows by name."""
+    bases = {b.name: b.scene for b in campaign.bases}
+    rows = {}
+    for q in campaign.sequences:
+        scene = out / "scenes" / f"{q.name}.toml"
+        data = write_variant(bases[q.base], q.values, q.frames, q.name, scene,
+                             f"{campaign.source}: sequence {q.name}")
+        rows[q.name] = {"name": q.name, "spec": q.to_dict(), "split": q.split, "scene_file": str(scene),
+                        "scene_sha256": hashlib.sha256(data).hexdigest(), "status": "pending"}
+    return rows
+
+
+def _finished(out: Path, row: dict | None) -> bool:
+    """True when an earlier index row says done and the store's records still give its digests."""
+    if not row or row.get("status") != "done":
+        return False
+    store = out / row["name"]
+    try:
+        d = store_digests(store)
+    except (OSError, ValueError, KeyError):
+        return False
+    return d["truth_digest"] == row.get("truth_digest") and d["store_digest"] == row.get("store_digest")
+
+
+def run_campaign(campaign: Campaign, out: str | Path, *, address: str | None = None, workers: int = 1,
+                 resume: bool = False, progress: bool = True, max_retries: int = 2) -> dict[str, dict]:
+    """Generate every sequence of ``campaign`` under ``out``; returns the index rows by name."""
+    import ray
+    from tqdm import tqdm
+
+    from simtest.llvm import configure_llvm
+
+    out = Path(out).resolve()
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"-o {out}: exists and is not a directory")
+    old: dict[str, dict] = {}
+    if (out / INDEX).exists():
+        if not resume:
+            raise UsageError(f"{out / INDEX}: a campaign ran here already; add --resume to finish it, or give "
+                             "another -o")
+        try:
+            old = {r["name"]: r for r in json.loads((out / INDEX).read_text())["sequences"]}
+        except (ValueError, KeyError, TypeError) as exc:
+            raise UsageError(f"{out / INDEX}: not a campaign index ({exc}); remove it or give another -o") from None
+    out.mkdir(parents=True, exist_ok=True)
+    rows = write_scenes(campaign, out)
+    todo = []
+    for name, row in rows.items():
+        prev = old.get(name)
+        if _finished(out, prev) and prev.get("scene_sha256") == row["scene_sha256"]:
+            rows[name] = prev
+        else:
+            todo.append(name)
+    _write_index(out, campaign, rows)
+    if not todo:
+        return rows
+
+    env = {"DRJIT_LIBLLVM_PATH": configure_llvm(dict(os.environ))}
+    started = False
+    if not ray.is_initialized():
+        kw: dict[str, Any] = {"runtime_env": {"env_vars": env}, "log_to_driver": False, "logging_level": "ERROR"}
+        if address:
+            ray.init(address=address, **kw)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, **kw)
+        started = True
+    try:
+        task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(run_sequence)
+        pending = {task.remote(rows[n]["scene_file"], str(out / n)): n for n in todo}
+        failures = 0
+        with tqdm(total=len(rows), initial=len(rows) - len(todo), desc=f"campaign {campaign.name}",
+                  unit="seq", disable=not progress) as bar:
+            bar.set_postfix(failed=0)
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    name = pending.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except Exception as exc:  # noqa: BLE001 - a worker lost beyond its retries
+                        result = {"status": "failed", "error": f"{type(exc).__name__}: "
+                                  f"{(str(exc).splitlines() or [''])[0]}"}
+                    rows[name] = {**rows[name], **result}
+                    failures += result["status"] != "done"
+                    _write_index(out, campaign, rows)
+                    bar.set_postfix(failed=failures)
+                    bar.update(1)
+    finally:
+        if started:
+            ray.shutdown()
+    return rows
