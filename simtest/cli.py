@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -151,6 +152,28 @@ def _cmd_compare_real(args) -> int:
     return 0
 
 
+def _cmd_campaign(args) -> int:
+    from simtest.campaign import load_campaign, run_campaign
+    from simtest.errors import UsageError
+
+    if args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    c = load_campaign(args.campaign)
+    if args.dry_run:
+        from simtest.campaign.runner import write_scenes
+
+        for row in write_scenes(c, Path(args.output)).values():
+            print(f"{row['name']}  {row['split']:<10}  {row['scene_sha256'][:16]}  {row['spec']['values']}")
+        return 0
+    rows = run_campaign(c, args.output, address=args.address, workers=args.workers, resume=args.resume,
+                        progress=not args.quiet)
+    failed = [r for r in rows.values() if r["status"] != "done"]
+    for r in failed:
+        print(f"error: {args.campaign}: sequence {r['name']}: {r.get('error', r['status'])}", file=sys.stderr)
+    print(f"wrote {Path(args.output) / 'index.json'}: {len(rows) - len(failed)} of {len(rows)} sequences done")
+    return 1 if failed else 0
+
+
 def _simulation_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", help="scene file (scenes/*.toml)")
     p.add_argument("-o", "--output", required=True, help="output store directory")
@@ -202,6 +225,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("real_dir", help="folder of real RDMs (*.mat with DopplerFFTOutinte, or its data/)")
     p.add_argument("-o", "--output", required=True, help="output directory")
     p.set_defaults(func=_cmd_compare_real)
+    p = sub.add_parser("campaign", help="expand a campaign file and generate its stores on Ray (local or cluster)")
+    p.add_argument("campaign", help="campaign file (scenes/campaigns/*.toml)")
+    p.add_argument("-o", "--output", required=True, help="output directory (stores, scenes/, index.json)")
+    p.add_argument("--address", help="Ray cluster address HEAD:6379 (default: start a local Ray)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local Ray workers (default: cores)")
+    p.add_argument("--resume", action="store_true", help="finish an interrupted or partly failed campaign")
+    p.add_argument("--dry-run", action="store_true", help="write the scene files and list the sequences only")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_campaign)
     p = sub.add_parser("verify", help="check a store's integrity")
     p.add_argument("directory")
     p.set_defaults(func=_cmd_verify)

@@ -109,6 +109,7 @@ def _read_grid(t: Table) -> list[tuple[str, list]]:
     """Grid axes in file order: [(key, values)]; ``scattering`` gives one axis per name."""
     axes: list[tuple[str, list]] = []
     for key in VARIED:
+        t.raw(key, None)  # known keys, for the hint of a misspelt one
         if not t.has(key):
             continue
         if key == "scattering":
@@ -156,6 +157,7 @@ def _read_random(t: Table) -> tuple[int, list[_Draw]]:
     count = t.int("draws", 1, min=1, max=MAX_SEQUENCES)
     draws: list[_Draw] = []
     for key in VARIED:
+        t.raw(key, None)
         if not t.has(key):
             continue
         if key == "scattering":
