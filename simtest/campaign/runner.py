@@ -46,8 +46,12 @@ def store_digests(root: Path) -> dict[str, Any]:
     return {"truth_digest": h.hexdigest(), "store_digest": s.hexdigest(), "frames": len(radar)}
 
 
-def run_sequence(scene_file: str, out: str) -> dict[str, Any]:
-    """Generate one store (resuming whatever is there); the Ray task body. Errors become a row, not a raise."""
+def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
+    """Generate one store (resuming whatever is there); the Ray task body. Errors become a row, not a raise.
+
+    ``threads``: Dr.Jit worker threads of this process, so that N tasks on C cores use about C
+    threads in all instead of N x C.
+    """
     from simtest.errors import SimtestError
 
     t0 = time.perf_counter()
@@ -57,6 +61,9 @@ def run_sequence(scene_file: str, out: str) -> dict[str, Any]:
         from simtest.scenario import load_scene
 
         configure_llvm()
+        import drjit
+
+        drjit.set_thread_count(max(1, int(threads)))
         scenario = load_scene(scene_file)
         generate(scenario, out, resume=Path(out).exists(), progress=False)
         row = store_digests(Path(out))
@@ -148,7 +155,8 @@ def run_campaign(campaign: Campaign, out: str | Path, *, address: str | None = N
         started = True
     try:
         task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(run_sequence)
-        pending = {task.remote(rows[n]["scene_file"], str(out / n)): n for n in todo}
+        threads = max(1, (os.cpu_count() or 1) // workers) if not address else 1
+        pending = {task.remote(rows[n]["scene_file"], str(out / n), threads): n for n in todo}
         failures = 0
         with tqdm(total=len(rows), initial=len(rows) - len(todo), desc=f"campaign {campaign.name}",
                   unit="seq", disable=not progress) as bar:
