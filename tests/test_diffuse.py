@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import scene_toml
 from scipy import stats
 
 from simtest.errors import ScenarioError
@@ -26,8 +27,6 @@ from simtest.radar.synthesis import synthesize_adc
 from simtest.scenario import load_scene
 from simtest.scenario.loader import DiffuseModel
 from simtest.truth.radar import cell_energy
-
-from conftest import scene_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 PRESET = load_preset("default")

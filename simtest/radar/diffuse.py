@@ -3,8 +3,11 @@
 Definition (``[solver] diffuse_model = "scatterers"``). A rough surface is a fixed set of
 point scatterers, seeded once per facet of every mesh in the object's own frame:
 
-* density 1 / s^2 with spacing s = :data:`SPACING_PER_RANGE_RES` x the range resolution
-  (several scatterers per resolution cell, so a cell's amplitude is a sum of many);
+* density 1 / s^2 with spacing s = :data:`SPACING_PER_RANGE_RES` x the range resolution.
+  A cell of the integrated RDM is a ring of one range resolution across the scene, so it
+  still holds many scatterers (about 30 across a 14 m road); a finer spacing was
+  affordable for the model but not for the exact cell truth, whose cost grows with the
+  number of paths;
   facet f holds floor(A_f / s^2 + u_f) of them, u_f in [0, 1) a hash of (object, facet,
   scene seed), at hashed uniform positions in the triangle;
 * each has a fixed phase phi_s, uniform in [0, 2 pi), a hash of (object, facet, index,
@@ -34,7 +37,10 @@ along radar -> x_s is x_s itself (Mitsuba ``ray_intersect`` on the scene Sionna 
 for a longer chain, when the group's rays reached one of its nodes. Doppler: a single
 bounce's is exact for the object's translation, f_D = -2 u . (v_o - v_r) / lambda; a longer
 chain's is the group's energy-weighted mean, as are its u_tx and earlier vertices. A
-longer chain's scatterer phase is phi_s plus a hash of the chain.
+longer chain's scatterer phase is phi_s plus a hash of the chain, and it uses one in
+:data:`CHAIN_THINNING` of the scatterers (a hashed choice), each carrying that many times
+the energy: those are weak ghost returns (42 k of 57 k paths on ``street_canyon`` without
+it), and the exact cell truth costs P x R x D x objects.
 
 Left out: paths with two or more diffuse interactions (well under 1 % of the diffuse
 energy on ``street_canyon``) stay as the ``rays`` model makes them
@@ -60,6 +66,7 @@ from simtest.radar.scatterers import DIFFUSE, hash_rows
 
 SPACING_PER_RANGE_RES = 1.25  # scatterer spacing s over the range resolution (see module doc)
 CALIBRATION_M = 2.0          # node spacing of the ray-energy calibration c_o
+CHAIN_THINNING = 8           # a chain with specular bounces uses 1 in this many scatterers (module doc)
 _U64 = 2.0**64
 
 
@@ -77,6 +84,7 @@ class SurfaceScatterers:
     sorted_keys: np.ndarray      # [8 N] node_keys.ravel() sorted, ...
     sorted_at: np.ndarray        # [8 N] ... and where each came from in node_keys.ravel()
     sorted_w: np.ndarray         # [8 N] sum of the weights of all scatterers at each sorted key
+    thin_u: np.ndarray           # [N] hashed uniform in [0, 1): which scatterers the longer chains use
 
     def __len__(self) -> int:
         return len(self.phase_rad)
@@ -131,7 +139,7 @@ def seed_scatterers(object_id: int, vertices_local_m: np.ndarray, faces: np.ndar
     _, start, inv = np.unique(sk, return_index=True, return_inverse=True)
     node_w = np.add.reduceat(w.reshape(-1)[order], start) if len(sk) else np.zeros(0)
     return SurfaceScatterers(object_id, pts, normal[face], phase, calibration_m, node_keys, w,
-                             sk, order, node_w[inv] if len(sk) else np.zeros(0))
+                             sk, order, node_w[inv] if len(sk) else np.zeros(0), uniform(4))
 
 
 
@@ -197,9 +205,10 @@ def scatterer_paths(rays: RadarPaths, fields: dict[int, SurfaceScatterers], pose
         if k == 1:
             source = r
         else:  # the image of the radar in the specular chain: the unfolded incoming legs end there
-            legs = np.linalg.norm(rays.vertices_world_m[mine, 0] - r, axis=1)
+            v = rays.vertices_world_m[mine]
+            legs = np.linalg.norm(v[:, 0] - r, axis=1)
             for i in range(1, k):
-                legs = legs + np.linalg.norm(rays.vertices_world_m[mine, i] - rays.vertices_world_m[mine, i - 1], axis=1)
+                legs = legs + np.linalg.norm(v[:, i] - v[:, i - 1], axis=1)
             images = hits - legs[:, None] * _unit(hits - rays.vertices_world_m[mine, a - 1])
             source = (e_r[:, None] * images).sum(axis=0) / e_r.sum()
         T = poses[oid]
@@ -220,6 +229,8 @@ def scatterer_paths(rays: RadarPaths, fields: dict[int, SurfaceScatterers], pose
         # weight is below min_energy / 8 make scatterers below the floor, so they are left out
         E[E < field.node_weight(nodes) * min_energy / 8] = 0.0
         idx = field.near(nodes[E > 0])
+        if k > 1:
+            idx = idx[field.thin_u[idx] < 1 / CHAIN_THINNING]
         x, dist_out, u_out, cos_out = xw[idx], dw[idx], uw[idx], cw[idx]
         if k == 1:
             dist_in, cos_in = dist_out, cos_out

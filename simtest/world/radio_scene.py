@@ -28,7 +28,7 @@ import numpy as np
 
 from simtest.frames import transform_points
 from simtest.llvm import import_mitsuba
-from simtest.radar.diffuse import SPACING_PER_RANGE_RES, scatterer_paths, seed_scatterers, anchored_diffuse
+from simtest.radar.diffuse import SPACING_PER_RANGE_RES, anchored_diffuse, scatterer_paths, seed_scatterers
 from simtest.radar.paths import RadarPaths
 from simtest.radar.processing import noise_cell_power_w
 from simtest.radar.scatterers import merge_diffuse
@@ -219,7 +219,7 @@ class RadioScene:
                                seed=self.scenario.seed, min_energy=floor)
 
     def _unoccluded(self, origin_m: np.ndarray, points_m: np.ndarray) -> np.ndarray:
-        """[N] True where the scene's first intersection from ``origin_m`` [3] towards ``points_m`` [N, 3] is the point."""
+        """[N] True where the scene's first hit from ``origin_m`` [3] towards ``points_m`` [N, 3] is the point."""
         mi = self._mi
         d = points_m - origin_m
         dist = np.linalg.norm(d, axis=1)
