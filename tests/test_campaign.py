@@ -113,3 +113,39 @@ def test_local_ray_run_equals_generate_and_resume_redoes_only_the_deleted_store(
     assert again[0]["pid"] != rows[0]["pid"] or again[0]["seconds"] != rows[0]["seconds"]
     assert again[0]["truth_digest"] == rows[0]["truth_digest"]
     assert again[0]["store_digest"] == rows[0]["store_digest"]
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_sequence_is_retried_and_gives_the_undisturbed_store(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    camp = _campaign(tmp_path, "[grid]\nseed = [4]")
+    camp.write_text(camp.read_text().replace('name = "t"', 'name = "t"\nframes = 6'))
+    out = tmp_path / "run"
+    name = load_campaign(camp).sequences[0].name
+    proc = subprocess.Popen([sys.executable, "-m", "simtest.cli", "campaign", str(camp), "-o", str(out),
+                             "--workers", "1", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    killed = None
+    deadline = time.monotonic() + 120
+    while killed is None and time.monotonic() < deadline and proc.poll() is None:
+        if (out / name / "frames" / "radar" / "000001.json").exists():
+            workers = [p for p in psutil.Process(proc.pid).children(recursive=True)
+                       if "run_sequence" in " ".join(p.cmdline())]
+            if workers:
+                killed = workers[0].pid
+                workers[0].send_signal(signal.SIGKILL)
+        time.sleep(0.05)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert killed is not None, "the worker finished before it could be killed; give the scene more frames"
+    assert proc.returncode == 0, stderr
+    row = json.loads((out / "index.json").read_text())["sequences"][0]
+    assert row["status"] == "done" and row["pid"] != killed and row["frames"] == 6
+    ref = tmp_path / "ref"
+    assert main(["generate", row["scene_file"], "-o", str(ref), "-q"]) == 0
+    d = store_digests(ref)
+    assert d["truth_digest"] == row["truth_digest"] and d["store_digest"] == row["store_digest"]
