@@ -161,8 +161,10 @@ def _cmd_campaign(args) -> int:
     c = load_campaign(args.campaign)
     if args.dry_run:
         from simtest.campaign.runner import write_scenes
+        from simtest.scenario import load_scene
 
         for row in write_scenes(c, Path(args.output)).values():
+            load_scene(row["scene_file"])  # every sequence's scene passes the scene loader
             print(f"{row['name']}  {row['split']:<10}  {row['scene_sha256'][:16]}  {row['spec']['values']}")
         return 0
     rows = run_campaign(c, args.output, address=args.address, workers=args.workers, resume=args.resume,
