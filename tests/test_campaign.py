@@ -18,9 +18,17 @@ EXAMPLE = ROOT / "scenes" / "campaigns" / "corner_seeds.toml"
 CORNER = ROOT / "scenes" / "corner_reflector.toml"
 
 
-def _campaign(tmp_path: Path, body: str, name: str = "c.toml") -> Path:
+def _campaign(tmp_path: Path, body: str, name: str = "c.toml", scene: Path = CORNER) -> Path:
     p = tmp_path / name
-    p.write_text(f'[campaign]\nname = "t"\n\n[[base]]\nscene = "{CORNER}"\nname = "corner"\n\n{body}\n')
+    p.write_text(f'[campaign]\nname = "t"\n\n[[base]]\nscene = "{scene}"\nname = "corner"\n\n{body}\n')
+    return p
+
+
+def _light_corner(tmp_path: Path) -> Path:
+    """The corner reflector scene with a tenth of the rays (a faster simulation, the same geometry)."""
+    p = tmp_path / "corner_light.toml"
+    p.write_text(CORNER.read_text().replace("samples_per_src = 200000", "samples_per_src = 20000")
+                 .replace("rcs_samples = 100000", "rcs_samples = 10000"))
     return p
 
 
@@ -84,7 +92,7 @@ def test_bad_campaigns_are_one_line_and_exit_2(tmp_path, capsys, body, needle):
 
 
 def test_local_ray_run_equals_generate_and_resume_redoes_only_the_deleted_store(tmp_path):
-    camp = _campaign(tmp_path, "[grid]\nseed = [1, 2]")
+    camp = _campaign(tmp_path, "[grid]\nseed = [1, 2]", scene=_light_corner(tmp_path))
     camp.write_text(camp.read_text().replace('name = "t"', 'name = "t"\nframes = 2'))
     out = tmp_path / "run"
     assert main(["campaign", str(camp), "-o", str(out), "--workers", "2", "-q"]) == 0
@@ -124,7 +132,7 @@ def test_a_worker_killed_mid_sequence_is_retried_and_gives_the_undisturbed_store
 
     import psutil
 
-    camp = _campaign(tmp_path, "[grid]\nseed = [4]")
+    camp = _campaign(tmp_path, "[grid]\nseed = [4]", scene=_light_corner(tmp_path))
     camp.write_text(camp.read_text().replace('name = "t"', 'name = "t"\nframes = 6'))
     out = tmp_path / "run"
     name = load_campaign(camp).sequences[0].name
