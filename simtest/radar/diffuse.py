@@ -3,13 +3,12 @@
 Definition (``[solver] diffuse_model = "scatterers"``). A rough surface is a fixed set of
 point scatterers, seeded once per facet of every mesh in the object's own frame:
 
-* density 1 / s^2 with spacing s = :data:`SPACING_PER_RANGE_RES` x the range resolution.
-  A cell of the integrated RDM is a ring of one range resolution across the scene, so it
-  still holds many scatterers (about 30 across a 14 m road); a finer spacing was
-  affordable for the model but not for the exact cell truth, whose cost grows with the
-  number of paths;
+* density 1 / s^2 with spacing s = :data:`SPACING_PER_RANGE_RES` x the range resolution:
   facet f holds floor(A_f / s^2 + u_f) of them, u_f in [0, 1) a hash of (object, facet,
-  scene seed), at hashed uniform positions in the triangle;
+  scene seed), at hashed uniform positions in the triangle. A cell of the integrated RDM
+  is a ring one range resolution wide across the scene, so it still holds many scatterers
+  (about 45 across a 14 m road); a finer spacing is affordable for this model but not for
+  the exact cell truth, whose cost grows with the number of paths;
 * each has a fixed phase phi_s, uniform in [0, 2 pi), a hash of (object, facet, index,
   scene seed): the phase of the roughness there. It replaces 2 pi fc tau, so a scatterer's
   phase does not move with sub-millimetre changes of the geometry.
