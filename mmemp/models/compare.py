@@ -9,7 +9,15 @@ Chamfer and modified Hausdorff are medians over frames, RPCDL is pooled.
 
 ``python -m mmemp.models.compare --store S... --model NAME=CKPT... --work DIR --report DIR``
 writes ``comparison.json``, ``comparison.md`` and ``rpcdl_vs_clutter.png`` into the report
-directory; the points directories stay under the work directory.
+directory; the points directories stay under the work directory. Reading every curve at equal
+clutter sets each threshold *on the scored sequence*: a comparison of curves, not an operating
+point a deployment could use.
+
+``--fixed`` adds the fixed operating points (:func:`fixed_operating_point`): each generator at
+its checkpoint's own threshold (chosen on validation by training), CA-/OS-CFAR at their default
+false-alarm probability, nothing read off the scored sequence. ``--group NAME=M1,M2,...``
+(training seeds of one recipe) adds their mean and standard deviation over the members
+(``doc["fixed_groups"]``); ``--unseen STORE...`` marks stores of geometry unseen in training.
 """
 
 from __future__ import annotations
@@ -25,7 +33,8 @@ import numpy as np
 from mmemp.ablation import PAPER_TABLE_I
 from mmemp.data import MOVING_SPEED_MPS
 
-__all__ = ["CFAR_THRESHOLDS_DB", "CLUTTER_LEVELS", "PAPER", "at_clutter", "compare", "write_report"]
+__all__ = ["CFAR_THRESHOLDS_DB", "CLUTTER_LEVELS", "FIXED_METRICS", "PAPER", "at_clutter", "compare",
+           "fixed_operating_point", "group_stats", "write_report"]
 
 #: mean clutter points per frame at which the detectors are compared (the paper's figure reads ~50)
 CLUTTER_LEVELS = (25.0, 50.0, 100.0, 200.0)
@@ -151,7 +160,7 @@ def compare(stores: Sequence[str | Path], models: dict[str, str | Path], work: s
         cfar_thresholds_db, probability_thresholds: the knobs swept.
         levels: clutter points per frame to compare at.
         reuse: keep a finished sweep found in ``work`` (same thresholds; for a generator, the same
-            checkpoint path, not modified since).
+            checkpoint path, not modified since) and the label oracle's figures.
         progress: progress bars.
 
     Returns:
@@ -192,10 +201,97 @@ def compare(stores: Sequence[str | Path], models: dict[str, str | Path], work: s
             entry[name] = {"rows": rows, "at": {f"{lv:g}": at_clutter(sweep.rows, lv) for lv in levels},
                            "truth_per_frame": sweep.rows[0].get("truth_per_frame") if sweep.rows else None}
         doc["stores"][store.name] = entry
-        doc.setdefault("label_oracle", {})[store.name] = {
-            k: v for k, v in label_oracle(store, out / "truth-label-cells", progress).items()
-            if k in ("clutter_per_frame", "points_per_frame", "truth_per_frame", *METRICS)}
+        saved = out / "truth-label-cells" / "oracle.json"
+        if reuse and saved.is_file():
+            oracle = json.loads(saved.read_text())
+        else:
+            oracle = {k: v for k, v in label_oracle(store, out / "truth-label-cells", progress).items()
+                      if k in ("clutter_per_frame", "points_per_frame", "truth_per_frame", *METRICS)}
+            saved.write_text(json.dumps(oracle, indent=1) + "\n")
+        doc.setdefault("label_oracle", {})[store.name] = oracle
     return doc
+
+
+#: figures of the fixed operating points (``mmemp evaluate``'s ``overall`` plus moving-object RPCDL)
+FIXED_METRICS = ("rpcdl_pct", "chamfer_m", "modified_hausdorff_m", "moving_rpcdl_pct", "clutter_per_frame",
+                 "points_per_frame", "ghost_fraction", "multipath_per_frame", "n_empty_pred_frames")
+
+
+def fixed_operating_point(stores: Sequence[str | Path], models: dict[str, str | Path], work: str | Path, *,
+                          reuse: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Every method at an operating point fixed before the scored sequence is seen.
+
+    CA-/OS-CFAR at the default false-alarm probability (:class:`mmemp.pipeline.baseline.BaselineConfig`),
+    each generator at its checkpoint's threshold (chosen on the validation sequences by training:
+    best F1 of the validation cells). Points go to ``work/<store name>/<method>_fixed``, the
+    figures to its ``fixed.json``; ``reuse`` keeps one found there (for a generator: the same
+    checkpoint path, not modified since).
+
+    Returns:
+        JSON-ready ``{store: {method: {"threshold", **FIXED_METRICS}}}``; ``threshold`` is the
+        probability for a generator, the CFAR threshold over the noise estimate [dB] for CFAR.
+    """
+    from mmemp.models.checkpoint import load_generator
+    from mmemp.models.infer import sweep_sequence
+    from mmemp.pipeline import evaluate_points, run_baseline
+    from mmemp.pipeline.baseline import BaselineConfig, CfarKind
+
+    out: dict[str, Any] = {}
+    for store in map(Path, stores):
+        base = Path(work) / store.name
+        entry: dict[str, Any] = {}
+        for name in ("ca-cfar", "os-cfar", *models):
+            pdir = base / f"{name}_fixed"
+            ckpt = models.get(name)
+            saved = pdir / "fixed.json"
+            if reuse and saved.is_file():
+                doc = json.loads(saved.read_text())
+                if ckpt is None or (doc.get("model") == str(ckpt)
+                                    and Path(ckpt).stat().st_mtime <= saved.stat().st_mtime):
+                    entry[name] = doc["figures"]
+                    continue
+            if ckpt is None:
+                pts = run_baseline(store, BaselineConfig(CfarKind(name)), pdir, progress=progress)
+                m = evaluate_points(store, pdir, progress=progress)
+                row, snr = {"points_dir": pdir.name, **m.overall}, m.truth_snr_db
+                thr = pts.doc.get("parameters", {}).get("factor_db")  # the threshold Pfa set [dB]
+                row["moving_rpcdl_pct"] = moving_coverage(store, base, [row], snr)[0]
+            else:
+                thr = load_generator(ckpt, "cpu").threshold
+                sweep = sweep_sequence(store, ckpt, [thr], pdir, progress=progress)
+                row = sweep.rows[0]
+                row["moving_rpcdl_pct"] = moving_coverage(store, pdir, [row], sweep.truth_snr_db)[0]
+            entry[name] = {"threshold": thr, **{k: row.get(k) for k in FIXED_METRICS}}
+            saved.write_text(json.dumps({"model": None if ckpt is None else str(ckpt), "figures": entry[name]},
+                                        indent=1) + "\n")
+        out[store.name] = entry
+    return out
+
+
+def group_stats(fixed: dict[str, Any], groups: dict[str, Sequence[str]]) -> dict[str, Any]:
+    """Mean and sample standard deviation (ddof 1) over each group's members, per store and metric.
+
+    A method in no group is its own group of one (``std`` None). Returns
+    ``{store: {method: {metric: {"mean", "std", "n"}}}}``.
+    """
+    grouped = set(m for ms in groups.values() for m in ms)
+    out: dict[str, Any] = {}
+    for store, entry in fixed.items():
+        rows: dict[str, Any] = {}
+        plan = [(m, [m]) for m in entry if m not in grouped] + [(g, list(ms)) for g, ms in groups.items()]
+        for name, members in plan:
+            stats = {}
+            for key in ("threshold", *FIXED_METRICS):
+                vals = [entry[m][key] for m in members if entry[m].get(key) is not None]
+                if not vals:
+                    stats[key] = {"mean": None, "std": None, "n": 0}
+                    continue
+                a = np.asarray(vals, dtype=float)
+                stats[key] = {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if len(a) > 1 else None,
+                              "n": len(a)}
+            rows[name] = stats
+        out[store] = rows
+    return out
 
 
 def _cell(x: float | None, spec: str) -> str:
@@ -239,8 +335,8 @@ def write_report(doc: dict[str, Any], report: str | Path, notes: str = "") -> li
              "read at equal mean clutter points per frame (linear interpolation; '–' outside its sweep). "
              "RPCDL pooled over frames; Chamfer (CD) and modified Hausdorff (MHD) medians over frames; "
              "truth: radar-visible single-bounce points, delta 1 m. 'RPCDL moving': the same restricted to truth "
-             "points on objects moving faster than 0.2 m/s in that frame (urban_crossing: the crossing car and the "
-             "pedestrian; street_canyon: the approaching car).",
+             "points on objects moving faster than 0.2 m/s in that frame (the scene's cars, pedestrians and other "
+             "movers).",
              ""]
     for name in stores:
         entry = doc["stores"][name]
@@ -273,8 +369,46 @@ def write_report(doc: dict[str, Any], report: str | Path, notes: str = "") -> li
               "- median Chamfer / modified Hausdorff: mmEMP 0.38 m / 0.30 m, Cheng et al. 0.50 m / 0.34 m",
               "- Table I (no refinement): conventional VI labels RPCDL 59.07, CD 0.342 m, MHD 0.387 m; "
               "DVIR labels 74.39, 0.233 m, 0.286 m", ""]
+    lines = lines[:4] + _fixed_lines(doc) + ["## Matched clutter: thresholds set on the scored sequence (a curve "
+                                             "comparison, oracle-like, not a deployable operating point)", ""] \
+        + lines[4:]
     (report / "comparison.md").write_text("\n".join(lines))
     return [report / "comparison.json", report / "comparison.md", report / "rpcdl_vs_clutter.png"]
+
+
+def _fixed_lines(doc: dict[str, Any]) -> list[str]:
+    """comparison.md section of the fixed operating points (``doc["frozen"]``)."""
+    fz = doc.get("frozen")
+    if not fz:
+        return []
+
+    def ms(stat: dict[str, Any], spec: str) -> str:
+        if stat["mean"] is None:
+            return "–"
+        return format(stat["mean"], spec) + ("" if stat["std"] is None else " ± " + format(stat["std"], spec))
+
+    lines = ["## Fixed operating points (nothing set on the scored sequence)", "",
+             f"Split `{fz.get('split')}`. CA-/OS-CFAR at their default false-alarm probability; each generator at "
+             "its checkpoint's threshold (chosen on the validation sequences by training, best cell F1). "
+             + "".join(f"`{g}`: mean ± sample std over {', '.join(ms_)}. " for g, ms_ in fz.get("groups", {}).items())
+             + "One run: no ±. 'ghost %': share of the points that are multipath ghosts (not noise); 'empty "
+             "frames': frames without a point.", ""]
+    for store, entry in fz["fixed_operating_point"].items():
+        tag = " — geometry unseen in training" if store in fz.get("unseen", []) else ""
+        lines += [f"### {store}{tag}", "",
+                  "| method | threshold | points/frame | clutter/frame | RPCDL % | RPCDL moving % | CD m | MHD m "
+                  "| ghost % | empty frames |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for method, st in entry.items():
+            g = st["ghost_fraction"]
+            ghost = {k: (None if v is None else 100.0 * v) if k != "n" else v for k, v in g.items()}
+            unit = " dB" if "cfar" in method else ""
+            lines.append(f"| {method} | {ms(st['threshold'], '.2f')}{unit} | {ms(st['points_per_frame'], '.0f')} | "
+                         f"{ms(st['clutter_per_frame'], '.0f')} | {ms(st['rpcdl_pct'], '.1f')} | "
+                         f"{ms(st['moving_rpcdl_pct'], '.1f')} | {ms(st['chamfer_m'], '.3f')} | "
+                         f"{ms(st['modified_hausdorff_m'], '.3f')} | {ms(ghost, '.1f')} | "
+                         f"{ms(st['n_empty_pred_frames'], '.1f')} |")
+        lines.append("")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -284,10 +418,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", required=True, help="directory for the sweeps' points directories")
     ap.add_argument("--report", required=True, help="report directory")
     ap.add_argument("--notes", default="", help="a paragraph placed at the top of comparison.md")
+    ap.add_argument("--fixed", action="store_true",
+                    help="also score the fixed operating points (checkpoint threshold; CFAR default Pfa)")
+    ap.add_argument("--group", nargs="+", default=[], metavar="NAME=M1,M2,...",
+                    help="with --fixed: models to pool as one recipe (mean ± std over them, e.g. training seeds)")
+    ap.add_argument("--seeds", nargs="+", type=int, default=[], help="with --fixed: the training seeds, recorded")
+    ap.add_argument("--split-name", default="frozen-1", help="with --fixed: the split's name, recorded")
+    ap.add_argument("--unseen", nargs="+", default=[], metavar="STORE",
+                    help="with --fixed: names of stores whose geometry no training sequence has, recorded")
     ap.add_argument("-q", "--quiet", action="store_true")
     args = ap.parse_args(argv)
     models = dict(m.split("=", 1) for m in args.model)
+    groups = {g.split("=", 1)[0]: g.split("=", 1)[1].split(",") for g in args.group}
+    for g, members in groups.items():
+        missing = [m for m in members if m not in models]
+        if missing:
+            ap.error(f"--group {g}: {', '.join(missing)} not among the --model names")
     doc = compare(args.store, models, args.work, progress=not args.quiet)
+    if args.fixed:
+        runs = fixed_operating_point(args.store, models, args.work, progress=not args.quiet)
+        doc["frozen"] = {"split": args.split_name, "seeds": args.seeds, "groups": groups,
+                         "unseen": list(args.unseen), "runs": runs,
+                         "fixed_operating_point": group_stats(runs, groups)}
     for path in write_report(doc, args.report, args.notes):
         print(f"wrote {path}")
     return 0
