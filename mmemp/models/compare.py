@@ -278,7 +278,9 @@ def group_stats(fixed: dict[str, Any], groups: dict[str, Sequence[str]]) -> dict
     out: dict[str, Any] = {}
     for store, entry in fixed.items():
         rows: dict[str, Any] = {}
-        plan = [(m, [m]) for m in entry if m not in grouped] + [(g, list(ms)) for g, ms in groups.items()]
+        first = {ms[0]: g for g, ms in groups.items()}  # a group takes its first member's place
+        plan = [(m, [m]) if m not in grouped else (first[m], list(groups[first[m]])) for m in entry
+                if m not in grouped or m in first]
         for name, members in plan:
             stats = {}
             for key in ("threshold", *FIXED_METRICS):
