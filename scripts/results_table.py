@@ -78,30 +78,40 @@ def refine_rows() -> list[tuple[str, str, str]]:
 
 def generator_rows() -> list[tuple[str, str, str]]:
     c = _load("reports/generator/comparison.json")
-    if c is None:
+    if c is None or "frozen" not in c:
         return []
+    fz = c["frozen"]
+    fo = fz["fixed_operating_point"]
+
+    def ms(v, unit=" %"):  # a {"mean", "std"} already in its unit
+        return f"{v['mean']:.1f}" + ("" if v.get("std") is None else f" ± {v['std']:.1f}") + unit
+
     cells = []
-    for store in ("urban_crossing_s101", "street_canyon_s101"):
-        st = c["stores"].get(store)
-        if st is None:
-            continue
-        g, o = st["gan-roll-moving8"]["at"]["50"], st["os-cfar"]["at"]["50"]
-        cells.append(f"{store.rsplit('_s', 1)[0]}: RPCDL {g['rpcdl_pct']:.0f} % (generator) vs {o['rpcdl_pct']:.0f} % "
-                     f"(OS-CFAR), on moving objects {g['moving_rpcdl_pct']:.0f} % vs {o['moving_rpcdl_pct']:.0f} %")
-    lab = _load("reports/generator/labels/comparison.json")
-    vi = []
-    for store, st in (lab or {}).get("stores", {}).items():
-        at = {k: v["at"].get("50") for k, v in st.items()}
-        if all(at.get(k) for k in ("labels-dvir", "labels-conventional", "os-cfar")):
-            vi.append(f"{store.rsplit('_s', 1)[0]} {at['labels-dvir']['rpcdl_pct']:.0f} % (DVIR labels) / "
-                      f"{at['labels-conventional']['rpcdl_pct']:.0f} % (conventional) vs "
-                      f"{at['os-cfar']['rpcdl_pct']:.0f} %")
-    if vi:
-        cells.append("trained on the method's own VI labels instead, at the same clutter, RPCDL " + ", ".join(vi))
-    ans = ("**earlier protocol, not yet rerun on the frozen split**: a generator trained on simulator *truth* "
-           "labels (which a deployment never has), its moving weight chosen on these test scenes; each method's "
-           "threshold set on the test sequence to 50 clutter points per frame (a matched-clutter comparison, "
-           "not a deployable operating point). " + "; ".join(cells))
+    for store, m in fo.items():
+        g, o = m["generator"], m["os-cfar"]
+        tag = " (unseen geometry)" if store in fz.get("unseen", []) else ""
+        cells.append(f"{store.rsplit('_s', 1)[0]}{tag}: RPCDL {ms(g['rpcdl_pct'])} vs OS-CFAR {ms(o['rpcdl_pct'])} "
+                     f"at {g['clutter_per_frame']['mean']:.0f} vs {o['clutter_per_frame']['mean']:.0f} clutter "
+                     f"points/frame")
+    runs = fz["groups"]["generator"]
+    at50 = []
+    for store, st in c["stores"].items():
+        r = [st[k]["at"]["50"]["rpcdl_pct"] for k in runs if st.get(k, {}).get("at", {}).get("50")]
+        mv = [st[k]["at"]["50"]["moving_rpcdl_pct"] for k in runs if st.get(k, {}).get("at", {}).get("50")]
+        o = st["os-cfar"]["at"].get("50")
+        if r and o:
+            at50.append(f"{store.rsplit('_s', 1)[0]} {sum(r) / len(r):.0f} % vs {o['rpcdl_pct']:.0f} % (moving objects "
+                        f"{sum(mv) / len(mv):.0f} % vs {o['moving_rpcdl_pct']:.0f} %)")
+    ans = (f"test split, a generator trained on simulator *truth* labels (which a deployment never has), "
+           f"{len(fz['seeds'])} seeds, each at its validation threshold, CFAR at Pfa 1e-4: " + "; ".join(cells)
+           + ". At matched clutter (50 points/frame, thresholds set on the test sequences: a curve comparison, "
+           "not an operating point): RPCDL " + "; ".join(at50))
+    uc = fo.get("urban_crossing_s11", {})
+    if "mw1-s0" in uc:
+        ans += (". The moving-object weight 8 was chosen earlier on test scenes; re-chosen on validation by cell F1 it "
+                f"is 1 (one seed), which covers {uc['mw1-s0']['moving_rpcdl_pct']['mean']:.0f} % of the urban "
+                f"crossing's moving-object points at its threshold against "
+                f"{uc['generator']['moving_rpcdl_pct']['mean']:.0f} %")
     return [("Does the generator beat CFAR?", ans, "[`reports/generator/`](reports/generator/README.md)")]
 
 
