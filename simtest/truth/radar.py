@@ -1,6 +1,6 @@
 """Radar ground truth: per path, per range-Doppler cell, and the radar-visible cloud.
 
-Definitions (DESIGN.md): a *real* return travels radar -> one object -> radar (one
+Definitions (docs/truth.md): a *real* return travels radar -> one object -> radar (one
 interaction); a *multipath* return has two or more interactions.
 
 Cell truth is the energy each path alone would put in each cell of the integrated RDM
