@@ -132,8 +132,8 @@ def write_report(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
     gthr = doc["generator_threshold"]
     gthr = "each checkpoint's own" if gthr is None else f"{gthr:g}"
     L = ["# Ablation: generator labels x point refinement (the paper's Table I)", "",
-         f"Store `{doc['store']}`; refinement rule `{doc['rule']}` with `{doc['transforms']}` alignment; generator "
-         f"threshold {gthr}; "
+         f"Store `{Path(doc['store']).name}`; refinement rule `{doc['rule']}` with `{doc['transforms']}` alignment; "
+         f"generator threshold {gthr}; "
          f"truth: radar-visible single-bounce points (SNR >= {doc['truth_snr_db']:.2f} dB), delta "
          f"{doc['delta_m']:g} m. RPCDL pooled over frames, Chamfer and modified Hausdorff medians over frames; "
          "'RPCDL moving': the same on truth points of objects moving faster than 0.2 m/s; ghosts: share of "
