@@ -17,9 +17,7 @@ def _f(x, spec=".2f") -> str:
 
 
 def _names(v) -> list[str]:
-    """Store names of a list of store paths (checkpoint metadata may hold the list or its text)."""
-    if isinstance(v, str):
-        v = [x.strip(" '\"") for x in v.strip("[]").split(",") if x.strip()]
+    """Store names of a list of store paths (as the checkpoint metadata records them)."""
     return [Path(str(x)).name for x in (v or [])]
 
 
