@@ -152,6 +152,18 @@ def _cmd_compare_real(args) -> int:
     return 0
 
 
+def _cmd_view(args) -> int:
+    from simtest.view import view_command
+
+    return view_command(args)
+
+
+def _cmd_calibrate(args) -> int:
+    from simtest.calibrate import calibrate_command
+
+    return calibrate_command(args)
+
+
 def _cmd_campaign(args) -> int:
     from simtest.campaign import load_campaign, run_campaign
     from simtest.errors import UsageError
@@ -236,6 +248,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true", help="write the scene files and list the sequences only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_campaign)
+    p = sub.add_parser("view", help="time-synced 3-D recording of a store (Rerun): camera, RDM, meshes, points, IMU")
+    p.add_argument("store", help="sequence store")
+    p.add_argument("--points", action="append", default=[], metavar="DIR",
+                   help="points directory to add, coloured by its exact labels (repeatable)")
+    p.add_argument("--save", metavar="FILE.rrd", help="write the recording to this file instead of spawning a viewer")
+    p.set_defaults(func=_cmd_view)
+    p = sub.add_parser("calibrate", help="fit material and hardware parameters of a scene to a target store or real frames")
+    p.add_argument("scene", help="scene file")
+    p.add_argument("--target", required=True, help="target: a sequence store or a directory of real frames")
+    p.add_argument("-o", "--output", required=True, help="output directory (fitted TOML fragment, figures, JSON)")
+    p.set_defaults(func=_cmd_calibrate)
     p = sub.add_parser("verify", help="check a store's integrity")
     p.add_argument("directory")
     p.set_defaults(func=_cmd_verify)
