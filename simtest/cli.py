@@ -252,6 +252,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("store", help="sequence store")
     p.add_argument("--points", action="append", default=[], metavar="DIR",
                    help="points directory to add, coloured by its exact labels (repeatable)")
+    p.add_argument("--refine", action="append", default=[], metavar="DIR",
+                   help="`mmemp refine` output to add: kept and removed points by exact label (repeatable)")
+    p.add_argument("--recon", action="append", default=[], metavar="DIR",
+                   help="`mmemp reconstruct` output (OUT or OUT/recon) to add: dynamic features vs truth (repeatable)")
     p.add_argument("--save", metavar="FILE.rrd", help="write the recording to this file instead of spawning a viewer")
     p.set_defaults(func=_cmd_view)
     p = sub.add_parser("calibrate", help="fit material and hardware parameters of a scene to a target store or real frames")
