@@ -235,21 +235,49 @@ def quantise(adc: np.ndarray, a: ADC) -> np.ndarray:
     return (rail(adc.real) + 1j * rail(adc.imag)).astype(adc.dtype)
 
 
-def apply_hardware(adc: np.ndarray, preset, rng: np.random.Generator) -> np.ndarray:
-    """All of ``preset.hardware`` on a cube that already holds paths and thermal noise.
+@dataclass(frozen=True)
+class LinearStages:
+    """The part of one frame's hardware chain that acts on the path signal, with its random draws.
 
-    ``adc`` [C, K, S] sqrt(W); returns a new cube, the input is not modified. With no effect
-    present the input itself is returned (bit-identical old path).
+    ``fast_factor`` [K, S] (or None): the per-chirp, per-range-bin factor of the LO phase noise
+    and the IF filters, applied over fast time; ``image_gain`` (or None): g of the IQ image.
+    The additive terms (coupling, interference) do not depend on the paths, and the ADC is
+    taken as the identity (its quantisation step is far below the signal; clipping is not
+    differentiable). :mod:`simtest.calibrate` propagates path-signal derivatives through it.
     """
+
+    fast_factor: np.ndarray | None = None
+    image_gain: float | None = None
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """The stages on a cube x [C, K, S] (a derivative of the path signal): phase noise, IF, IQ."""
+        if self.fast_factor is not None:
+            x = np.fft.ifft(np.fft.fft(x, axis=2) * self.fast_factor[None], axis=2)
+        if self.image_gain is not None:
+            x = x + self.image_gain * np.conj(x)
+        return x
+
+    def adjoint(self, g: np.ndarray) -> np.ndarray:
+        """Adjoint of :meth:`apply` for real losses: g = dL/dRe y + j dL/dIm y [C, K, S] -> the same for x."""
+        if self.image_gain is not None:
+            g = g + self.image_gain * np.conj(g)   # y = x + g conj(x), g real: self-adjoint over the reals
+        if self.fast_factor is not None:
+            g = np.fft.ifft(np.fft.fft(g, axis=2) * np.conj(self.fast_factor)[None], axis=2)
+        return g
+
+
+def hardware_stages(adc: np.ndarray, preset, rng: np.random.Generator) -> tuple[np.ndarray, LinearStages]:
+    """:func:`apply_hardware` and the :class:`LinearStages` it applied (same draws, same order)."""
     hw: Hardware | None = getattr(preset, "hardware", None)
     if hw is None or hw.empty:
-        return adc
+        return adc, LinearStages()
     out = adc
     if hw.coupling is not None:
         out = out + coupling_signal(adc.shape, preset.n_tx, preset.sample_rate_hz, preset.slope_hz_per_s,
                                     preset.fc_hz, hw.coupling, rng)
     if hw.interference is not None:
         out = out + common_mode_noise(adc.shape, preset.n_tx, preset.noise_power_w, hw.interference, rng)
+    factor = None
     if hw.phase_noise is not None or hw.if_filter is not None:
         # both are per-bin factors over fast time: one FFT pair for the two (the same as
         # apply_phase_noise then apply_if_filter, tests/test_hardware.py)
@@ -261,8 +289,20 @@ def apply_hardware(adc: np.ndarray, preset, rng: np.random.Generator) -> np.ndar
         if hw.if_filter is not None:
             factor = factor * if_response(beat_frequencies_hz(S, preset.sample_rate_hz), hw.if_filter)[None]
         out = np.fft.ifft(np.fft.fft(out, axis=2) * factor[None], axis=2).astype(adc.dtype)
+        factor = np.broadcast_to(factor, (adc.shape[1], S))
+    gain = None
     if hw.iq is not None:
         out = apply_iq_imbalance(out, hw.iq)
+        gain = 10 ** (-hw.iq.image_rejection_db / 20)
     if hw.adc is not None:
         out = quantise(out, hw.adc)
-    return out
+    return out, LinearStages(fast_factor=factor, image_gain=gain)
+
+
+def apply_hardware(adc: np.ndarray, preset, rng: np.random.Generator) -> np.ndarray:
+    """All of ``preset.hardware`` on a cube that already holds paths and thermal noise.
+
+    ``adc`` [C, K, S] sqrt(W); returns a new cube, the input is not modified. With no effect
+    present the input itself is returned (bit-identical old path).
+    """
+    return hardware_stages(adc, preset, rng)[0]
