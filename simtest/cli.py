@@ -262,6 +262,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene", help="scene file")
     p.add_argument("--target", required=True, help="target: a sequence store or a directory of real frames")
     p.add_argument("-o", "--output", required=True, help="output directory (fitted TOML fragment, figures, JSON)")
+    p.add_argument("--params", required=True,
+                   help="comma-separated parameters, NAME or NAME=START (docs/calibration.md lists the names)")
+    p.add_argument("--iterations", type=int, default=50, help="optimiser steps (default 50)")
+    p.add_argument("--lr", type=float, default=1.0, help="multiplier of every parameter's step size (default 1)")
+    p.add_argument("--frames", type=int, help="frames simulated per step (default: the target's, at most the scene's)")
+    p.add_argument("--rays", type=int, help="rays per frame (default: the scene's samples_per_src)")
+    p.add_argument("--stats", help="comma-separated loss statistics (default: range_median,range_energy,floor_quantiles)")
+    p.add_argument("--reflector", action="append", default=[], metavar="R0:R1",
+                   help="range window [m] whose power is a statistic (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_calibrate)
     p = sub.add_parser("verify", help="check a store's integrity")
     p.add_argument("directory")
