@@ -17,6 +17,10 @@ class RadarPaths:
     loss, reflections and RCS included, antenna gains not). Directions are unit vectors in
     the radar frame pointing from the radar towards the first (``u_tx_radar``) and the
     last (``u_rx_radar``) interaction. Doppler is positive for a shrinking path.
+
+    ``delay_rate`` is d tau / dt [s/s] of each path during the frame (``tau_s`` holds at the
+    frame start, t = 0 of the slow time); None freezes every delay for the frame. With the
+    Doppler from the same geometry it is -lambda f_D / c (:func:`vertex_path_rate`).
     """
 
     a: np.ndarray                 # [P] complex128
@@ -28,6 +32,7 @@ class RadarPaths:
     objects: np.ndarray           # [P, D] int32 scene object ids, -1 = none
     vertices_world_m: np.ndarray  # [P, D, 3] interaction points
     carrier_phase_rad: np.ndarray | None = None  # [P] replaces 2 pi fc tau where finite
+    delay_rate: np.ndarray | None = None         # [P] d tau / dt, None: delays frozen in the frame
 
     def __len__(self) -> int:
         return len(self.tau_s)
@@ -98,4 +103,41 @@ class RadarPaths:
             vertices_world_m=np.concatenate([pad(p.vertices_world_m, 0.0) for p in parts]),
             carrier_phase_rad=np.concatenate([
                 np.full(len(p), np.nan) if p.carrier_phase_rad is None else p.carrier_phase_rad for p in parts]),
+            delay_rate=None if all(p.delay_rate is None for p in parts) else np.concatenate([
+                np.zeros(len(p)) if p.delay_rate is None else p.delay_rate for p in parts]),
         )
+
+
+def vertex_path_rate(vertices_world_m: np.ndarray, n_interactions: np.ndarray, radar_world_m: np.ndarray,
+                     v_radar_world: np.ndarray, v_vertices_world: np.ndarray) -> np.ndarray:
+    """[P] d(path length)/dt [m/s] of monostatic paths radar -> x_1 -> ... -> x_n -> radar.
+
+    ``vertices_world_m`` and ``v_vertices_world`` [P, D, 3]: each interaction point and the
+    velocity of the material point of its object there; ``n_interactions`` [P]; the radar at
+    ``radar_world_m`` [3] moving at ``v_radar_world`` [3]. Each segment a -> b changes at
+    u_ab . (v_b - v_a). A specular point slides on its surface as things move, but by Fermat's
+    principle the length is stationary in that slide, so the material-point velocity is exact
+    to first order. The Doppler is f_D = -(1/lambda) of this; d tau / dt = this / c.
+    """
+    x = np.asarray(vertices_world_m, dtype=np.float64)
+    v = np.asarray(v_vertices_world, dtype=np.float64)
+    P, D = x.shape[:2]
+    n = np.asarray(n_interactions)
+    r = np.broadcast_to(np.asarray(radar_world_m, dtype=np.float64), (P, 3))
+    vr = np.broadcast_to(np.asarray(v_radar_world, dtype=np.float64), (P, 3))
+    rate = np.zeros(P)
+    prev_x, prev_v = r, vr
+    for i in range(D + 1):
+        live = n >= i + 1 if i < D else np.zeros(P, bool)
+        end = n == i  # the path returns to the radar after i interactions
+        nx = np.where(live[:, None], x[:, min(i, D - 1)], r)
+        nv = np.where(live[:, None], v[:, min(i, D - 1)], vr)
+        seg = nx - prev_x
+        u = seg / np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-12)
+        step = np.sum(u * (nv - prev_v), axis=1)
+        rate += np.where(live | end, step, 0.0) * (n >= 1)
+        prev_x = np.where(live[:, None], nx, prev_x)
+        prev_v = np.where(live[:, None], nv, prev_v)
+        if i >= 1 and not (n >= i).any():
+            break
+    return rate

@@ -11,8 +11,18 @@ A_p = sqrt(P_t G_t(u_t) G_r(u_r)) a_p. A shrinking path (approaching target, f_D
 makes the slow-time phase fall, which the Doppler processing maps to positive velocity.
 Paths whose beat frequency falls outside [0, fs) are removed, as an IF filter would.
 
-The sum over paths is a type-1 non-uniform FFT (FINUFFT); a dense matrix product and the
-obvious loop over paths are its test twins (``tests/test_synthesis.py``).
+Motion inside the frame (paths with ``delay_rate``, d tau / dt): each chirp sees the delay at
+its own time, tau_p(t) = tau_p + tau_dot_p t to first order, so the beat frequency drifts across
+the frame (range migration) and the signal gains the cross term
+exp(j2pi S tau_dot_p t_slow[k, m] t_fast[s]). (The carrier term fc tau_dot t is the Doppler
+term already, fc tau_dot = -f_D. Left out: S tau_dot t_fast^2, at most 2 pi x the migration in
+bins x T_chirp / T_frame, 0.016 rad for half a bin on ``default``.)
+
+The sum over paths is a type-1 non-uniform FFT (FINUFFT); with migration the cross term is
+expanded in a Taylor series about the centre of the (chirp, sample) grid, each order one more
+NUFFT over the same points, with as many orders as the bound on the remainder asks
+(:func:`migration_orders`). A dense product per chirp and the obvious loop over paths are
+its test twins (``tests/test_synthesis.py``); the dense twin evaluates the cross term exactly.
 """
 
 from __future__ import annotations
@@ -68,9 +78,10 @@ def fast_time_s(preset: RadarPreset) -> np.ndarray:
 
 
 def _channel_weights(paths: RadarPaths, preset: RadarPreset):
-    """Live paths' per-channel weights w [P, C] (amplitude, array and TDM-slot phases), f_D and f_fast [P].
+    """Live paths' per-channel weights w [P, C] (amplitude, array and TDM-slot phases), f_D, f_fast and g [P].
 
-    None when no path is in band.
+    g is the migration cross-term rate [rad per chirp and sample]: the phase of path p at chirp
+    k, sample s of TX m gains g (k + m / n_tx) s (module doc). None when no path is in band.
     """
     amp = path_amplitudes(paths, preset) if len(paths) else np.zeros(0, complex)
     live = amp != 0
@@ -81,7 +92,36 @@ def _channel_weights(paths: RadarPaths, preset: RadarPreset):
     f_fast = preset.slope_hz_per_s * paths.tau_s[live] - f_d
     # TX slot m of each repetition starts m T_chirp late: a per-path, per-TX phase
     slot = np.exp(-2j * np.pi * np.mod(np.outer(f_d, np.arange(preset.n_tx) * preset.chirp_period_s), 1.0))
-    return amp[live][:, None] * sp * np.repeat(slot, preset.n_rx, axis=1), f_d, f_fast
+    g = migration_rate(paths, preset)[live]
+    return amp[live][:, None] * sp * np.repeat(slot, preset.n_rx, axis=1), f_d, f_fast, g
+
+
+def migration_rate(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
+    """[P] g = 2 pi S tau_dot T_rep / fs [rad per chirp and sample]; 0 where delays are frozen."""
+    if paths.delay_rate is None:
+        return np.zeros(len(paths))
+    return 2 * np.pi * preset.slope_hz_per_s * paths.delay_rate * preset.chirp_repetition_s / preset.sample_rate_hz
+
+
+def migration_bins(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
+    """[P] range migration across the frame's K chirps [range bins]: S tau_dot K T_rep S_samples / fs."""
+    return migration_rate(paths, preset) * preset.chirps_per_tx * preset.samples_per_chirp / (2 * np.pi)
+
+
+def _tx_of_channel(preset: RadarPreset) -> np.ndarray:
+    """[C] TX slot m of each virtual channel."""
+    return np.repeat(np.arange(preset.n_tx), preset.n_rx)
+
+
+def migration_orders(x_max: float, eps: float) -> int:
+    """Taylor orders N so that the remainder of exp(i z), |z| <= x_max, is below eps: x^(N+1) e^x / (N+1)! <= eps."""
+    if x_max <= 0:
+        return 0
+    n, term = 0, x_max * np.exp(x_max)
+    while term > eps and n < 60:
+        n += 1
+        term *= x_max / (n + 1)
+    return n
 
 
 def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, eps: float = 1e-9) -> np.ndarray:
@@ -93,6 +133,15 @@ def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, e
     to relative accuracy ``eps`` in O(P + K S log(K S)) per channel instead of the
     O(P K S) of the direct sum (60x faster at 2e4 paths), so synthesis stays a small part
     of a frame whatever the path count.
+
+    Migrating paths (g != 0, :func:`migration_rate`) carry exp(i g (k + mu_m) s), mu_m = m / n_tx.
+    With kappa = k + mu_m - k_c and sigma = s - s_c about the grid centre (k_c, s_c), it is
+    exp(i g s_c (mu_m - k_c)) exp(i k g s_c) exp(i s g k_c) exp(i g sigma kappa): the linear parts
+    move the tone, and exp(i g sigma kappa) = sum_n (i g Z)^n / n! (sigma kappa / Z)^n with
+    Z = max |sigma kappa|: order n is one NUFFT of the migrating paths with strengths
+    w (i g Z)^n / n!, multiplied by (sigma kappa / Z)^n. Orders stop where the remainder bound
+    (:func:`migration_orders`) falls below ``eps`` of the amplitudes: 7 orders at 10 m/s on
+    ``default`` (|g| Z = 0.27), none for a static scene.
     """
     import finufft
 
@@ -100,30 +149,67 @@ def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, e
     parts = _channel_weights(paths, preset)
     if parts is None:
         return np.zeros((C, K, S), dtype=dtype)
-    w, f_d, f_fast = parts
-    # phases per chirp and per sample, wrapped to [-pi, pi) in float64 (they are periodic in 2 pi)
-    a = 2 * np.pi * (np.mod(-f_d * preset.chirp_repetition_s + 0.5, 1.0) - 0.5)
-    b = 2 * np.pi * (np.mod(f_fast / preset.sample_rate_hz + 0.5, 1.0) - 0.5)
+    w, f_d, f_fast, g = parts
+    kc, sc = (K - 1) / 2, (S - 1) / 2
+    mu = _tx_of_channel(preset) / preset.n_tx
+    # phases per chirp and per sample in float64, wrapped (they are periodic in 2 pi); the
+    # migration's linear parts shift the tones and add a per-channel constant phase
+    a = 2 * np.pi * (np.mod(-f_d * preset.chirp_repetition_s + g * (sc / (2 * np.pi)) + 0.5, 1.0) - 0.5)
+    b = 2 * np.pi * (np.mod(f_fast / preset.sample_rate_hz + g * (kc / (2 * np.pi)) + 0.5, 1.0) - 0.5)
+    w = w * np.exp(1j * np.outer(g * sc, mu - kc))
     # FINUFFT's modes run -N/2 .. N/2-1; shift them to 0 .. N-1
     w = w * np.exp(1j * (K // 2 * a + S // 2 * b))[:, None]
     # one thread: multithreaded type-1 spreading adds the threads' subgrids in the order they
     # finish, so the cube is not bit-reproducible (flatironinstitute/finufft#428) and would depend
     # on the core count; at a frame's path counts one thread costs at most ~10 ms (2e4 paths)
     adc = finufft.nufft2d1(a, b, np.ascontiguousarray(w.T), n_modes=(K, S), eps=eps, isign=1, nthreads=1)
-    return adc.reshape(C, K, S).astype(dtype)
+    adc = adc.reshape(C, K, S)
+    moving = np.flatnonzero(g != 0)
+    if len(moving):
+        kappa = np.arange(K)[None, :] + mu[:, None] - kc            # [C, K]
+        sigma = np.arange(S) - sc                                   # [S]
+        Z = float(np.abs(kappa).max() * np.abs(sigma).max())
+        x_max = float(np.abs(g[moving]).max() * Z)
+        n_ord = migration_orders(x_max, eps)
+        z = kappa[:, :, None] * (sigma[None, None, :] / Z)          # [C, K, S] in [-1, 1]
+        plan = finufft.Plan(1, (K, S), n_trans=C, eps=eps, isign=1, nthreads=1)
+        plan.setpts(a[moving].copy(), b[moving].copy())
+        coef = np.ones(len(moving), complex)
+        wm = w[moving]
+        zn = np.ones_like(z)
+        for n in range(1, n_ord + 1):
+            coef = coef * (1j * g[moving] * Z) / n
+            zn = zn * z
+            adc += zn * plan.execute(np.ascontiguousarray((wm * coef[:, None]).T)).reshape(C, K, S)
+    return adc.astype(dtype)
 
 
 def synthesize_adc_direct(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64) -> np.ndarray:
-    """The same sum as one dense matrix product [(C K) x P] @ [P x S]; reference and benchmark."""
+    """The same sum as dense products, chirp by chirp: [C_m x P] @ [P x S]; reference and benchmark.
+
+    The migration cross term is evaluated exactly (no series): chirp k of TX m has the
+    per-path beat phase rate b_p + g_p (k + m / n_tx).
+    """
     C, K, S = preset.n_virtual, preset.chirps_per_tx, preset.samples_per_chirp
     parts = _channel_weights(paths, preset)
     if parts is None:
         return np.zeros((C, K, S), dtype=dtype)
-    w, f_d, f_fast = parts
+    w, f_d, f_fast, g = parts
     e_chirp = np.exp(-2j * np.pi * np.mod(np.outer(f_d, np.arange(K) * preset.chirp_repetition_s), 1.0))
-    e_fast = np.exp(2j * np.pi * np.mod(np.outer(f_fast, fast_time_s(preset)), 1.0))
-    left = (w[:, :, None] * e_chirp[:, None, :]).reshape(len(w), C * K).astype(dtype)
-    return (left.T @ e_fast.astype(dtype)).reshape(C, K, S)
+    b = 2 * np.pi * np.mod(f_fast / preset.sample_rate_hz, 1.0)
+    s = np.arange(S)
+    tx = _tx_of_channel(preset)
+    if not np.any(g):
+        e_fast = np.exp(1j * np.outer(b, s))
+        left = (w[:, :, None] * e_chirp[:, None, :]).reshape(len(w), C * K).astype(dtype)
+        return (left.T @ e_fast.astype(dtype)).reshape(C, K, S)
+    out = np.zeros((C, K, S), dtype=dtype)
+    for m in range(preset.n_tx):
+        ch = tx == m
+        for k in range(K):
+            e_fast = np.exp(1j * np.outer(b + g * (k + m / preset.n_tx), s))
+            out[ch, k] = ((w[:, ch] * e_chirp[:, k:k + 1]).T @ e_fast).astype(dtype)
+    return out
 
 
 def thermal_noise(preset: RadarPreset, rng: np.random.Generator, dtype=np.complex64) -> np.ndarray:

@@ -11,6 +11,13 @@ between paths in one cell cannot be attributed to either and is left out of the 
 (the simulated RDM itself is the coherent sum). A path is attributed to every object it
 touched when the dominant object of a cell is chosen.
 
+Motion inside the frame (paths with ``delay_rate``, :mod:`simtest.radar.synthesis`): a path's
+beat frequency drifts across the frame and its RD kernel is no longer separable, so a
+migrating path's kernel is computed exactly, by the same Taylor expansion as the synthesis,
+order by order separable (:func:`migrating_kernels`; agrees with the path's own RDM to ~1e-6 of
+its peak). Its SNR uses the range kernel averaged over the chirps (:func:`cell_kernels`).
+``range_m`` is the range at the frame start.
+
 Path SNR is what an ideal detector sees at the path's best cell, straddle loss included:
 SNR_p = |A_p|^2 max_r |W_r(r - beta_r)|^2 max_d |W_d(d - beta_d)|^2 / N_cell, the peak of the
 path's own cell kernel sampled at the grid bins (not the continuous on-bin value |A_p|^2),
@@ -30,8 +37,8 @@ import numpy as np
 
 from simtest.radar.paths import RadarPaths
 from simtest.radar.presets import RadarPreset
-from simtest.radar.processing import hann_power_kernel, noise_cell_power_w
-from simtest.radar.synthesis import path_amplitudes
+from simtest.radar.processing import hann_power_kernel, noise_cell_power_w, window
+from simtest.radar.synthesis import migration_bins, migration_orders, migration_rate, path_amplitudes
 
 
 @dataclass(frozen=True)
@@ -75,10 +82,36 @@ def _kernel(beta: np.ndarray, n: int) -> np.ndarray:
     return hann_power_kernel(beta, n)  # periodic in n, so circular offsets come for free
 
 
+MIGRATION_STEP_BINS = 1 / 16  # range step between the sub-blocks of a migrating path's range kernel
+_MIN_MIGRATION_BINS = 1e-4     # below this a path's range kernel is its frame-start one
+
+
 def cell_kernels(paths: RadarPaths, preset: RadarPreset) -> tuple[np.ndarray, np.ndarray]:
-    """Window power responses of each path: range [P, R] and Doppler [P, D]."""
+    """Window power responses of each path: range [P, R] and Doppler [P, D].
+
+    A migrating path (``delay_rate``, module doc) has the range kernel of its beat frequency
+    chirp by chirp, averaged with the Doppler window's power weights: the frame's chirps are
+    cut into J blocks, J such that the range moves by at most :data:`MIGRATION_STEP_BINS`
+    between blocks, each block at its weighted centre.
+    """
     beta_r, beta_d = path_bins(paths, preset)
-    return _kernel(beta_r, preset.samples_per_chirp), _kernel(beta_d, preset.chirps_per_tx)
+    R, K = preset.samples_per_chirp, preset.chirps_per_tx
+    kr = _kernel(beta_r, R)
+    mig_bins = migration_bins(paths, preset)
+    mig = np.flatnonzero(np.abs(mig_bins) > _MIN_MIGRATION_BINS)
+    if len(mig):
+        n_blocks = int(min(K, max(2, np.ceil(np.abs(mig_bins[mig]).max() / MIGRATION_STEP_BINS))))
+        w2 = window(K) ** 2
+        blocks = np.array_split(np.arange(K), n_blocks)
+        mu = (preset.n_tx - 1) / (2 * preset.n_tx)  # mean TX slot offset, in repetitions
+        rate = mig_bins[mig] / K                     # range bins per chirp
+        acc = np.zeros((len(mig), R))
+        for blk in blocks:
+            wb = w2[blk].sum() / w2.sum()
+            k_mean = (w2[blk] * blk).sum() / w2[blk].sum()
+            acc += wb * _kernel(beta_r[mig] + rate * (k_mean + mu), R)
+        kr[mig] = acc
+    return kr, _kernel(beta_d, K)
 
 
 def straddle_gain(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
@@ -90,20 +123,79 @@ def straddle_gain(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
     return kr.max(axis=1, initial=0.0) * kd.max(axis=1, initial=0.0)
 
 
+MIGRATION_TRUTH_EPS = 1e-5  # Taylor remainder of a migrating path's exact kernel, relative to its amplitude
+_CHUNK = 256                # migrating paths per block of [chunk, R, D] kernels
+
+
+def migrating(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
+    """[P] True for paths whose range moves by more than 1e-4 bins in the frame."""
+    return np.abs(migration_bins(paths, preset)) > _MIN_MIGRATION_BINS
+
+
+def migrating_kernels(paths: RadarPaths, preset: RadarPreset):
+    """Exact RD power kernels [chunk, R, D] of migrating paths, chunk by chunk: yields (index, kernel).
+
+    The kernel of path p is |X_p(r, d)|^2, X_p the range-Doppler processing (same windows and
+    FFTs as :func:`simtest.radar.processing.range_doppler`) of its unit tone with the migration
+    cross term exp(i g (k + mu) s), expanded in the Taylor series of
+    :func:`simtest.radar.synthesis.synthesize_adc`, which separates order by order:
+    X_p = sum_n (i g Z)^n / n! R_n(r) D_n(d), R_n the windowed range FFT of sigma^n e^{i s b'},
+    D_n the Doppler one of kappa^n e^{i k a'}. mu is the mean TX slot offset (the channels'
+    own differ by under 0.01 range bins at half a bin of migration); orders stop at
+    :data:`MIGRATION_TRUTH_EPS`. Kernels sum to 1 over the grid for a path well inside it, as
+    the separable ones do.
+    """
+    R, K = preset.samples_per_chirp, preset.chirps_per_tx
+    beta_r, beta_d = path_bins(paths, preset)
+    g = migration_rate(paths, preset)
+    kc, sc = (K - 1) / 2, (R - 1) / 2
+    mu = (preset.n_tx - 1) / (2 * preset.n_tx)
+    kappa = np.arange(K) + mu - kc
+    sigma = np.arange(R) - sc
+    zk, zs = np.abs(kappa).max(), np.abs(sigma).max()
+    wr, wd = window(R), window(K)
+    for start in range(0, len(paths), _CHUNK):
+        idx = np.arange(start, min(start + _CHUNK, len(paths)))
+        gi = g[idx]
+        # the tone at frame start (bins beta) with the migration's linear parts, as in the synthesis
+        a = -2 * np.pi * (beta_d[idx] - K // 2) / K + gi * sc
+        b = 2 * np.pi * beta_r[idx] / R + gi * kc
+        e_s = np.exp(1j * np.outer(b, np.arange(R)))            # [n, R]
+        e_k = np.exp(1j * np.outer(a, np.arange(K)))            # [n, K]
+        n_ord = migration_orders(float(np.abs(gi).max() * zk * zs), MIGRATION_TRUTH_EPS)
+        X = np.zeros((len(idx), R, K), complex)
+        coef = np.ones(len(idx), complex)
+        for n in range(n_ord + 1):
+            if n:
+                coef = coef * 1j * gi * zk * zs / n
+            rn = np.fft.fft(wr * (sigma / zs) ** n * e_s, axis=1)
+            dn = np.fft.fftshift(np.fft.ifft(wd * (kappa / zk) ** n * e_k, axis=1) * K, axes=1)
+            X += (coef[:, None] * rn)[:, :, None] * dn[:, None, :]
+        yield idx, (X.real**2 + X.imag**2)
+
+
 def cell_energy(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
     """Noise-free energy [R, D] of the integrated RDM, paths summed incoherently [W]."""
     amp = path_amplitudes(paths, preset)
-    kr, kd = cell_kernels(paths, preset)
     e = preset.n_virtual * np.abs(amp) ** 2
-    return kr.T @ (e[:, None] * kd)
+    mig = migrating(paths, preset)
+    kr, kd = cell_kernels(paths.select(~mig), preset)
+    out = kr.T @ (e[~mig][:, None] * kd)
+    moving = paths.select(mig)
+    for idx, ker in migrating_kernels(moving, preset):
+        out += np.tensordot(e[mig][idx], ker, axes=1)
+    return out
 
 
 def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTruth:
     amp = path_amplitudes(paths, preset)
     live = amp != 0
     paths, amp = paths.select(live), amp[live]
+    mig = migrating(paths, preset)
+    e_p = preset.n_virtual * np.abs(amp) ** 2
     kr, kd = cell_kernels(paths, preset)
-    weighted = (preset.n_virtual * np.abs(amp) ** 2)[:, None] * kd        # [P, D]
+    kr[mig], kd[mig] = 0.0, 0.0  # their exact kernels are added below
+    weighted = e_p[:, None] * kd        # [P, D]
 
     # one product for all groups: column block 0 real, 1 multipath, 2 + o object o
     n_obj = max(n_objects, 1)
@@ -116,6 +208,10 @@ def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTr
     # explicit shapes: a frame with no path (noise only) is a valid frame with zero energy
     e = (kr.T @ (groups[:, :, None] * weighted[:, None, :]).reshape(len(paths), (2 + n_obj) * D)).reshape(
         R, 2 + n_obj, D)
+    if mig.any():
+        gm = groups[mig] * e_p[mig][:, None]
+        for idx, ker in migrating_kernels(paths.select(mig), preset):
+            e += np.tensordot(gm[idx], ker, axes=(0, 0)).transpose(1, 0, 2)
     e_real, e_mp, per_obj = e[:, 0], e[:, 1], e[:, 2:].transpose(1, 0, 2)
     total = e_real + e_mp
     # "no energy": below 1e-12 of the strongest cell, i.e. numerically zero side-lobe tails
