@@ -9,9 +9,10 @@ from pathlib import Path
 import pytest
 
 from simtest.campaign import load_campaign
-from simtest.campaign.runner import store_digests, write_scenes
+from simtest.campaign.runner import write_scenes
 from simtest.cli import main
 from simtest.scenario import load_scene
+from simtest.store.digest import digests
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "scenes" / "campaigns" / "corner_seeds.toml"
@@ -109,7 +110,7 @@ def test_local_ray_run_equals_generate_and_resume_redoes_only_the_deleted_store(
     # the same scene file through `simtest generate` gives the same truth and store
     ref = tmp_path / "ref"
     assert main(["generate", rows[1]["scene_file"], "-o", str(ref), "-q"]) == 0
-    d = store_digests(ref)
+    d = digests(ref)
     assert d["truth_digest"] == rows[1]["truth_digest"] and d["store_digest"] == rows[1]["store_digest"]
 
     # a deleted store is the only one redone by --resume
@@ -155,5 +156,5 @@ def test_a_worker_killed_mid_sequence_is_retried_and_gives_the_undisturbed_store
     assert row["status"] == "done" and row["pid"] != killed and row["frames"] == 6
     ref = tmp_path / "ref"
     assert main(["generate", row["scene_file"], "-o", str(ref), "-q"]) == 0
-    d = store_digests(ref)
+    d = digests(ref)
     assert d["truth_digest"] == row["truth_digest"] and d["store_digest"] == row["store_digest"]

@@ -6,9 +6,9 @@ task always resumes a store it finds, so a retried task (a worker killed mid-seq
 continues where the killed one stopped and ends with the same store. ``DIR/index.json`` is
 rewritten atomically after each finished sequence.
 
-Digests, from the store's records (no array is re-read): ``truth_digest`` is the SHA-256 over
-the truth stream's digest and the digests of every radar frame's ``truth/`` arrays in frame
-order; ``store_digest`` over every record's digest (truth, IMU, radar and camera frames).
+A row's digests are those of :mod:`simtest.store.digest` (``truth_digest``, ``store_digest``,
+from the store's records). Next to ``index.json`` the same rows are written as a table,
+``index.parquet`` (:mod:`simtest.campaign.index` reads either).
 """
 
 from __future__ import annotations
@@ -20,39 +20,29 @@ import time
 from pathlib import Path
 from typing import Any
 
+from simtest.campaign.index import FORMAT, INDEX, write_index
 from simtest.campaign.spec import Campaign
 from simtest.campaign.variant import write_variant
-from simtest.errors import UsageError
+from simtest.errors import ScenarioError, SimtestError, UsageError
 
-INDEX = "index.json"
-FORMAT = "simtest-campaign-index"
+__all__ = ["FORMAT", "INDEX", "check_scenes", "default_threads", "run_campaign", "run_sequence", "write_scenes"]
 
 
-def store_digests(root: Path) -> dict[str, Any]:
-    """(truth_digest, store_digest, frame count) of the store ``root`` from its records."""
-    frames = root / "frames"
-    truth = json.loads((frames / "truth.json").read_text())
-    radar = [json.loads(p.read_text()) for p in sorted((frames / "radar").glob("*.json"))]
-    h = hashlib.sha256(truth["digest"].encode())
-    for r in radar:
-        for k in sorted(r["digests"]):
-            if k.startswith("truth/"):
-                h.update(f"{r['index']}:{k}:{r['digests'][k]}".encode())
-    s = hashlib.sha256()
-    records = [frames / "truth.json", frames / "imu.json"] + sorted(frames.glob("*/*.json"))
-    for p in records:
-        if p.is_file():
-            s.update(f"{p.relative_to(frames)}:{json.loads(p.read_text())['digest']}".encode())
-    return {"truth_digest": h.hexdigest(), "store_digest": s.hexdigest(), "frames": len(radar)}
+def default_threads(workers: int, cores: int | None = None) -> int:
+    """Threads of each of ``workers`` local workers: the cores shared out, at least one."""
+    return max(1, (cores or os.cpu_count() or 1) // max(1, workers))
 
 
 def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
     """Generate one store (resuming whatever is there); the Ray task body. Errors become a row, not a raise.
 
-    ``threads``: Dr.Jit worker threads of this process, so that N tasks on C cores use about C
-    threads in all instead of N x C.
+    ``threads``: Dr.Jit (LLVM backend) threads and BLAS/OpenMP threads of this process, so that
+    N tasks on C cores use about C threads in all instead of N x C (FINUFFT runs on one thread
+    already, ``simtest/radar/synthesis.py``).
     """
-    from simtest.errors import SimtestError
+    from threadpoolctl import threadpool_limits
+
+    from simtest.store.digest import digests
 
     t0 = time.perf_counter()
     try:
@@ -64,10 +54,10 @@ def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
         import drjit
 
         drjit.set_thread_count(max(1, int(threads)))
-        scenario = load_scene(scene_file)
-        generate(scenario, out, resume=Path(out).exists(), progress=False)
-        row = store_digests(Path(out))
-        row["status"] = "done"
+        with threadpool_limits(limits=max(1, int(threads))):
+            scenario = load_scene(scene_file)
+            generate(scenario, out, resume=Path(out).exists(), progress=False)
+        row: dict[str, Any] = {**digests(out), "status": "done"}
     except SimtestError as exc:
         row = {"status": "failed", "error": str(exc).splitlines()[0] if str(exc) else type(exc).__name__}
     except Exception as exc:  # noqa: BLE001 - a sequence's failure is recorded, the others go on
@@ -75,15 +65,13 @@ def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
         row = {"status": "failed", "error": f"{type(exc).__name__}: {msg}"}
     row["seconds"] = round(time.perf_counter() - t0, 3)
     row["pid"] = os.getpid()
+    row["threads"] = int(threads)
     return row
 
 
 def _write_index(out: Path, campaign: Campaign, rows: dict[str, dict]) -> None:
-    doc = {"format": FORMAT, "campaign": campaign.name, "campaign_file": str(campaign.source),
-           "campaign_sha256": campaign.sha256, "sequences": [rows[q.name] for q in campaign.sequences]}
-    tmp = out / (INDEX + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    os.replace(tmp, out / INDEX)
+    write_index(out, {"format": FORMAT, "campaign": campaign.name, "campaign_file": str(campaign.source),
+                      "campaign_sha256": campaign.sha256, "sequences": [rows[q.name] for q in campaign.sequences]})
 
 
 def write_scenes(campaign: Campaign, out: Path) -> dict[str, dict]:
@@ -94,26 +82,50 @@ def write_scenes(campaign: Campaign, out: Path) -> dict[str, dict]:
         scene = out / "scenes" / f"{q.name}.toml"
         data = write_variant(bases[q.base], q.values, q.frames, q.name, scene,
                              f"{campaign.source}: sequence {q.name}")
-        rows[q.name] = {"name": q.name, "spec": q.to_dict(), "split": q.split, "scene_file": str(scene),
-                        "scene_sha256": hashlib.sha256(data).hexdigest(), "status": "pending"}
+        rows[q.name] = {"name": q.name, "store": q.name, "spec": q.to_dict(), "split": q.split,
+                        "scene_file": str(scene), "scene_sha256": hashlib.sha256(data).hexdigest(),
+                        "status": "pending"}
     return rows
+
+
+def check_scenes(campaign: Campaign, rows: dict[str, dict], warn: bool = True) -> None:
+    """Load every written scene with the scene loader; its first error names the campaign and sequence."""
+    import warnings
+
+    from simtest.scenario import ScenarioWarning, load_scene
+
+    with warnings.catch_warnings():
+        if not warn:
+            warnings.simplefilter("ignore", ScenarioWarning)
+        for name, row in rows.items():
+            try:
+                load_scene(row["scene_file"])
+            except ScenarioError as exc:
+                raise ScenarioError(f"{campaign.source}: sequence {name}: {exc}") from None
 
 
 def _finished(out: Path, row: dict | None) -> bool:
     """True when an earlier index row says done and the store's records still give its digests."""
+    from simtest.store.digest import digests
+
     if not row or row.get("status") != "done":
         return False
-    store = out / row["name"]
     try:
-        d = store_digests(store)
-    except (OSError, ValueError, KeyError):
+        d = digests(out / row.get("store", row["name"]))
+    except (SimtestError, OSError, ValueError, KeyError):
         return False
     return d["truth_digest"] == row.get("truth_digest") and d["store_digest"] == row.get("store_digest")
-
-
 def run_campaign(campaign: Campaign, out: str | Path, *, address: str | None = None, workers: int = 1,
-                 resume: bool = False, progress: bool = True, max_retries: int = 2) -> dict[str, dict]:
-    """Generate every sequence of ``campaign`` under ``out``; returns the index rows by name."""
+                 threads: int | None = None, resume: bool = False, progress: bool = True,
+                 max_retries: int = 2) -> dict[str, dict]:
+    """Generate every sequence of ``campaign`` under ``out``; returns the index rows by name.
+
+    Every sequence's scene is written and loaded before Ray starts, so a variant the scene loader
+    refuses is one :class:`ScenarioError` before anything runs. ``threads``: threads of each task
+    (default: the cores shared among ``workers`` locally, one on a cluster, where a task holds one
+    CPU). With Ray already initialised (a caller's cluster or benchmark), that Ray is used and left
+    running.
+    """
     import ray
     from tqdm import tqdm
 
@@ -133,6 +145,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, address: str | None = N
             raise UsageError(f"{out / INDEX}: not a campaign index ({exc}); remove it or give another -o") from None
     out.mkdir(parents=True, exist_ok=True)
     rows = write_scenes(campaign, out)
+    check_scenes(campaign, rows, warn=False)
     todo = []
     for name, row in rows.items():
         prev = old.get(name)
@@ -155,7 +168,8 @@ def run_campaign(campaign: Campaign, out: str | Path, *, address: str | None = N
         started = True
     try:
         task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(run_sequence)
-        threads = max(1, (os.cpu_count() or 1) // workers) if not address else 1
+        if threads is None:
+            threads = default_threads(workers) if not address else 1
         pending = {task.remote(rows[n]["scene_file"], str(out / n), threads): n for n in todo}
         failures = 0
         with tqdm(total=len(rows), initial=len(rows) - len(todo), desc=f"campaign {campaign.name}",

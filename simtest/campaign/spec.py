@@ -25,9 +25,51 @@ import numpy as np
 
 from simtest.config import NAME_RE, Table, read_toml_bytes
 from simtest.scenario import limits as L
+from simtest.scenario.rig import ACTOR_KINDS
 
-#: keys that may vary, with what each takes (``docs/campaigns.md``)
-VARIED = ("ego_speed_mps", "seed", "radar_preset", "imu_preset", "actor_speed_scale", "scattering")
+#: campaign-only bounds (the scene loader checks the rest of every written scene)
+MAX_EGO_SHIFT_M = 50.0       # sideways shift of the ego's path: a few lanes or a street's width
+MAX_MOUNT_HEIGHT_M = 5.0     # radar mount above the ego origin (the ground): a truck's roof
+MAX_SPEED_SCALE = 10.0
+
+
+@dataclass(frozen=True)
+class Key:
+    """What a varied key takes: ``kind`` float, int, name (a preset) or choice (one of ``choices``).
+
+    ``named``: the key is a table of NAME -> values (``scattering.NAME``, ``actor_kind.NAME``).
+    """
+
+    kind: str
+    lo: float | None = None
+    hi: float | None = None
+    unit: str = ""
+    positive: bool = False
+    choices: tuple[str, ...] = ()
+    named: bool = False
+
+
+#: keys that may vary, with what each takes (``docs/campaigns.md``; effects in ``variant.py``). The order
+#: is that of the grid axes and of the random draws: new keys go at the end, so that a campaign file keeps
+#: its sequences.
+KEYS: dict[str, Key] = {
+    "ego_speed_mps": Key("float", 0.0, L.MAX_SPEED_MPS, "m/s"),
+    "seed": Key("int", 0, L.MAX_SEED),
+    "radar_preset": Key("name"),
+    "imu_preset": Key("name"),
+    "actor_speed_scale": Key("float", 0.0, MAX_SPEED_SCALE),
+    "scattering": Key("float", 0.0, 1.0, named=True),
+    "ego_heading_deg": Key("float", -180.0, 180.0, "deg"),
+    "ego_lateral_m": Key("float", -MAX_EGO_SHIFT_M, MAX_EGO_SHIFT_M, "m"),
+    "actors_count": Key("int", 0, L.MAX_OBJECTS),
+    "actor_kind": Key("choice", choices=ACTOR_KINDS, named=True),
+    "traffic_vehicles": Key("int", 0, L.MAX_TRAFFIC_VEHICLES),
+    "traffic_density": Key("float", None, 100.0, positive=True),
+    "radar_height_m": Key("float", 0.0, MAX_MOUNT_HEIGHT_M, "m"),
+    "radar_yaw_deg": Key("float", -180.0, 180.0, "deg"),
+    "radar_pitch_deg": Key("float", -90.0, 90.0, "deg"),
+}
+VARIED = tuple(KEYS)
 
 MAX_SEQUENCES = 100_000
 
@@ -82,19 +124,15 @@ def _values_list(t: Table, key: str, reader) -> list:
     return [reader(Table({"v": v}, t.file, f"{t.path}.{key}[{i}]"), "v") for i, v in enumerate(raw)]
 
 
-def _read_value(t: Table, key: str, kind: str):
-    """One value of varied key ``kind`` from ``t[key]``."""
-    if kind == "ego_speed_mps":
-        return t.float(key, min=0.0, max=L.MAX_SPEED_MPS, unit="m/s")
-    if kind == "seed":
-        return t.int(key, min=0, max=L.MAX_SEED)
-    if kind in ("radar_preset", "imu_preset"):
-        return t.name(key)
-    if kind == "actor_speed_scale":
-        return t.float(key, min=0.0, max=10.0)
-    if kind == "scattering_one":
-        return t.float(key, min=0.0, max=1.0)
-    raise AssertionError(kind)
+def _read_value(t: Table, key: str, spec: Key):
+    """One value of a varied key described by ``spec`` from ``t[key]``."""
+    if spec.kind == "float":
+        return t.float(key, min=spec.lo, max=spec.hi, positive=spec.positive, unit=spec.unit)
+    if spec.kind == "int":
+        return t.int(key, min=int(spec.lo), max=int(spec.hi), unit=spec.unit)
+    if spec.kind == "choice":
+        return t.str(key, choices=spec.choices)
+    return t.name(key)
 
 
 def _names(t: Table) -> list[str]:
@@ -105,23 +143,27 @@ def _names(t: Table) -> list[str]:
     return sorted(t._data)
 
 
-def _read_grid(t: Table) -> list[tuple[str, list]]:
-    """Grid axes in file order: [(key, values)]; ``scattering`` gives one axis per name."""
-    axes: list[tuple[str, list]] = []
-    for key in VARIED:
+def _read_keys(t: Table, read) -> list:
+    """``read(table, key, value key, spec)`` for every varied key of ``t`` in :data:`KEYS` order."""
+    out = []
+    for key, spec in KEYS.items():
         t.raw(key, None)  # known keys, for the hint of a misspelt one
         if not t.has(key):
             continue
-        if key == "scattering":
-            sc = t.table(key)
-            for name in _names(sc):
-                axes.append((f"scattering.{name}", _values_list(sc, name, lambda tt, k: _read_value(tt, k,
-                                                                                               "scattering_one"))))
-            sc.done()
+        if spec.named:
+            sub = t.table(key)
+            for name in _names(sub):
+                out.append(read(sub, name, f"{key}.{name}", spec))
+            sub.done()
         else:
-            axes.append((key, _values_list(t, key, lambda tt, k, kind=key: _read_value(tt, k, kind))))
+            out.append(read(t, key, key, spec))
     t.done()
-    return axes
+    return out
+
+
+def _read_grid(t: Table) -> list[tuple[str, list]]:
+    """Grid axes in :data:`KEYS` order: [(value key, values)]; a named key gives one axis per name."""
+    return _read_keys(t, lambda tt, k, vk, spec: (vk, _values_list(tt, k, lambda t2, k2: _read_value(t2, k2, spec))))
 
 
 @dataclass(frozen=True)
@@ -140,36 +182,22 @@ class _Draw:
         return float(rng.uniform(self.lo, self.hi))
 
 
-def _read_draw(t: Table, key: str, kind: str) -> _Draw:
+def _read_draw(t: Table, key: str, value_key: str, spec: Key) -> _Draw:
     d = t.table(key, required=True)
-    if kind in ("radar_preset", "imu_preset"):
-        choices = tuple(_values_list(d, "choices", lambda tt, k: _read_value(tt, k, kind)))
+    if spec.kind in ("name", "choice"):
+        choices = tuple(_values_list(d, "choices", lambda tt, k: _read_value(tt, k, spec)))
         d.done()
-        return _Draw(key, choices=choices)
-    lo, hi = _read_value(d, "min", kind), _read_value(d, "max", kind)
+        return _Draw(value_key, choices=choices)
+    lo, hi = _read_value(d, "min", spec), _read_value(d, "max", spec)
     if hi < lo:
         d.fail(f"max ({hi:g}) must be >= min ({lo:g})", "max")
     d.done()
-    return _Draw(key, lo, hi, integer=kind == "seed")
+    return _Draw(value_key, lo, hi, integer=spec.kind == "int")
 
 
 def _read_random(t: Table) -> tuple[int, list[_Draw]]:
     count = t.int("draws", 1, min=1, max=MAX_SEQUENCES)
-    draws: list[_Draw] = []
-    for key in VARIED:
-        t.raw(key, None)
-        if not t.has(key):
-            continue
-        if key == "scattering":
-            sc = t.table(key)
-            for name in _names(sc):
-                dd = _read_draw(sc, name, "scattering_one")
-                draws.append(_Draw(f"scattering.{name}", dd.lo, dd.hi))
-            sc.done()
-        else:
-            draws.append(_read_draw(t, key, key))
-    t.done()
-    return count, draws
+    return count, _read_keys(t, _read_draw)
 
 
 def _spec_name(base: str, frames: int | None, values: dict[str, Any]) -> str:
