@@ -130,6 +130,8 @@ class SolverConfig:
     rcs_samples: int = 100_000
     scatterer_cell_m: float = 0.2   # diffuse returns merge into fixed scatterers of this size
     diffuse_model: DiffuseModel = DiffuseModel.RAYS
+    intra_frame_motion: bool = True  # per-chirp delays and Doppler from the interaction points' motion
+    micro_doppler: bool = True       # people's limbs and cars' wheels move on their own (docs/motion.md)
 
 
 @dataclass(frozen=True)
@@ -311,7 +313,9 @@ def load_scene(path: str | Path) -> Scenario:
                           rcs_samples=so.int("rcs_samples", 100_000, min=1000, max=L.MAX_SAMPLES),
                           scatterer_cell_m=so.float("scatterer_cell_m", 0.2, min=0.0, max=L.MAX_CELL_M, unit="m"),
                           diffuse_model=DiffuseModel(so.str("diffuse_model", "rays",
-                                                            choices=tuple(m.value for m in DiffuseModel))))
+                                                            choices=tuple(m.value for m in DiffuseModel))),
+                          intra_frame_motion=so.bool("intra_frame_motion", True),
+                          micro_doppler=so.bool("micro_doppler", True))
     if not objects and not rig_kw["actors"] and "traffic" not in rig_kw:
         top.fail("the scene has no [[objects]], [[actors]] or [traffic]")
     scenario = Scenario(name=scene_name, description=description, seed=seed,
