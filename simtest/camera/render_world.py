@@ -1,12 +1,18 @@
-"""The camera of a :class:`~simtest.world.model.World`: its objects as textured render objects."""
+"""The camera of a :class:`~simtest.world.model.World`: its objects as textured render objects.
+
+An object with its own texture (an included mesh file's) shows it on its own UVs; one with its
+own colour shows its class's procedural texture recoloured to that colour (:func:`tint`); the
+others show the procedural texture of their class.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+import trimesh
 
 from simtest.camera.intrinsics import CameraIntrinsics
 from simtest.camera.renderer import CameraFrame, CameraRenderer, RenderObject
-from simtest.camera.textures import TILE_M, MaterialClass, make_texture
+from simtest.camera.textures import TILE_M, MaterialClass, make_texture, tint
 from simtest.scenario import CameraConfig
 
 _TEXTURE_TAG = 7_000_001  # seed tag of the texture generators
@@ -21,9 +27,17 @@ class WorldCamera:
         objects = []
         for o in world.objects:
             cls = MaterialClass(o.texture)
+            if o.image is not None:  # the mesh's own texture on its own UVs
+                objects.append(RenderObject(o.object_id, o.visual_mesh_local, texture=o.image))
+                continue
             rng = np.random.default_rng([seed, _TEXTURE_TAG, o.object_id])
-            objects.append(RenderObject(o.object_id, o.visual_mesh_local, texture=make_texture(cls, rng),
-                                        texture_tile_m=TILE_M[cls]))
+            tex = make_texture(cls, rng)
+            mesh = o.visual_mesh_local
+            if o.color_rgb is not None:
+                tex = tint(tex, o.color_rgb)
+                # a file's UVs belong to its own texture, not to a procedural tile
+                mesh = trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, process=False)
+            objects.append(RenderObject(o.object_id, mesh, texture=tex, texture_tile_m=TILE_M[cls]))
         self.renderer = CameraRenderer(self.intrinsics, objects, spp=config.spp, seed=seed)
         self._frame = 0
 

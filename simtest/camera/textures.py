@@ -239,6 +239,20 @@ _MAKERS = {
 }
 
 
+def tint(texture: np.ndarray, rgb_linear) -> np.ndarray:
+    """``texture`` uint8 sRGB [S, S, 3] recoloured so that its mean linear albedo is ``rgb_linear`` [3].
+
+    Keeps the pattern (its linear luminance relative to the mean), so an object shown in its own
+    colour still has the corners a feature tracker needs.
+    """
+    c = texture.astype(np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    lum = lin.mean(axis=2)
+    out = np.clip(lum[..., None] / max(float(lum.mean()), 1e-6) * np.asarray(rgb_linear, dtype=float), 0.0, 1.0)
+    out = np.where(out <= 0.0031308, 12.92 * out, 1.055 * out ** (1 / 2.4) - 0.055)
+    return _to_uint8(out)
+
+
 def make_texture(material: MaterialClass | str, rng: np.random.Generator, size_px: int = 256) -> np.ndarray:
     """Texture [size_px, size_px, 3] uint8 (sRGB) for a material class; see :data:`TILE_M` for its tile size."""
     return _MAKERS[MaterialClass(material)](rng, size_px)

@@ -1,7 +1,10 @@
 """Load and validate a scene file.
 
 A scene file has the tables ``[scene]``, ``[frames]``, ``[radar]``, ``[solver]`` and an
-array ``[[objects]]``; see ``scenes/corner_reflector.toml`` for a commented example.
+array ``[[objects]]``; see ``scenes/corner_reflector.toml`` for a commented example. Whole
+meshes (Mitsuba XML scenes, mesh files) come in through ``[[include]]``, one object per
+shape (:mod:`simtest.scenario.include`), and no ego or actor path may pass through them
+(:mod:`simtest.scenario.streets`).
 Every mistake is one :class:`~simtest.errors.ScenarioError` line naming the file, the key
 path and the fix. Targets beyond the radar's unambiguous range or velocity are legal
 (real scenes have them) and raise a :class:`ScenarioWarning` instead.
@@ -12,8 +15,9 @@ beyond :mod:`simtest.scenario.limits`) it returns a valid :class:`Scenario` or r
 one line; ``tests/test_scene_fuzz.py`` checks this on generated mutations of the shipped
 scenes. Checked at load, not at simulation time: names (:data:`simtest.config.NAME_RE`,
 unique, not one of the simulator's device names), materials of objects and actors at the
-carrier, IMU presets, camera settings, waypoint paths, highway-env settings, and that no
-box, cylinder or point-target occluder contains a fixed or constant-velocity radar.
+carrier, IMU presets, camera settings, waypoint paths, highway-env settings, that no
+box, cylinder or point-target occluder contains a fixed or constant-velocity radar, and
+that no path runs through an included building.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from simtest.config import Table, read_toml_bytes
 from simtest.errors import ScenarioError
 from simtest.radar.presets import RadarPreset, load_preset
 from simtest.scenario import limits as L
+from simtest.scenario.include import file_digest, read_include, shape_mesh
 from simtest.scenario.materials import read_material
 from simtest.scenario.rig import (
     ActorConfig,
@@ -86,6 +91,9 @@ class ObjectConfig:
     height_m: float = 0.0                   # cylinder
     mesh_file: Path | None = None           # mesh
     scale: float = 1.0                      # mesh
+    mesh_part: str = ""                     # included shape: node of mesh_file ("" the whole file)
+    mesh_transform: tuple[float, ...] = ()  # included shape: T_world_file [4, 4] row-major (else: centred)
+    color_rgb: tuple[float, float, float] | None = None  # included shape: the file's own colour (linear)
     rcs_m2: float = 0.0                     # point
     material: str = ""
     scattering_coefficient: float = 0.0
@@ -94,6 +102,11 @@ class ObjectConfig:
     @property
     def moving(self) -> bool:
         return any(v != 0.0 for v in self.velocity_mps)
+
+    @property
+    def included(self) -> bool:
+        """A shape of an ``[[include]]``: its mesh is ``mesh_transform`` applied to the file, less ``position_m``."""
+        return bool(self.mesh_transform)
 
     def position_at(self, t_s: float) -> np.ndarray:
         return np.asarray(self.position_m) + np.asarray(self.velocity_mps) * t_s
@@ -298,6 +311,20 @@ def load_scene(path: str | Path) -> Scenario:
         actors.append(read_actor(at, preset.fc_hz))
         _check_name(at, actors[-1].name, names, "actor")
     rig_kw["actors"] = tuple(actors)
+    include_files = []
+    for it in top.tables("include", max_count=L.MAX_OBJECTS):
+        file, shapes = read_include(it, path.parent, preset.fc_hz)
+        include_files.append(file)
+        for sh in shapes:
+            if len(objects) >= L.MAX_OBJECTS:
+                it.fail(f"the scene has more than {L.MAX_OBJECTS} objects with this include; crop it (crop_xy_m)")
+            obj = ObjectConfig(object_id=len(objects), name=sh.name, shape=Shape.MESH, position_m=sh.centre_m,
+                               rpy_rad=(0.0, 0.0, 0.0), velocity_mps=(0.0, 0.0, 0.0), mesh_file=sh.file,
+                               mesh_part=sh.part, mesh_transform=sh.T_world_file, color_rgb=sh.color_rgb,
+                               material=sh.material, scattering_coefficient=sh.scattering_coefficient,
+                               thickness_m=sh.thickness_m)
+            _check_name(it, obj.name, names, "object")
+            objects.append(obj)
     # waypoint paths become trajectories here, so that a path the builder refuses fails at load
     paths = [("ego", ego_t, rig_kw["ego"])] if rig_kw["ego"].kind is MotionKind.WAYPOINTS else []
     paths += [(a.name, at, a.motion) for a, at in zip(actors, actor_tables) if a.motion.kind is MotionKind.WAYPOINTS]
@@ -320,10 +347,14 @@ def load_scene(path: str | Path) -> Scenario:
         top.fail("the scene has no [[objects]], [[actors]] or [traffic]")
     scenario = Scenario(name=scene_name, description=description, seed=seed,
                         frames=frames, radar=radar, solver=solver, objects=tuple(objects), source=path.resolve(),
-                        sha256=hashlib.sha256(data).hexdigest(), **rig_kw)
+                        sha256=scene_digest(data, objects) if include_files else hashlib.sha256(data).hexdigest(),
+                        **rig_kw)
     for t in (top, s, fr, rd, so, *tables_done):
         t.done()
     _check_radar_clear(scenario, top.tables("objects"))
+    if include_files:
+        paths_t = {"ego": ego_t if rig else rd, **{a.name: at for a, at in zip(actors, actor_tables)}}
+        _check_streets(scenario, tracks, paths_t)
     if not solver.diffuse:
         warnings.warn(f"{path}: [solver] diffuse = false: flat faces return nothing to a monostatic "
                       "radar under specular reflection alone", ScenarioWarning, stacklevel=2)
@@ -331,7 +362,48 @@ def load_scene(path: str | Path) -> Scenario:
     return scenario
 
 
+def scene_digest(data: bytes, objects: list[ObjectConfig]) -> str:
+    """SHA-256 of a scene file with includes: its bytes and the digest of every file its shapes read."""
+    h = hashlib.sha256(data)
+    for f in dict.fromkeys(o.mesh_file for o in objects if o.included):  # each file once, in order
+        h.update(f"\n{f.name}:{file_digest(f)}".encode())
+    return h.hexdigest()
+
+
 # -- consistency of the geometry ------------------------------------------------------------
+def _check_streets(sc: Scenario, tracks: dict, tables: dict[str, Table]) -> None:
+    """No ego or actor path may pass through an included shape (:mod:`simtest.scenario.streets`)."""
+    from simtest.frames import rotation_from_rpy
+    from simtest.scenario.streets import HALF_WIDTH_M, Footprints, sample_trajectory
+
+    inc = [o for o in sc.objects if o.included]
+    meshes = []
+    for o in inc:
+        m, _ = shape_mesh(o.mesh_file, o.mesh_part, o.mesh_transform)
+        meshes.append((o.object_id, np.asarray(m.vertices, dtype=float), np.asarray(m.faces)))
+    fp = Footprints(meshes)
+    movers = [("ego", "ego", sc.ego)] + [(a.name, a.kind, a.motion) for a in sc.actors]
+    t0, t1 = _frame_span(sc)
+    for name, kind, motion in movers:
+        if motion.kind is MotionKind.TRAFFIC:
+            continue
+        if name in tracks:
+            t, xy, left, z = sample_trajectory(tracks[name])
+        else:  # fixed or constant velocity, over the frames
+            n = max(2, int(np.ceil(np.linalg.norm(motion.velocity_mps) * (t1 - t0) / 0.125)) + 1)
+            t = np.linspace(t0, t1, n)
+            p = np.asarray(motion.position_m) + np.outer(t, motion.velocity_mps)
+            xy, z = p[:, :2], float(p[0, 2])
+            left = np.broadcast_to(rotation_from_rpy(*motion.rpy_rad)[:2, 1], xy.shape)
+        hit = fp.first_blocked(xy, left, z, HALF_WIDTH_M.get(kind, 0.9))
+        if hit is not None:
+            k, oid = hit
+            who = "the ego" if name == "ego" else f"actor '{name}'"
+            key = "waypoints_xy_m" if name in tracks else "position_m"
+            tables[name].fail(f"{who} passes through '{sc.objects[oid].name}' at t = {t[k]:.2f} s (x = {xy[k, 0]:.1f}, "
+                              f"y = {xy[k, 1]:.1f} m); keep its path on the street", key)
+
+
 def _radar_track(sc: Scenario) -> tuple[np.ndarray, np.ndarray] | None:
     """(position at t = 0, velocity) of the radar in the world, or None for a non-linear ego."""
     from simtest.frames import rotation_from_rpy

@@ -13,25 +13,39 @@ import importlib.util
 from pathlib import Path
 
 
+def _sionna_file(*parts: str) -> Path | None:
+    spec = importlib.util.find_spec("sionna")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    for base in spec.submodule_search_locations:
+        path = Path(base).joinpath(*parts)
+        if path.exists():
+            return path
+    return None
+
+
+def _literal(path: Path | None, name: str):
+    """The literal value assigned to ``name`` anywhere in the Python file ``path``, or None."""
+    if path is None:
+        return None
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == name for t in node.targets):
+            return ast.literal_eval(node.value)
+    return None
+
+
+@functools.cache
+def itu_colors() -> dict[str, tuple[float, float, float]]:
+    """Material name -> the linear RGB colour Sionna RT shows it in (``ITURadioMaterial.ITU_MATERIAL_COLORS``)."""
+    table = _literal(_sionna_file("rt", "radio_materials", "itu_material.py"), "ITU_MATERIAL_COLORS")
+    return {k: tuple(float(c) for c in v) for k, v in (table or {}).items()}
+
+
 @functools.cache
 def itu_ranges_ghz() -> dict[str, list[tuple[float, float]]]:
     """Material name -> list of (f_min, f_max) ranges in GHz where ITU parameters exist."""
-    spec = importlib.util.find_spec("sionna")
-    if spec is None or not spec.submodule_search_locations:
-        return {}
-    for base in spec.submodule_search_locations:
-        path = Path(base) / "rt" / "radio_materials" / "itu.py"
-        if path.exists():
-            break
-    else:
-        return {}
-    tree = ast.parse(path.read_text())
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Assign) and any(
-                isinstance(t, ast.Name) and t.id == "ITU_MATERIALS_PROPERTIES" for t in node.targets):
-            table = ast.literal_eval(node.value)
-            return {name: sorted(ranges) for name, ranges in table.items() if name != "vacuum"}
-    return {}
+    table = _literal(_sionna_file("rt", "radio_materials", "itu.py"), "ITU_MATERIALS_PROPERTIES")
+    return {name: sorted(ranges) for name, ranges in (table or {}).items() if name != "vacuum"}
 
 
 def materials_at(fc_hz: float) -> list[str]:

@@ -3,7 +3,8 @@
 The local frame is centred on the object's centre (the pose of the scene file), so
 ``T_world_object @ vertex_local`` places it. Planes lie in the local x-y plane with
 their normal along +z, so an unrotated plane is a floor and a plane rotated by
-roll = 90 deg is a wall.
+roll = 90 deg is a wall. An included shape (``[[include]]``) is its file's triangles placed in
+the world by its ``mesh_transform``, less the object's centre (its ``position_m``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ POINT_TARGET_SIZE_M = 0.1  # display/occlusion cube of a point scatterer
 
 def local_mesh(obj: ObjectConfig) -> trimesh.Trimesh:
     """Triangle mesh of ``obj`` in its local frame [m]."""
+    if obj.included:
+        return included_mesh(obj)[0]
     if obj.shape is Shape.BOX:
         return trimesh.creation.box(extents=obj.size_m)
     if obj.shape is Shape.PLANE:
@@ -40,6 +43,15 @@ def local_mesh(obj: ObjectConfig) -> trimesh.Trimesh:
     mesh.apply_translation(-mesh.bounds.mean(axis=0))
     mesh.apply_scale(obj.scale)
     return mesh
+
+
+def included_mesh(obj: ObjectConfig) -> tuple[trimesh.Trimesh, np.ndarray | None]:
+    """(mesh in the local frame [m], the file's own texture uint8 [H, W, 3] or None) of an included shape."""
+    from simtest.scenario.include import shape_mesh
+
+    mesh, image = shape_mesh(obj.mesh_file, obj.mesh_part, obj.mesh_transform)
+    mesh.apply_translation(-np.asarray(obj.position_m))
+    return mesh, image
 
 
 def object_pose(obj: ObjectConfig, t_s: float) -> np.ndarray:

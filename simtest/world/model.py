@@ -15,7 +15,9 @@ import trimesh
 
 from simtest.frames import make_pose, rotation_from_rpy
 from simtest.scenario import ObjectConfig, Scenario, Shape
-from simtest.world.meshes import POINT_TARGET_SIZE_M, local_mesh
+from simtest.world.meshes import POINT_TARGET_SIZE_M, included_mesh, local_mesh
+
+GROUND_HEIGHT_M = 0.5   # an included shape lower and flatter than this is ground (road texture)
 
 
 class Motion:
@@ -126,6 +128,8 @@ class WorldObject:
     visual_mesh_local: trimesh.Trimesh
     motion: Motion
     texture: str = "generic"           # procedural texture class for the camera
+    color_rgb: tuple[float, float, float] | None = None  # own colour (linear RGB): tints the texture
+    image: np.ndarray | None = None    # own texture uint8 [H, W, 3] on the mesh's UVs (replaces the procedural one)
 
 
 @dataclass
@@ -155,6 +159,8 @@ class World:
 
 def static_object(obj: ObjectConfig) -> WorldObject:
     """A scene-file object: its mesh in its centred local frame, constant velocity."""
+    if obj.included:
+        return included_object(obj)
     mesh = local_mesh(obj)
     motion = ConstantVelocityMotion(make_pose(rotation_from_rpy(*obj.rpy_rad), obj.position_m), obj.velocity_mps)
     radio = RadioModel(shape=obj.shape, mesh_local=mesh, material=obj.material,
@@ -163,6 +169,17 @@ def static_object(obj: ObjectConfig) -> WorldObject:
     texture = {Shape.PLANE: "road" if abs(obj.rpy_rad[0]) < 0.1 else "facade", Shape.BOX: "facade"}.get(
         obj.shape, "generic")
     return WorldObject(obj.object_id, obj.name, "static", radio, mesh, motion, texture)
+
+
+def included_object(obj: ObjectConfig) -> WorldObject:
+    """An included shape: static, its own colour and texture; flat low shapes show a road texture."""
+    mesh, image = included_mesh(obj)
+    radio = RadioModel(shape=Shape.MESH, mesh_local=mesh, material=obj.material,
+                       scattering_coefficient=obj.scattering_coefficient, thickness_m=obj.thickness_m)
+    lo, hi = mesh.bounds + np.asarray(obj.position_m)[2] * np.array([0, 0, 1])
+    ground = hi[2] - lo[2] < GROUND_HEIGHT_M and hi[2] < GROUND_HEIGHT_M
+    return WorldObject(obj.object_id, obj.name, "static", radio, mesh, Motion(make_pose(np.eye(3), obj.position_m)),
+                       "road" if ground else "facade", color_rgb=obj.color_rgb, image=image)
 
 
 def point_cube(centre) -> trimesh.Trimesh:
