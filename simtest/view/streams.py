@@ -190,7 +190,8 @@ def log_radar(rec: rr.RecordingStream, reader: SequenceReader, frames: list[int]
     rec.log("radar/rdm", rr.TextDocument(
         f"Channel-integrated range-Doppler map [dBW], colour from {noise_db - 3:.1f} to {vmax:.1f} dBW. "
         f"Rows: range bins, {r_axis[0]:.2f} m at the bottom to {r_axis[-1]:.2f} m at the top; columns: Doppler "
-        f"bins ({f} image columns each), {v_axis[0]:.2f} m/s on the left to {v_axis[-1]:.2f} m/s on the right (positive approaching). "
+        f"bins ({f} image columns each), {v_axis[0]:.2f} m/s on the left to {v_axis[-1]:.2f} m/s on the right "
+        "(positive approaching). "
         "Red squares: multipath-dominated cells (>= half the cell's path energy over >= 2 interactions, "
         "cell energy > 6 dB over the noise of one integrated cell)."), static=True)
     log_classes(rec, "world/radar")
@@ -211,8 +212,8 @@ def log_radar(rec: rr.RecordingStream, reader: SequenceReader, frames: list[int]
 
         real_xyz = to_radar(pt.first_point_world_m[single & visible])
         mp_xyz = to_radar(pt.apparent_position_world_m[~single & visible])
-        rec.log("world/radar/paths/real", rr.Points3D(real_xyz, class_ids=np.full(len(real_xyz), SINGLE_PATH, np.uint16),
-                                                      radii=rr.Radius.ui_points(1.5)))
+        rec.log("world/radar/paths/real", rr.Points3D(
+            real_xyz, class_ids=np.full(len(real_xyz), SINGLE_PATH, np.uint16), radii=rr.Radius.ui_points(1.5)))
         rec.log("world/radar/paths/multipath", rr.Points3D(
             mp_xyz, class_ids=np.full(len(mp_xyz), MULTIPATH_PATH, np.uint16), radii=rr.Radius.ui_points(1.5)))
 
