@@ -1,17 +1,28 @@
-"""Campaign throughput on Ray: ``python benchmarks/campaign.py [--frames 10] [--sequences 6]``.
+"""Campaign throughput on Ray: ``python benchmarks/campaign.py [--frames 10] [--sequences 6] [--repeats 3]``.
 
 Runs one campaign of ``--sequences`` sequences (the corner reflector scene over a grid of seeds, ``--frames``
-radar frames each) twice, with 1 and then 2 local Ray workers, each into a fresh temporary directory, and
-prints radar frames per second of each run (wall clock, Ray start included) and their ratio. The stores of
-both runs must have the same digests (checked). Last line: ``fps_1=X fps_2=Y scaling=Z`` (goal: Z >= 0.8 x
-the number of workers on an otherwise idle machine, here 1.6).
+radar frames each) with 1 and with 2 local Ray workers, ``--repeats`` times each (alternating which goes
+first), each run into a fresh temporary directory, and prints radar frames per second of each run and the
+ratio of the medians.
+
+What the clock covers: :func:`simtest.campaign.runner.run_campaign` on a Ray that is already started, with
+one worker process per CPU already up and past its imports (Mitsuba, Dr.Jit, the simulator): writing and
+checking the scenes, every task, every index write. Ray's start and the workers' imports are timed apart
+and printed (``ray_start``), not counted: a campaign of thousands of sequences pays them once.
+
+Threads: ``--threads N`` gives every task N Dr.Jit/BLAS threads; by default each run uses the campaign's
+default, the cores shared among the workers (so on 2 cores the 1-worker run's Dr.Jit already uses both
+cores, and the ratio measures what the second process adds over the second thread). ``--threads 1``
+measures worker scaling at one core per worker. The stores of every run must have the same digests
+(checked). Last line: ``fps_1=X fps_2=Y scaling=Z`` (goal: Z >= 0.8 x the number of workers on an otherwise
+idle machine, here 1.6).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
+import os
+import statistics
 import sys
 import tempfile
 import time
@@ -37,36 +48,83 @@ by = "none"
 """
 
 
-def run(workers: int, frames: int, sequences: int, tmp: Path) -> tuple[float, dict]:
-    camp = tmp / f"c{workers}.toml"
-    camp.write_text(CAMPAIGN.format(frames=frames, scene=ROOT / "scenes" / "corner_reflector.toml",
-                                    seeds=list(range(1, sequences + 1))))
-    out = tmp / f"out{workers}"
+def _warm() -> int:
+    """A worker's imports (the task body's first seconds), done before the clock starts."""
+    import simtest.pipeline  # noqa: F401
+    from simtest.llvm import import_mitsuba
+
+    import_mitsuba()
+    time.sleep(0.5)  # hold the CPU so that the next warm task starts another worker
+    return os.getpid()
+
+
+def run(workers: int, threads: int | None, campaign, out: Path) -> tuple[float, float, dict[str, str]]:
+    """(seconds of the campaign, seconds of Ray's start and warm-up, {sequence: store digest})."""
+    import ray
+
+    from simtest.campaign.runner import run_campaign
+    from simtest.llvm import configure_llvm
+
+    env = {"DRJIT_LIBLLVM_PATH": configure_llvm(dict(os.environ))}
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "simtest.cli", "campaign", str(camp), "-o", str(out), "--workers",
-                    str(workers), "-q"], check=True)
-    wall = time.perf_counter() - t0
-    rows = json.loads((out / "index.json").read_text())["sequences"]
-    return wall, {r["spec"]["seed"] if isinstance(r.get("spec"), dict) and "seed" in r["spec"] else r["name"]:
-                  r["store_digest"] for r in rows}
+    ray.init(num_cpus=workers, include_dashboard=False, runtime_env={"env_vars": env}, log_to_driver=False,
+             logging_level="ERROR")
+    try:
+        warm = ray.remote(num_cpus=1)(_warm)
+        pids = ray.get([warm.remote() for _ in range(workers)])
+        if len(set(pids)) != workers:
+            print(f"note: warm-up reached {len(set(pids))} of {workers} workers", file=sys.stderr)
+        start_s = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        rows = run_campaign(campaign, out, workers=workers, threads=threads, progress=False)
+        wall = time.perf_counter() - t1
+    finally:
+        ray.shutdown()
+    bad = [r["name"] for r in rows.values() if r["status"] != "done"]
+    if bad:
+        raise SystemExit(f"error: sequences failed: {', '.join(bad)}")
+    return wall, start_s, {n: r["store_digest"] for n, r in rows.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--sequences", type=int, default=6)
+    ap.add_argument("--repeats", type=int, default=3, help="runs per worker count; medians are reported")
+    ap.add_argument("--threads", type=int, help="threads per task (default: cores // workers, as simtest campaign)")
     args = ap.parse_args(argv)
+    sys.path.insert(0, str(ROOT))
+    from simtest.campaign import load_campaign
+
+    n = args.frames * args.sequences
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    starts: dict[int, list[float]] = {1: [], 2: []}
+    digests: list[dict[str, str]] = []
+    load0 = os.getloadavg()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        w1, dig1 = run(1, args.frames, args.sequences, tmp)
-        w2, dig2 = run(2, args.frames, args.sequences, tmp)
-    n = args.frames * args.sequences
-    if sorted(dig1.values()) != sorted(dig2.values()):
-        print("error: the 1- and 2-worker runs gave different stores", file=sys.stderr)
+        camp = tmp / "bench.toml"
+        camp.write_text(CAMPAIGN.format(frames=args.frames, scene=ROOT / "scenes" / "corner_reflector.toml",
+                                        seeds=list(range(1, args.sequences + 1))))
+        campaign = load_campaign(camp)
+        for rep in range(args.repeats):
+            for w in ((1, 2) if rep % 2 == 0 else (2, 1)):
+                wall, start_s, dig = run(w, args.threads, campaign, tmp / f"out{w}-{rep}")
+                walls[w].append(wall)
+                starts[w].append(start_s)
+                digests.append(dig)
+                print(f"run {rep + 1}, {w} worker{'s' if w > 1 else ''}: {wall:.1f} s, {n / wall:.2f} fps "
+                      f"(ray_start {start_s:.1f} s, not counted)", flush=True)
+    load1 = os.getloadavg()
+    if any(dg != digests[0] for dg in digests):
+        print("error: the runs gave different stores", file=sys.stderr)
         return 1
-    fps1, fps2 = n / w1, n / w2
-    print(f"{args.sequences} sequences x {args.frames} frames: 1 worker {w1:.1f} s, 2 workers {w2:.1f} s "
-          "(wall clock, local Ray start included); stores identical")
+    fps1, fps2 = n / statistics.median(walls[1]), n / statistics.median(walls[2])
+    threads = f"{args.threads} thread(s) per task" if args.threads else "threads per task = cores // workers"
+    print(f"{args.sequences} sequences x {args.frames} frames, {args.repeats} runs each, medians; {threads} "
+          f"({os.cpu_count()} cores); Ray started and workers warmed before the clock (median ray_start 1 worker "
+          f"{statistics.median(starts[1]):.1f} s, 2 workers {statistics.median(starts[2]):.1f} s); load average "
+          f"{load0[0]:.2f} before, {load1[0]:.2f} after; stores identical")
     print(f"fps_1={fps1:.2f} fps_2={fps2:.2f} scaling={fps2 / fps1:.2f}")
     return 0
 

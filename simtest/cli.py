@@ -179,8 +179,10 @@ def _cmd_campaign(args) -> int:
             load_scene(row["scene_file"])  # every sequence's scene passes the scene loader
             print(f"{row['name']}  {row['split']:<10}  {row['scene_sha256'][:16]}  {row['spec']['values']}")
         return 0
-    rows = run_campaign(c, args.output, address=args.address, workers=args.workers, resume=args.resume,
-                        progress=not args.quiet)
+    if args.threads is not None and args.threads < 1:
+        raise UsageError(f"--threads must be >= 1, got {args.threads}")
+    rows = run_campaign(c, args.output, address=args.address, workers=args.workers, threads=args.threads,
+                        resume=args.resume, progress=not args.quiet)
     failed = [r for r in rows.values() if r["status"] != "done"]
     for r in failed:
         print(f"error: {args.campaign}: sequence {r['name']}: {r.get('error', r['status'])}", file=sys.stderr)
@@ -244,6 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output directory (stores, scenes/, index.json)")
     p.add_argument("--address", help="Ray cluster address HEAD:6379 (default: start a local Ray)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local Ray workers (default: cores)")
+    p.add_argument("--threads", type=int, help="Dr.Jit threads per task (default: cores // workers; 1 with --address)")
     p.add_argument("--resume", action="store_true", help="finish an interrupted or partly failed campaign")
     p.add_argument("--dry-run", action="store_true", help="write the scene files and list the sequences only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from mmemp.errors import MmempError
 
-__all__ = ["add_commands", "main"]
+__all__ = ["add_commands", "main", "training_stores"]
 
 
 def _positive_int(text: str) -> int:
@@ -34,6 +34,31 @@ def _fmt(x, spec: str = ".3f") -> str:
 # -- train generator ----------------------------------------------------------------------------------
 
 
+def training_stores(data: list[str], val: list[str] | None, index: str | None) -> tuple[list, list | None]:
+    """(training stores, validation stores or None) from DATA, --val and --index.
+
+    With ``index`` (a campaign's ``DIR/index.json``, :mod:`simtest.campaign.index`): the done
+    sequences of its train split train, those of its validation split validate (unless ``val``
+    names other stores; with neither, ``--val-fraction`` of the train split is held out).
+    """
+    if index is None:
+        if not data:
+            raise MmempError("train generator: give training stores (DATA ...) or a campaign index (--index "
+                             "DIR/index.json)")
+        return list(data), val
+    if data:
+        raise MmempError(f"train generator: --index {index} and the stores {' '.join(data)} exclude each other; "
+                         "give one of them")
+    from simtest.campaign.index import stores
+
+    train = stores(index, "train")
+    if not train:
+        raise MmempError(f"{index}: no finished sequence in the train split (see its rows' status and split)")
+    if val is None:
+        val = [str(p) for p in stores(index, "validation")] or None
+    return [str(p) for p in train], val
+
+
 def _cmd_train_generator(args) -> int:
     from mmemp.models.train import TrainConfig, train_generator
 
@@ -51,7 +76,8 @@ def _cmd_train_generator(args) -> int:
     config = TrainConfig(**kw)
     argv = getattr(args, "argv", None) or sys.argv[1:]
     command = "mmemp " + " ".join(shlex.quote(a) for a in argv)
-    result = train_generator(args.data, args.output, config, val_stores=args.val, resume=args.resume,
+    data, val = training_stores(args.data, args.val, args.index)
+    result = train_generator(data, args.output, config, val_stores=val, resume=args.resume,
                              progress=not args.quiet, command=command)
     last = result.history[-1] if result.history else None
     best = next((h for h in result.history if h["epoch"] == result.best_epoch), None)
@@ -143,14 +169,18 @@ def add_commands(subparsers) -> None:
         description="Train the generator that marks which RD cells hold real targets, on the radar frames of "
                     "the given stores. Writes RUN_DIR/{best.pt, last.pt, history.json, loss_curve.png, config.json}. "
                     "Defaults train a useful model on ~500 frames in ~15 min on 2 CPU cores.")
-    g.add_argument("data", nargs="+", metavar="DATA",
-                   help="training sequence stores, or directories holding stores")
+    g.add_argument("data", nargs="*", metavar="DATA",
+                   help="training sequence stores, or directories holding stores (or --index)")
+    g.add_argument("--index", metavar="DIR/index.json",
+                   help="a campaign's index (`simtest campaign`): its train split trains, its validation split "
+                        "validates (instead of DATA and --val)")
     g.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="run directory")
     g.add_argument("--labels", choices=("truth", "dvir", "conventional"), default="truth",
                    help="label matrices: exact cell truth, or the (dynamic / conventional) VI reconstruction "
                         "(default truth)")
     g.add_argument("--val", nargs="+", metavar="VAL",
-                   help="validation stores (default: hold out --val-fraction of the DATA stores, by sequence)")
+                   help="validation stores (default: the --index validation split, else hold out --val-fraction "
+                        "of the training stores, by sequence)")
     g.add_argument("--val-fraction", type=float, help="share of stores held out without --val (default 0.2)")
     g.add_argument("--mode", choices=("gan", "plain"), default="gan",
                    help="gan: focal loss + adversarial critic (the paper's); plain: focal loss only (default gan)")

@@ -36,9 +36,11 @@ def default_threads(workers: int, cores: int | None = None) -> int:
 def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
     """Generate one store (resuming whatever is there); the Ray task body. Errors become a row, not a raise.
 
-    ``threads``: Dr.Jit (LLVM backend) threads and BLAS/OpenMP threads of this process, so that
-    N tasks on C cores use about C threads in all instead of N x C (FINUFFT runs on one thread
-    already, ``simtest/radar/synthesis.py``).
+    ``threads``: Dr.Jit (LLVM backend) threads of this process, so that N tasks on C cores use
+    about C threads in all instead of N x C. BLAS and OpenMP pools are held at one thread whatever
+    ``threads`` is: their reductions round differently with another thread count, and a store
+    must not depend on how many workers made it (FINUFFT runs on one thread already,
+    ``simtest/radar/synthesis.py``).
     """
     from threadpoolctl import threadpool_limits
 
@@ -54,7 +56,7 @@ def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
         import drjit
 
         drjit.set_thread_count(max(1, int(threads)))
-        with threadpool_limits(limits=max(1, int(threads))):
+        with threadpool_limits(limits=1):
             scenario = load_scene(scene_file)
             generate(scenario, out, resume=Path(out).exists(), progress=False)
         row: dict[str, Any] = {**digests(out), "status": "done"}
