@@ -24,16 +24,21 @@ Sionna dispatch over one callable per target, whose kernels grow with the batch.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+from scipy.constants import speed_of_light
 
 from simtest.frames import transform_points
 from simtest.llvm import import_mitsuba
+from simtest.motion.articulated import RCS_SHARE, WalkingModel
 from simtest.radar.diffuse import SPACING_PER_RANGE_RES, anchored_diffuse, scatterer_paths, seed_scatterers
-from simtest.radar.paths import RadarPaths
+from simtest.radar.paths import RadarPaths, vertex_path_rate
 from simtest.radar.processing import noise_cell_power_w
 from simtest.radar.scatterers import merge_diffuse
 from simtest.scenario import Scenario, Shape
 from simtest.scenario.loader import DiffuseModel
+from simtest.world.actors import ACTOR_SIZES, vehicle_wheels, wheel_velocity
 from simtest.world.model import World, build_world
 
 _INVALID = 0xFFFFFFFF
@@ -42,6 +47,7 @@ MIN_SCATTERER_SNR = 1e-2       # fixed diffuse scatterers weaker than this x one
 RCS_BATCH = 128                 # point targets per RCSSolver call (memory per call, see module doc)
 RCS_LEGS_PER_TARGET = 100_000   # cap of the per-scattering-point leg buffer (unique specular chains)
 RCS_HASH_SIZE = 2**18           # specular-chain hash table per scattering point (Sionna: >= 1e6)
+VEHICLE_KINDS = ("car", "truck")  # actor kinds whose meshes have spinning wheels (simtest.world.actors)
 
 
 class _TargetSubset:
@@ -197,7 +203,94 @@ class RadioScene:
             parts.append(merge_diffuse(traced, poses, cfg.scatterer_cell_m, self.scenario.seed))
         if self._rcs_solver is not None:
             parts.extend(self._point_target_paths(seed))
-        return RadarPaths.concat(parts)
+        paths = RadarPaths.concat(parts)
+        if cfg.intra_frame_motion:
+            paths = self._kinematics(paths, t_s, cfg.micro_doppler)
+        return paths
+
+    def _kinematics(self, paths: RadarPaths, t_s: float, micro_doppler: bool) -> RadarPaths:
+        """Doppler and delay rate of every path from the motion of its interaction points (docs/motion.md).
+
+        Each vertex moves with its object's rigid motion, v_o + omega_o x (x - p_o) (the ego's
+        radar with its own velocity); with ``micro_doppler`` a vehicle's wheels spin and a
+        walking person's return splits into the scatterers of :class:`WalkingModel`'s segments.
+        """
+        if not len(paths):
+            return paths
+        vel = np.zeros(paths.vertices_world_m.shape)
+        for oid, obj in self._moving.items():
+            m = paths.objects == oid
+            if not m.any():
+                continue
+            T = obj.motion.pose(t_s)
+            x = paths.vertices_world_m[m]
+            v = obj.motion.velocity(t_s) + np.cross(obj.motion.angular_velocity(t_s), x - T[:3, 3])
+            if micro_doppler and obj.kind in VEHICLE_KINDS:
+                body = (x - T[:3, 3]) @ T[:3, :3]
+                v_fwd = float(obj.motion.velocity(t_s) @ T[:3, 0])
+                v = v + wheel_velocity(body, v_fwd, vehicle_wheels(obj.radio.mesh_local.bounds)) @ T[:3, :3].T
+            vel[m] = v
+        T_r = self.world.T_world_radar(t_s)
+        if micro_doppler:
+            paths, vel = self._walkers(paths, vel, t_s, T_r)
+        rate = vertex_path_rate(paths.vertices_world_m, paths.n_interactions, T_r[:3, 3],
+                                np.asarray(self.world.radar_velocity(t_s), dtype=np.float64), vel)
+        return replace(paths, doppler_hz=-rate / self.scenario.radar.preset.wavelength_m,
+                       delay_rate=rate / speed_of_light)
+
+    def _walkers(self, paths: RadarPaths, vel: np.ndarray, t_s: float, T_world_radar: np.ndarray):
+        """Paths through a moving person's point target, each split into its segments' scatterers."""
+        walkers = [o for o in self._moving.values() if o.kind == "pedestrian" and o.radio.shape is Shape.POINT]
+        if not walkers:
+            return paths, vel
+        r = T_world_radar[:3, 3]
+        keep = np.ones(len(paths), bool)
+        new_paths, new_vel = [], []
+        n_int = paths.n_interactions
+        for obj in walkers:
+            hit = (paths.objects == obj.object_id) & (paths.interaction_types == _SENSING)
+            rows = np.flatnonzero(hit.any(axis=1))
+            if not len(rows):
+                continue
+            cols = hit[rows].argmax(axis=1)
+            T = obj.motion.pose(t_s)
+            v0 = obj.motion.velocity(t_s)
+            speed = float(np.hypot(v0[0], v0[1]))
+            model = WalkingModel(height_m=ACTOR_SIZES["pedestrian"][2])
+            pts, vrel = model.scatterers(t_s, speed)
+            # the walk frame: x along the horizontal velocity, z up, origin at the body origin
+            ex = np.array([v0[0], v0[1], 0.0]) / speed if speed >= 1e-9 else T[:3, 0]
+            R = np.stack([ex, np.cross([0.0, 0.0, 1.0], ex), [0.0, 0.0, 1.0]], axis=1)
+            xw = pts @ R.T + T[:3, 3]
+            vw = v0 + np.cross(obj.motion.angular_velocity(t_s), xw - T[:3, 3]) + vrel @ R.T
+            n_s = len(xw)
+            rep = np.repeat(rows, n_s)
+            col = np.repeat(cols, n_s)
+            seg = np.tile(np.arange(n_s), len(rows))
+            sub = paths.select(rep)
+            verts = sub.vertices_world_m.copy()
+            last = n_int[rep] - 1
+            idx = np.arange(len(rep))
+            old = verts[idx, col]
+            prev = np.where((col == 0)[:, None], r, verts[idx, np.maximum(col - 1, 0)])
+            nxt = np.where((col == last)[:, None], r, verts[idx, np.minimum(col + 1, verts.shape[1] - 1)])
+            new = xw[seg]
+            d_len = (np.linalg.norm(new - prev, axis=1) + np.linalg.norm(nxt - new, axis=1)
+                     - np.linalg.norm(old - prev, axis=1) - np.linalg.norm(nxt - old, axis=1))
+            verts[idx, col] = new
+            u_new = (new - r) / np.maximum(np.linalg.norm(new - r, axis=1), 1e-12)[:, None] @ T_world_radar[:3, :3]
+            u_tx = np.where((col == 0)[:, None], u_new, sub.u_tx_radar)
+            u_rx = np.where((col == last)[:, None], u_new, sub.u_rx_radar)
+            new_paths.append(replace(sub, a=sub.a * np.sqrt(RCS_SHARE[seg]), tau_s=sub.tau_s + d_len / speed_of_light,
+                                     u_tx_radar=u_tx, u_rx_radar=u_rx, vertices_world_m=verts))
+            v = vel[rep].copy()
+            v[idx, col] = vw[seg]
+            new_vel.append(v)
+            keep[rows] = False
+        if not new_paths:
+            return paths, vel
+        return (RadarPaths.concat([paths.select(keep), *new_paths]),
+                np.concatenate([vel[keep], *new_vel]))
 
     def _scatterer_paths(self, rays: RadarPaths, poses: dict[int, np.ndarray], t_s: float) -> RadarPaths:
         """The fixed surface scatterers that carry the energy of the single-bounce diffuse ``rays``."""
