@@ -138,7 +138,8 @@ def _cmd_report(args) -> int:
 
 # Stages that register their own subcommands (each module: ``add_commands(subparsers)``, light imports only).
 COMMAND_MODULES: tuple[str, ...] = ("mmemp.recon.cli", "mmemp.models.cli", "mmemp.refine.cli",
-                                   "mmemp.ablation", "mmemp.regress", "mmemp.datasets.cli", "mmemp.studies.cli")
+                                   "mmemp.studies.ablation", "mmemp.regress", "mmemp.datasets.cli",
+                                   "mmemp.studies.cli")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -16,7 +16,7 @@ file: one :class:`SplitError` line naming the file and the key) and gives each s
   object order, moving objects, ``[[actors]]``, ``[traffic]``, the ego and the sensors are left
   out. Two sequences with one geometry hash drive through the same static world.
 
-Used by ``reports/refine/make_data.py`` (the stores) and ``tests/test_split.py`` (no test scene
+Used by the studies' data steps (:func:`mmemp.studies.common.split_stores`) and ``tests/test_split.py`` (no test scene
 in train or validation; the geometries flagged ``unseen`` in no train or validation sequence).
 """
 

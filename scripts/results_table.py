@@ -143,7 +143,7 @@ def dvir_rows() -> list[tuple[str, str, str]]:
            f"free; median 3-D error {src['paper-literal']['dyn_cam_median_m']:.1f} m as printed), the ground-plane "
            f"variant reaches {src['ground-plane']['dyn_cam_median_m']:.2f} m, conventional triangulation "
            f"{src['conventional']['dyn_cam_median_m']:.1f} m on the moving features")
-    return [("Can the paper's DVIR recover moving features?", ans, "[`reports/dvir/`](reports/dvir/dvir.md)")]
+    return [("Can the paper's DVIR recover moving features?", ans, "[`reports/dvir/`](reports/dvir/README.md)")]
 
 
 def real_rows() -> list[tuple[str, str, str]]:

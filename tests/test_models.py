@@ -361,7 +361,7 @@ def test_inference_path_gives_the_plain_networks_detections(store):
 
 
 def test_matched_clutter_interpolates_between_sweep_points():
-    from mmemp.models.compare import at_clutter
+    from mmemp.studies.generator import at_clutter
 
     rows = [{"threshold_db": t, "clutter_per_frame": c, "rpcdl_pct": r, "chamfer_m": 1.0, "modified_hausdorff_m": 2.0,
              "points_per_frame": 3.0 * c, "multipath_per_frame": None}
@@ -371,3 +371,14 @@ def test_matched_clutter_interpolates_between_sweep_points():
     assert a["points_per_frame"] == pytest.approx(90.0) and a["multipath_per_frame"] is None
     assert at_clutter(rows, 10.0)["rpcdl_pct"] == pytest.approx(20.0)
     assert at_clutter(rows, 5.0) is None and at_clutter(rows, 41.0) is None
+
+
+def test_generator_scene_variants_are_the_committed_scene_files():
+    """The study's data step rebuilds the split's generator scenes byte for byte (their hashes are frozen)."""
+    from mmemp.studies.generator import SCENES_DIR, ensure_scenes, scene_variants
+
+    variants = scene_variants()
+    assert len(variants) == 8
+    for name, text in variants.items():
+        assert (SCENES_DIR / name).read_text() == text, name
+    assert ensure_scenes() == []  # nothing missing, nothing rewritten

@@ -471,26 +471,28 @@ def test_regress_gate_passes_on_itself_fails_on_a_worse_cloud_and_refuses_other_
 def test_refinement_report_runs_end_to_end(store, tmp_path):
     """The report trains its classifiers on the split's train drive, picks their thresholds on the validation
     drive and scores the test drive at those fixed operating points."""
-    from mmemp.refine.report import main as report_main
+    from mmemp.studies import run_study
     from simtest.pipeline import generate
     from simtest.scenario import load_scene
 
     data = tmp_path / "data"
-    data.mkdir()
-    (data / "test_drive").symlink_to(store)
+    (data / "stores").mkdir(parents=True)
+    (data / "stores" / "test_drive").symlink_to(store)
     drives = [("train_drive", "train", 5), ("val_drive", "validation", 6)]
     for name, _, seed in drives:
         scene = tmp_path / f"{name}.toml"
         scene.write_text(RIG.replace("seed = 4", f"seed = {seed}").replace("count = 7", "count = 6"))
-        generate(load_scene(scene), data / name, progress=False)
+        generate(load_scene(scene), data / "stores" / name, progress=False)
     (tmp_path / "test_drive.toml").write_text(RIG)
     split = tmp_path / "split.toml"
     rows = [("test_drive", "test", 4)] + drives
     split.write_text('[split]\nname = "t"\ndescription = "test"\n' + "".join(
         f'[[sequence]]\nname = "{n}"\nsplit = "{p}"\nuses = ["refine"]\nscene = "{n}.toml"\n' for n, p, _ in rows))
     out = tmp_path / "report"
-    assert report_main([str(data), "--split", str(split), "--seeds", "0", "1", "--nees-runs", "1", "-o",
-                        str(out)]) == 0
+    out.mkdir()
+    (out / "study.toml").write_text(f'study = "refine"\nseeds = [0, 1]\nsplit = "{split}"\n[refine]\nnees_runs = 1\n')
+    # the stores exist, so the data step keeps them; the classifiers go to DATA/models
+    run_study(out / "study.toml", data_dir=data)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["protocol"]["train"] == ["train_drive"] and summary["protocol"]["test"] == ["test_drive"]
     sec = summary["sequences"]["test_drive"]
@@ -506,6 +508,7 @@ def test_refinement_report_runs_end_to_end(store, tmp_path):
     assert {"learned", "doppler", "adaptive/expected"} <= set(sec["ghosts_flow_transforms"]["oracle_at_5pct_real_lost"])
     assert (data / "models" / "ghost_position-free_s1.skops").exists()
     text = (out / "README.md").read_text()
-    assert "## Protocol" in text and "oracle" in text and "test_drive" in text
+    assert text.startswith("# ") and text.splitlines()[2] == "## Protocol" and "oracle" in text  # protocol first
+    assert "test_drive" in text and str(tmp_path) not in text  # no absolute or temporary path in the page
     for png in ("ghost_pr_curves.png", "odometry_trajectories.png", "ekf_nees.png"):
         assert (out / png).stat().st_size > 1000

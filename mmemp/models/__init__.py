@@ -9,8 +9,9 @@ Layout:
 - :mod:`mmemp.models.train`: ``TrainConfig``, ``train_generator`` (run directories, resume)
 - :mod:`mmemp.models.checkpoint`: inference checkpoints
 - :mod:`mmemp.models.infer`: ``Enhancer``, ``enhance_sequence``, ``sweep_sequence``
-- :mod:`mmemp.models.compare`: generator vs CFAR at matched clutter, the report
 - :mod:`mmemp.models.cli`: ``mmemp train generator``, ``mmemp enhance``
+
+The generator-vs-CFAR comparison is a study, :mod:`mmemp.studies.generator`.
 
 Names are loaded on first use, so importing this package (as the CLI does) does not import torch.
 """

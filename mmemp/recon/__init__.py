@@ -14,6 +14,8 @@ Modules, in data-flow order:
 * :mod:`~mmemp.recon.pipeline` -- ``reconstruct(inputs, config)`` per radar frame, conventional baseline,
   label matrices (:mod:`mmemp.labels`);
 * :mod:`~mmemp.recon.output`, :mod:`~mmemp.recon.cli` -- on-disk layout and ``mmemp reconstruct``;
-* :mod:`~mmemp.recon.evaluate`, :mod:`~mmemp.recon.study` -- errors against the truth and the report
-  (the only modules that read the truth); :mod:`~mmemp.recon.synthetic` -- problems with known answers.
+* :mod:`~mmemp.recon.evaluate` -- errors against the truth (the only module that reads the truth);
+  :mod:`~mmemp.recon.synthetic` -- problems with known answers.
+
+The DVIR report is a study, :mod:`mmemp.studies.dvir`.
 """

@@ -45,13 +45,14 @@ stores, their radar presets, scikit-learn version). Loading accepts only the typ
 :data:`TRUSTED_TYPES`; anything else is refused before an object is built.
 
 Train: ``python -m mmemp.refine.classifier STORE... [--validation STORE...] [--features
-position-free|all] [-o PATH]``.
+position-free|all] [-o PATH]``, or from a campaign's dataset index: ``python -m
+mmemp.refine.classifier --index DIR/index.json [--split train]`` (validation: the index's
+``validation`` stores unless ``--validation`` names others).
 """
 
 from __future__ import annotations
 
 import argparse
-import enum
 import json
 import sys
 import time
@@ -62,20 +63,15 @@ from typing import Any
 import numpy as np
 
 from mmemp.errors import MmempError
+from mmemp.refine.features import FEATURES, POSITION_FEATURES, FeatureSet, point_features
 
-__all__ = ["DEFAULT_WEIGHTS", "FEATURES", "FORMAT", "FeatureConfig", "FeatureSet", "GhostClassifier",
-           "TRUSTED_TYPES", "collect_training_set", "point_features", "threshold_at_real_loss", "train_classifier"]
+__all__ = ["DEFAULT_WEIGHTS", "FEATURES", "FORMAT", "POSITION_FEATURES", "FeatureConfig", "FeatureSet",
+           "GhostClassifier", "TRUSTED_TYPES", "collect_training_set", "point_features", "threshold_at_real_loss",
+           "train_classifier"]
 
 DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "ghost_classifier.skops"
 FORMAT = "mmemp-ghost-classifier"
 FORMAT_VERSION = 1
-
-#: every feature :func:`point_features` computes, in its column order
-FEATURES = ("doppler_z", "doppler_residual_mps", "doppler_support", "speed_mps", "adaptive_count", "naive_count",
-            "expected_count", "count_over_expected", "radius_m", "range_m", "azimuth_rad", "elevation_rad", "snr_db",
-            "same_frame_neighbours_1m")
-#: the absolute-position features left out by default
-POSITION_FEATURES = ("range_m", "azimuth_rad", "elevation_rad")
 
 #: the only types a model file may hold beyond skops' own safe defaults (builtins, numpy arrays and
 #: dtypes); the list of ``skops.io.get_untrusted_types`` on a saved model: the estimator is already
@@ -86,19 +82,6 @@ TRUSTED_TYPES = (
 )
 
 RETRAIN = "retrain it with `python -m mmemp.refine.classifier STORE...`"
-
-
-class FeatureSet(enum.Enum):
-    """Which of :data:`FEATURES` a new classifier learns from."""
-
-    POSITION_FREE = "position-free"  # no absolute range / azimuth / elevation (default)
-    ALL = "all"
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        if self is FeatureSet.ALL:
-            return FEATURES
-        return tuple(f for f in FEATURES if f not in POSITION_FEATURES)
 
 
 @dataclass(frozen=True)
@@ -196,45 +179,6 @@ class FeatureConfig:
         if not all(isinstance(f, str) for f in d["features"]):
             raise ValueError(f"[feature_config.features] expected names, got {d['features']!r}")
         return cls(**d)
-
-
-def point_features(xyz_m: np.ndarray, snr_db: np.ndarray, *, doppler, adaptive: np.ndarray, naive: np.ndarray,
-                   expected: np.ndarray, radius_m: np.ndarray) -> np.ndarray:
-    """[N, len(FEATURES)] float32 evidence of one frame's points (names in :data:`FEATURES`).
-
-    Args:
-        xyz_m: [N, 3] the frame's points (radar frame) [m].
-        snr_db: [N] their SNR [dB].
-        doppler: the frame's :class:`~mmemp.refine.stability.DopplerEvidence`.
-        adaptive, naive, expected, radius_m: [N] Algorithm 1's counts, the fixed-radius counts, the
-            expected counts and Algorithm 1's radii.
-    """
-    from scipy.spatial import cKDTree
-
-    from mmemp.refine.stability import KDTREE_OPTIONS
-
-    x = np.asarray(xyz_m, float).reshape(-1, 3)
-    n = len(x)
-    out = np.empty((n, len(FEATURES)), np.float32)
-    if n == 0:
-        return out
-    rng_m = np.linalg.norm(x, axis=1)
-    E = np.asarray(expected, float)
-    out[:, 0] = doppler.z
-    out[:, 1] = doppler.residual_mps
-    out[:, 2] = doppler.support
-    out[:, 3] = np.linalg.norm(doppler.v_radar_mps)
-    out[:, 4] = adaptive
-    out[:, 5] = naive
-    out[:, 6] = E
-    out[:, 7] = np.asarray(adaptive, float) / np.maximum(E, 1e-3)
-    out[:, 8] = radius_m
-    out[:, 9] = rng_m
-    out[:, 10] = np.arctan2(x[:, 1], x[:, 0])
-    out[:, 11] = np.arcsin(np.clip(x[:, 2] / np.maximum(rng_m, 1e-9), -1, 1))
-    out[:, 12] = snr_db
-    out[:, 13] = cKDTree(x, **KDTREE_OPTIONS).query_ball_point(x, 1.0, return_length=True) - 1
-    return out
 
 
 def ghost_probability(model, X: np.ndarray) -> np.ndarray:
@@ -490,8 +434,7 @@ def collect_training_set(stores, config: FeatureConfig, points=("ca-cfar", "os-c
         (X [P, len(FEATURES)], y [P] ghost, groups [P] store position, {store: radar preset}) over the real and
         ghost points (noise detections, neither, are left out).
     """
-    from mmemp.refine.evaluate import collect_counts
-    from mmemp.refine.run import sequence_alignment
+    from mmemp.refine.evaluate import collect_counts, sequence_alignment
     from mmemp.refine.sequence import load_sequence
 
     rcfg = config.refine_config("expected")  # the rule only decides marks, which training does not use
@@ -516,10 +459,42 @@ def collect_training_set(stores, config: FeatureConfig, points=("ca-cfar", "os-c
     return np.concatenate(Xs), np.concatenate(ys), np.concatenate(gs), presets
 
 
+def index_stores(index: str | Path, split: str, *, required: bool = True) -> list[Path]:
+    """The finished stores of one split of a campaign's ``index.json`` (rows ``name``, ``split``, ``store``
+    relative to the index's folder, ``status``), in index order; ``simtest.campaign.index.stores`` where it
+    exists. MmempError when the index is unreadable or, with ``required``, has no finished store of ``split``."""
+    index = Path(index)
+    try:
+        from simtest.campaign.index import stores as campaign_stores  # type: ignore[import-not-found]
+    except ImportError:
+        campaign_stores = None
+    if campaign_stores is not None:
+        out = [Path(p) for p in campaign_stores(index, split)]
+    else:
+        try:
+            doc = json.loads(index.read_text())
+        except (OSError, ValueError) as exc:
+            raise MmempError(f"{index}: not a readable campaign index ({exc}); give DIR/index.json of "
+                             "`simtest campaign`") from None
+        rows = doc.get("sequences", doc.get("rows")) if isinstance(doc, dict) else doc
+        if not isinstance(rows, list):
+            raise MmempError(f"{index}: no sequence rows; give DIR/index.json of `simtest campaign`")
+        out = [index.parent / r.get("store", r["name"]) for r in rows
+               if isinstance(r, dict) and r.get("status") == "done" and r.get("split") == split]
+    if required and not out:
+        raise MmempError(f"{index}: [split] no finished store in split '{split}'; run the campaign "
+                         "(`simtest campaign ... --resume`) or choose another --split")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mmemp.refine.classifier",
                                  description="Train the ghost classifier on sequence stores with exact labels.")
-    ap.add_argument("data", nargs="+", help="training sequence stores (radar + IMU)")
+    ap.add_argument("data", nargs="*", help="training sequence stores (radar + IMU)")
+    ap.add_argument("--index", metavar="DIR/index.json",
+                    help="a campaign's dataset index: train on its --split stores (beside any given as DATA) and, "
+                         "without --validation, validate on its 'validation' stores")
+    ap.add_argument("--split", default="train", metavar="NAME", help="with --index: the split trained on (train)")
     ap.add_argument("--validation", nargs="+", default=[], metavar="STORE",
                     help="validation stores (not trained on): the threshold marks at most 5 %% of their real "
                          "points, pooled (default: out of fold over the training stores)")
@@ -535,6 +510,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="OpenMP threads of the fits (default 1; 0: all cores, for an otherwise idle machine)")
     ap.add_argument("-o", "--output", default=str(DEFAULT_WEIGHTS))
     args = ap.parse_args(argv)
+    if args.index is not None:
+        args.data = list(args.data) + [str(p) for p in index_stores(args.index, args.split)]
+        if not args.validation and args.split != "validation":
+            args.validation = [str(p) for p in index_stores(args.index, "validation", required=False)]
+    elif args.split != "train":
+        raise MmempError("--split goes with --index (the index's split to train on)")
+    if not args.data:
+        raise MmempError("no training stores: give STORE... or --index DIR/index.json")
 
     overlap = sorted({Path(d).resolve() for d in args.data} & {Path(d).resolve() for d in args.validation})
     if overlap:

@@ -34,6 +34,7 @@ from mmemp.refine.stability import (
 )
 
 __all__ = ["Counts", "RefineConfig", "TransformSource", "collect_counts", "frame_transforms", "per_frame_marks",
+           "sequence_alignment",
            "rule_scores", "score", "sweep"]
 
 
@@ -176,7 +177,7 @@ def refine_frame(seq: SequenceData, clouds, T_rel: np.ndarray, k: int, config: R
     ``classifier`` (a :class:`~mmemp.refine.classifier.GhostClassifier`) is needed by the LEARNED
     rule and otherwise only adds its probabilities to the result.
     """
-    from mmemp.refine.classifier import point_features
+    from mmemp.refine.features import point_features
 
     F = config.stability.frames
     xyz = [clouds[k - i].xyz_m for i in range(F)]
@@ -304,3 +305,20 @@ def sweep(counts: Counts, config: RefineConfig | None = None) -> dict:
                 for thr in SWEEPS[rule]]
         out[f"{which}/{rule.value}" if rule in COUNT_RULES else rule.value] = rows
     return out
+
+
+def sequence_alignment(seq, transforms: str, seed: int = 0):
+    """(T_rel [K-1, 4, 4], its covariance [K-1, 6, 6] or None) of a sequence from a transform source.
+
+    The one place both the refinement and the classifier's training align frames (the covariance
+    widens the expected counts; only the EKF pseudo ground truth has one).
+    """
+    from mmemp.errors import MmempError
+
+    try:
+        src = TransformSource(transforms)
+    except ValueError as exc:
+        raise MmempError(str(exc)) from None
+    T_rel = frame_transforms(seq, src, seed=seed)
+    cov = seq.fused(seed).T_rel_cov if src is TransformSource.PSEUDO_GT else None
+    return T_rel, cov

@@ -11,25 +11,15 @@ from mmemp.errors import MmempError
 
 __all__ = ["DEFAULT_THRESHOLDS", "refine_points", "sequence_alignment"]
 
+def sequence_alignment(seq, transforms: str, seed: int = 0):
+    """:func:`mmemp.refine.evaluate.sequence_alignment` (kept here for its callers; imported lazily)."""
+    from mmemp.refine.evaluate import sequence_alignment as align
+
+    return align(seq, transforms, seed)
+
+
 #: each rule's default parameter (LEARNED: the classifier's own operating point)
 DEFAULT_THRESHOLDS = {"percentile": 5.0, "absolute": 2.0, "expected": 0.75, "doppler": 4.0, "combined": 0.25}
-
-
-def sequence_alignment(seq, transforms: str, seed: int = 0):
-    """(T_rel [K-1, 4, 4], its covariance [K-1, 6, 6] or None) of a sequence from a transform source.
-
-    The one place both the refinement and the classifier's training align frames (the covariance
-    widens the expected counts; only the EKF pseudo ground truth has one).
-    """
-    from mmemp.refine.evaluate import TransformSource, frame_transforms
-
-    try:
-        src = TransformSource(transforms)
-    except ValueError as exc:
-        raise MmempError(str(exc)) from None
-    T_rel = frame_transforms(seq, src, seed=seed)
-    cov = seq.fused(seed).T_rel_cov if src is TransformSource.PSEUDO_GT else None
-    return T_rel, cov
 
 
 def refine_points(data: str | Path, points: str | Path | None = None, output: str | Path | None = None, *,

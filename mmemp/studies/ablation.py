@@ -1,14 +1,38 @@
-"""The paper's Table I on a sequence: generators trained with different labels, with and without refinement.
+"""The paper's Table I: generators trained with different labels, with and without refinement, under two truths.
 
-``mmemp ablation DATA --model conventional=CKPT dvir=CKPT [truth=CKPT] -o DIR`` runs, for every
-generator, ``enhance`` (at the checkpoint's own threshold, or ``--threshold``), ``evaluate``, then
-``refine`` of that cloud (``--rule``, default ``learned`` as in ``mmemp refine``) and ``evaluate`` of the refined cloud,
-and writes ``DIR/ablation.md``, ``ablation.json`` and ``ablation.png``. The paper's rows are listed
-beside ours; they come from real data with stereo-camera truth and are not comparable in absolute
-terms.
+The study (``mmemp study reports/ablation/study.toml``, :func:`run` / :func:`write`):
 
-Points directories go to ``DATA/points/ablation/<name>`` (and ``<name>_refined``, with the refined
-cloud in ``<name>_refined/refined``), so ``mmemp report DATA`` lists them too.
+1. **Data.** The recipe's ``[data]`` sequences of the frozen split (train, validation, test) are
+   simulated with radar, camera and IMU into ``DATA/stores/`` (the camera feeds the VI
+   reconstruction and the paper's camera truth); ``frames`` shortens every sequence (the small recipe).
+2. **Labels.** ``mmemp reconstruct`` (:func:`mmemp.recon.pipeline.reconstruct`) on every train and
+   validation store writes the ``conventional`` and DVIR (``[labels] variant``, default ground-plane)
+   label matrices; ``truth`` labels come from the cell truth.
+3. **Models.** One generator per label source and seed (:func:`mmemp.models.train.train_generator`,
+   ``[train]`` overrides :class:`~mmemp.models.train.TrainConfig`), validated on the validation stores:
+   its decision threshold is the best cell F1 there against its own label source (the operating point,
+   fixed before any test frame is seen). ``DATA/models/<source>_s<seed>/best.pt``.
+4. **Test.** On every test store: each generator (at its threshold) and CA-/OS-CFAR (default Pfa)
+   as reference rows; each cloud refined (``[refine]`` rule, default the shipped learned classifier
+   at its validation threshold); every cloud scored against both truths (``mmemp evaluate --truth
+   radar`` and ``--truth camera``).
+5. **Figures.** Per (labels, refinement, truth): mean ± sample std over the seeds of RPCDL, Chamfer,
+   modified Hausdorff, points and clutter per frame, ghost share. Each claimed difference of the
+   paper (DVIR beats conventional labels, with and without refinement; refinement helps, per label
+   source) gets a paired per-frame test: the per-frame figure averaged over seeds, the two methods'
+   frames paired, two-sided Wilcoxon signed-rank (:func:`mmemp.studies.common.paired_test`).
+
+A second run reuses every store, label set, checkpoint, points directory and score whose inputs have
+not changed (a file newer than what it was made from).
+
+``mmemp ablation DATA --model conventional=CKPT dvir=CKPT [truth=CKPT] -o DIR`` (:func:`run_ablation`)
+is the one-store form: for every given generator ``enhance`` (at the checkpoint's own threshold, or
+``--threshold``), ``evaluate``, then ``refine`` of that cloud (``--rule``, default ``learned`` as in
+``mmemp refine``) and ``evaluate`` of the refined cloud; it writes ``DIR/ablation.md``,
+``ablation.json`` and ``ablation.png``. Points directories go to ``DATA/points/ablation/<name>`` (and
+``<name>_refined``, with the refined cloud in ``<name>_refined/refined``), so ``mmemp report DATA``
+lists them too. The paper's rows are listed beside ours; they come from real data with
+stereo-camera truth and are not comparable in absolute terms.
 """
 
 from __future__ import annotations
@@ -19,17 +43,9 @@ from pathlib import Path
 from typing import Any
 
 from mmemp.errors import MmempError
+from mmemp.studies.common import PAPER_TABLE_I, moving_coverage
 
-__all__ = ["PAPER_TABLE_I", "add_commands", "run_ablation"]
-
-#: Table I of the paper: (DVIR, point refinement) -> RPCDL %, Chamfer m, modified Hausdorff m
-PAPER_TABLE_I = [
-    {"labels": labels, "refinement": refined, "rpcdl_pct": r, "chamfer_m": cd, "modified_hausdorff_m": mhd}
-    for labels, refined, r, cd, mhd in (("conventional", False, 59.07, 0.342, 0.387),
-                                        ("dvir", False, 74.39, 0.233, 0.286),
-                                        ("conventional", True, 68.68, 0.258, 0.312),
-                                        ("dvir", True, 78.64, 0.192, 0.248))
-]
+__all__ = ["PAPER_TABLE_I", "RECIPE_KEYS", "add_commands", "run", "run_ablation", "write"]
 
 COLUMNS = (("points_per_frame", "points/frame", ".0f"), ("clutter_per_frame", "clutter/frame", ".0f"),
            ("rpcdl_pct", "RPCDL %", ".1f"), ("moving_rpcdl_pct", "RPCDL moving %", ".1f"),
@@ -82,7 +98,6 @@ def run_ablation(data: str | Path, models: dict[str, str | Path], out_dir: str |
     Returns:
         the ``ablation.json`` document.
     """
-    from mmemp.models.compare import moving_coverage
     from mmemp.models.infer import enhance_sequence
     from mmemp.pipeline import visible_snr_db
     from mmemp.refine.run import refine_points
@@ -200,3 +215,371 @@ def add_commands(subparsers) -> None:
                    help="refinement frame alignment (default flow)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_ablation)
+
+
+# -- the study: recipe -> results -> report ---------------------------------------------------------------
+
+#: recipe keys the study reads (docs/studies.md)
+RECIPE_KEYS = ("data.train", "data.validation", "data.test", "data.frames", "labels.sources", "labels.variant",
+               "labels.window", "labels.pose_seed", "labels.noise_seed", "train.*", "refine.rule",
+               "refine.transforms", "refine.threshold", "cfar.methods", "evaluate.delta_m")
+TRUTHS = ("camera", "radar")
+#: (key, label, format, higher is better) of the figures the paired tests cover
+TESTED = (("rpcdl_pct", "RPCDL %", ".1f", True), ("chamfer_m", "Chamfer m", ".3f", False),
+          ("modified_hausdorff_m", "mod. Hausdorff m", ".3f", False))
+SUMMARY = ("rpcdl_pct", "chamfer_m", "modified_hausdorff_m", "points_per_frame", "clutter_per_frame", "ghost_pct",
+           "moving_rpcdl_pct", "n_empty_pred_frames")
+
+
+def _newer(path: Path, *than: Path) -> bool:
+    """``path`` exists and is at least as new as every file in ``than``."""
+    return path.is_file() and all(path.stat().st_mtime >= t.stat().st_mtime for t in than if t.exists())
+
+
+def _names(recipe, key: str, default: list[str]) -> list[str]:
+    v = recipe.get(key, default, list)
+    if not v or not all(isinstance(x, str) for x in v):
+        raise recipe.fail(key, f"expected a non-empty list of sequence names of the split, got {v!r}")
+    return list(v)
+
+
+def _ensure_labels(recipe, store: Path, variant: str) -> None:
+    """DVIR (``variant``) and conventional label matrices of ``store`` (``mmemp reconstruct``), unless present."""
+    from mmemp.labels import label_sources
+    from mmemp.recon.dvir import DvirConfig, Variant
+    from mmemp.recon.features import TrackerConfig
+    from mmemp.recon.inputs import PoseConfig, ReconInputs
+    from mmemp.recon.masks import MaskDegradation
+    from mmemp.recon.output import write_reconstruction
+    from mmemp.recon.pipeline import CONVENTIONAL, ReconConfig, reconstruct
+    from mmemp.studies.common import log
+    from simtest.store import open_sequence
+
+    if {CONVENTIONAL, variant} <= set(label_sources(store)):
+        return
+    log(recipe, f"reconstruct {store.name} ({variant} and conventional labels)")
+    reader = open_sequence(store)
+    inputs = ReconInputs.from_store(reader, pose=PoseConfig(kind="drift", seed=recipe.get("labels.pose_seed", 0, int)),
+                                    masks=MaskDegradation())
+    config = ReconConfig(variants=(Variant(variant),), dvir=DvirConfig(window=recipe.get("labels.window", 9, int)),
+                         tracker=TrackerConfig(pixel_noise_px=0.5, seed=recipe.get("labels.noise_seed", 0, int)))
+    write_reconstruction(reconstruct(inputs, config), store)
+
+
+def _scores(store: Path, pdir: Path, delta_m: float) -> dict[str, dict[str, Any]]:
+    """``mmemp evaluate`` of ``pdir`` against both truths, reused when newer than its points: truth ->
+    {"overall", "frames"}."""
+    from mmemp.pipeline import evaluate_points
+
+    out = {}
+    for truth in TRUTHS:
+        saved = pdir / ("metrics.json" if truth == "radar" else f"metrics_{truth}.json")
+        if _newer(saved, pdir / "points.json") and json.loads(saved.read_text()).get("delta_m") == delta_m:
+            doc = json.loads(saved.read_text())
+        else:
+            doc = evaluate_points(store, pdir, delta_m=delta_m, truth=truth, progress=False).to_dict()
+        out[truth] = {"overall": doc["overall"], "frames": doc["frames"]}
+    return out
+
+
+def _figures(score: dict[str, Any]) -> dict[str, Any]:
+    o = score["overall"]
+    row = {k: o.get(k) for k in ("rpcdl_pct", "chamfer_m", "modified_hausdorff_m", "points_per_frame",
+                                 "clutter_per_frame", "n_empty_pred_frames")}
+    row["ghost_pct"] = None if o.get("ghost_fraction") is None else 100.0 * o["ghost_fraction"]
+    return row
+
+
+def _test_store(recipe, store: Path, models: dict[str, dict[str, Any]], cfar: list[str], timings: dict) -> dict:
+    """Every method on one test store, raw and refined, scored against both truths; per-run figures."""
+    from mmemp.models.infer import enhance_sequence
+    from mmemp.pipeline import BaselineConfig, run_baseline, visible_snr_db
+    from mmemp.pipeline.baseline import CfarKind
+    from mmemp.refine.run import refine_points
+    from mmemp.studies.common import log, timed
+    from simtest.store import open_sequence
+
+    reader = open_sequence(store)
+    snr = visible_snr_db(int(reader.preset.n_virtual))
+    delta_m = recipe.get("evaluate.delta_m", 1.0, float)
+    rule = recipe.get("refine.rule", "learned", str)
+    transforms = recipe.get("refine.transforms", "flow", str)
+    rule_thr = recipe.get("refine.threshold", None, float)
+    base = recipe.data_dir / "points" / store.name
+    runs: dict[str, Any] = {}
+    plan = [(name, None) for name in cfar] + [(name, m["checkpoint"]) for name, m in models.items()]
+    for name, ckpt in plan:
+        pdir = base / name
+        if not _newer(pdir / "points.json", *([Path(ckpt)] if ckpt else [store / "manifest.json"])):
+            log(recipe, f"{store.name}: {name}")
+            if ckpt is None:
+                timed(timings, "cfar", run_baseline, store, BaselineConfig(CfarKind(name)), pdir, progress=False)
+            else:
+                timed(timings, "enhance", enhance_sequence, store, ckpt, pdir, progress=False)
+        ref = base / f"{name}_refined"
+        if not _newer(ref / "refine.json", pdir / "points.json"):
+            timed(timings, "refine", refine_points, store, pdir, ref, rule=rule, threshold=rule_thr,
+                  transforms=transforms)
+        rdoc = json.loads((ref / "refine.json").read_text())
+        entry = {}
+        for refined, d in ((False, pdir), (True, ref / "refined")):
+            sc = timed(timings, "evaluate", _scores, store, d, delta_m)
+            moving = moving_coverage(store, d.parent, [{"points_dir": d.name}], snr)[0]
+            entry["refined" if refined else "raw"] = {
+                t: {**_figures(sc[t]), "moving_rpcdl_pct": moving if t == "radar" else None,
+                    "frames": {int(f["index"]): {k: f.get(k) for k, *_ in TESTED} for f in sc[t]["frames"]}}
+                for t in TRUTHS}
+        entry["marks"] = rdoc.get("scores_checked_frames")
+        entry["rule"] = {"rule": rdoc["parameters"]["rule"], "threshold": rdoc["parameters"]["threshold"],
+                         "transforms": rdoc["parameters"].get("transforms")}
+        runs[name] = entry
+    return runs
+
+
+def _per_frame_mean(runs: list[dict[int, dict[str, Any]]], key: str) -> dict[int, float | None]:
+    """Frame index -> the mean over runs of a per-frame figure (None where no run defines it)."""
+    out: dict[int, float | None] = {}
+    for i in sorted(set().union(*[set(r) for r in runs])):
+        v = [r[i][key] for r in runs if i in r and r[i].get(key) is not None]
+        out[i] = sum(v) / len(v) if v else None
+    return out
+
+
+def _aggregate(recipe, tested: dict[str, dict], sources: list[str], cfar: list[str]) -> tuple[list, list]:
+    """Rows (method x refinement x truth, mean ± std over seeds) and the paired tests of the paper's claims."""
+    from mmemp.studies.common import mean_std, paired_test
+
+    rows, frames = [], {}
+    methods = [(s, [f"{s}_s{seed}" for seed in recipe.seeds], True) for s in sources] + [(c, [c], False) for c in cfar]
+    for store, runs in tested.items():
+        for method, members, learned in methods:
+            for refined in (False, True):
+                for truth in TRUTHS:
+                    figs = [runs[m]["refined" if refined else "raw"][truth] for m in members]
+                    row = {"store": store, "method": method, "learned": learned, "refinement": refined,
+                           "truth": truth, "runs": members,
+                           "stats": {k: mean_std([f.get(k) for f in figs]) for k in SUMMARY}}
+                    rows.append(row)
+                    frames[(store, method, refined, truth)] = {k: _per_frame_mean([f["frames"] for f in figs], k)
+                                                               for k, *_ in TESTED}
+    claims = []
+    if "dvir" in sources and "conventional" in sources:
+        claims += [("DVIR labels beat conventional labels", ("dvir", False), ("conventional", False)),
+                   ("DVIR labels beat conventional labels, both refined", ("dvir", True), ("conventional", True))]
+    claims += [(f"refinement improves the {s}-label generator", (s, True), (s, False)) for s in sources]
+    tests = []
+    for store in tested:
+        for claim, (ma, ra), (mb, rb) in claims:
+            for truth in TRUTHS:
+                for key, _, _, higher in TESTED:
+                    a, b = frames[(store, ma, ra, truth)][key], frames[(store, mb, rb, truth)][key]
+                    idx = sorted(set(a) & set(b))
+                    t = paired_test([a[i] for i in idx], [b[i] for i in idx])
+                    better = None if t["median_diff"] is None else (t["median_diff"] > 0) == higher
+                    if t["median_diff"] == 0:
+                        better = None
+                    tests.append({"store": store, "claim": claim, "truth": truth, "metric": key,
+                                  "a": {"method": ma, "refinement": ra}, "b": {"method": mb, "refinement": rb},
+                                  "higher_is_better": higher, "a_better": better, **t,
+                                  "verdict": _verdict(better, t["p"])})
+    return rows, tests
+
+
+def _verdict(a_better: bool | None, p: float | None) -> str:
+    if p is None:
+        return "too few frames to test"
+    if p >= 0.05:
+        return "no significant difference"
+    return "holds" if a_better else "reversed"
+
+
+def run(recipe) -> dict[str, Any]:
+    """Build the data, labels and generators the recipe names (reusing what exists) and score Table I."""
+    import time
+
+    from mmemp.models.checkpoint import load_generator
+    from mmemp.models.labels import LabelSource
+    from mmemp.recon.dvir import BEST_VARIANT, Variant
+    from mmemp.split import load_split
+    from mmemp.studies.common import generator_run, log, split_stores, timed
+
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    split = load_split(recipe.split)
+    names = {part: _names(recipe, f"data.{part}", []) for part in ("train", "validation", "test")}
+    for part, seqs in names.items():
+        for n in seqs:
+            if split.get(n).split != part:
+                raise recipe.fail(f"data.{part}", f"'{n}' is a {split.get(n).split} sequence of the split "
+                                                  f"'{split.name}'; list it under data.{split.get(n).split}")
+    frames = recipe.get("data.frames", None, int)
+    sources = recipe.get("labels.sources", ["conventional", "dvir", "truth"], list)
+    for s in sources:
+        try:
+            LabelSource.parse(s)
+        except MmempError:
+            raise recipe.fail("labels.sources", f"'{s}' is not a label source (conventional, dvir, truth)") from None
+    variant = recipe.get("labels.variant", BEST_VARIANT.value, str)
+    try:
+        Variant(variant)
+    except ValueError:
+        raise recipe.fail("labels.variant", f"unknown DVIR variant '{variant}'; one of "
+                                            f"{', '.join(v.value for v in Variant)}") from None
+    cfar = recipe.get("cfar.methods", ["ca-cfar", "os-cfar"], list)
+
+    stores = timed(timings, "simulate", split_stores, recipe, [n for part in names.values() for n in part],
+                   frames=frames)
+    train = [stores[n] for n in names["train"]]
+    val = [stores[n] for n in names["validation"]]
+    if any(s in ("dvir", "conventional") for s in sources):
+        for st in train + val:
+            timed(timings, "reconstruct", _ensure_labels, recipe, st, variant)
+    models: dict[str, dict[str, Any]] = {}
+    for source in sources:
+        for seed in recipe.seeds:
+            ckpt = timed(timings, "train", generator_run, recipe, f"{source}_s{seed}",
+                         {**recipe.get("train", {}, dict), "labels": source}, seed, train, val)
+            gen = load_generator(ckpt, "cpu")
+            v = gen.meta.get("validation") or {}
+            models[f"{source}_s{seed}"] = {"labels": source, "seed": seed, "checkpoint": str(ckpt),
+                                           "threshold": gen.threshold,
+                                           "validation": {k: v.get(k) for k in ("f1", "precision", "recall", "ap")
+                                                          if isinstance(v, dict)}}
+    tested = {}
+    for n in names["test"]:
+        tested[n] = _test_store(recipe, stores[n], models, cfar, timings)
+    rows, tests = _aggregate(recipe, tested, sources, cfar)
+    log(recipe, f"done in {time.perf_counter() - t_start:.0f} s")
+    first = next(iter(tested.values()))
+    any_rule = next(iter(first.values()))["rule"]
+    return {"study": "ablation", "small": recipe.small, "split": split.name, "seeds": list(recipe.seeds),
+            "sequences": names, "frames": frames, "labels": {"sources": sources, "dvir_variant": variant},
+            "models": {k: {**m, "checkpoint": recipe.display(m["checkpoint"])} for k, m in models.items()},
+            "refine": any_rule, "cfar": cfar, "delta_m": recipe.get("evaluate.delta_m", 1.0, float),
+            "runs": {s: {m: {k: v for k, v in e.items()} for m, e in r.items()} for s, r in tested.items()},
+            "rows": rows, "tests": tests, "paper_table_i": PAPER_TABLE_I,
+            "timings_s": timings, "wall_s": round(time.perf_counter() - t_start, 1)}
+
+
+def _row(results: dict, store: str, method: str, refined: bool, truth: str) -> dict | None:
+    return next((r for r in results["rows"] if (r["store"], r["method"], r["refinement"], r["truth"])
+                 == (store, method, refined, truth)), None)
+
+
+def _p(p: float | None) -> str:
+    return "-" if p is None else (f"{p:.1e}" if p < 1e-3 else f"{p:.3f}")
+
+
+def write(results: dict[str, Any], recipe) -> None:
+    """``ablation.json``, ``ablation.png`` and ``README.md`` (protocol first) into ``recipe.report_dir``."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from mmemp.studies.common import fmt_mean_std, protocol_header
+
+    out = recipe.report_dir
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ablation.json").write_text(json.dumps(results, indent=1, allow_nan=False) + "\n")
+    seq = results["sequences"]
+    frames = results["frames"]
+    rule = results["refine"]
+    thr = ", ".join(f"{k} {m['threshold']:.2f}" for k, m in results["models"].items())
+    L = protocol_header(
+        recipe, "Table I on the testbed: generator labels x point refinement, under two truths",
+        sequences={"train": seq["train"], "validation": seq["validation"], "test": seq["test"]},
+        extra=[("Frames", "every sequence's own" if frames is None else f"the first {frames} radar frames of "
+                "each sequence"),
+               ("Labels", f"{', '.join(results['labels']['sources'])}; DVIR = the `{results['labels']['dvir_variant']}`"
+                " reconstruction, conventional = static triangulation (`mmemp reconstruct`, drifting VIO stand-in)"),
+               ("Generator thresholds", f"chosen on validation (best cell F1 against the run's own labels): {thr}"),
+               ("Refinement", f"rule `{rule['rule']}` at {rule['threshold']:.3g} with `{rule['transforms']}` "
+                "alignment (the shipped classifier's validation operating point); CFAR at its default Pfa"),
+               ("Wall time", f"{results['wall_s']:.0f} s for this run (" + ", ".join(
+                   f"{k} {v:.0f} s" for k, v in results["timings_s"].items()) + "); a rerun reuses every step")])
+    L += ["Both truths score every cloud: **camera** = camera corner features lifted with the exact depth image "
+          "(the paper's protocol, the kind of sparse points that supervise its generator), **radar** = the exact "
+          "radar-visible single-bounce cloud (docs/truth.md). Learned rows: mean ± sample std over the seeds "
+          f"{', '.join(map(str, results['seeds']))}. RPCDL pooled over frames, Chamfer and modified Hausdorff "
+          f"medians over frames, delta {results['delta_m']:g} m.", ""]
+    cols = [("rpcdl_pct", "RPCDL %", ".1f"), ("chamfer_m", "Chamfer m", ".3f"),
+            ("modified_hausdorff_m", "MHD m", ".3f")]
+    for store in results["runs"]:
+        L += [f"## {store}", "", "| labels | refinement | " + " | ".join(
+            f"{c[1]} camera | {c[1]} radar" for c in cols) + " | points/frame | ghosts % | RPCDL moving % (radar) |",
+            "|---|---|" + "---:|" * (2 * len(cols) + 3)]
+        methods = results["labels"]["sources"] + results["cfar"]
+        for method in methods:
+            for refined in (False, True):
+                rc, rr = _row(results, store, method, refined, "camera"), _row(results, store, method, refined,
+                                                                               "radar")
+                cells = []
+                for k, _, spec in cols:
+                    cells += [fmt_mean_std(rc["stats"][k], spec), fmt_mean_std(rr["stats"][k], spec)]
+                name = method if method in results["labels"]["sources"] else f"{method} (reference)"
+                L.append(f"| {name} | {'yes' if refined else 'no'} | " + " | ".join(cells) + " | "
+                         f"{fmt_mean_std(rr['stats']['points_per_frame'], '.0f')} | "
+                         f"{fmt_mean_std(rr['stats']['ghost_pct'], '.1f')} | "
+                         f"{fmt_mean_std(rr['stats']['moving_rpcdl_pct'], '.1f')} |")
+        L.append("")
+    L += ["The paper's Table I (real data, stereo-camera features as truth, its own RPCDL):", "",
+          "| labels | refinement | RPCDL % | Chamfer m | MHD m |", "|---|---|---:|---:|---:|"]
+    for r in results["paper_table_i"]:
+        L.append(f"| {r['labels']} | {'yes' if r['refinement'] else 'no'} | {r['rpcdl_pct']:.2f} | "
+                 f"{r['chamfer_m']:.3f} | {r['modified_hausdorff_m']:.3f} |")
+    L += ["", "## The paper's claims, tested per frame", "",
+          "Per frame, the figure averaged over the seeds; the two methods' frames paired; two-sided Wilcoxon "
+          "signed-rank test (p; '-' with fewer than 6 frames that differ). 'a better': frames where the claimed "
+          "winner is better / worse. A claim *holds* at p < 0.05 in the paper's direction.", "",
+          "| store | claim | truth | figure | median a - b | a better / worse frames | p | verdict |",
+          "|---|---|---|---|---:|---:|---:|---|"]
+    spec = {k: s for k, _, s, _ in TESTED}
+    for t in results["tests"]:
+        md = "-" if t["median_diff"] is None else format(t["median_diff"], "+" + spec[t["metric"]])
+        better, worse = ((t["a_better_frames"], t["b_better_frames"]) if t["higher_is_better"]
+                         else (t["b_better_frames"], t["a_better_frames"]))
+        L.append(f"| {t['store']} | {t['claim']} | {t['truth']} | {t['metric']} | {md} | {better} / {worse} | "
+                 f"{_p(t['p'])} | {t['verdict']} |")
+    L += ["", "## Reading", ""] + _reading(results) + ["", "![Table I under both truths](ablation.png)", "",
+          "## Models", "", "| model | labels | seed | threshold | validation F1 | validation AP |",
+          "|---|---|---:|---:|---:|---:|"]
+    for k, m in results["models"].items():
+        v = m.get("validation") or {}
+        L.append(f"| {k} | {m['labels']} | {m['seed']} | {m['threshold']:.2f} | "
+                 f"{_fmt(v.get('f1'), '.3f')} | {_fmt(v.get('ap'), '.3f')} |")
+    L.append("")
+    (out / "README.md").write_text("\n".join(L))
+
+    store = next(iter(results["runs"]))
+    sources = results["labels"]["sources"]
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.4), squeeze=False)
+    for i, truth in enumerate(TRUTHS):
+        for j, (key, label, _) in enumerate(cols):
+            ax = axes[i, j]
+            for k, refined in enumerate((False, True)):
+                st = [_row(results, store, s, refined, truth)["stats"][key] for s in sources]
+                xs = [n + (k - 0.5) * 0.38 for n in range(len(sources))]
+                ax.bar(xs, [s["mean"] or 0 for s in st], width=0.36, yerr=[s["std"] or 0 for s in st], capsize=3,
+                       label="refined" if refined else "no refinement")
+            for c, ls in zip(results["cfar"], (":", "--")):
+                ax.axhline(_row(results, store, c, False, truth)["stats"][key]["mean"] or 0, color="grey", ls=ls,
+                           lw=1, label=c)
+            ax.set_xticks(range(len(sources)), sources)
+            ax.set_title(f"{label}, truth = {truth}", fontsize=9)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{store}: mean ± std over seeds", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "ablation.png", dpi=110)
+    plt.close(fig)
+
+
+def _reading(results: dict[str, Any]) -> list[str]:
+    """One line per claim and truth, from the tests (RPCDL and Chamfer)."""
+    out = []
+    for t in results["tests"]:
+        if t["metric"] not in ("rpcdl_pct", "chamfer_m"):
+            continue
+        out.append(f"- {t['store']}, truth = {t['truth']}, {t['metric']}: {t['claim']} -- {t['verdict']} "
+                   f"(p {_p(t['p'])}, {t['n']} frames).")
+    return out

@@ -29,8 +29,18 @@ from typing import Any
 
 from mmemp.studies.recipe import PROJECT_ROOT, Recipe, RecipeError
 
-__all__ = ["campaign_stores", "fmt_mean_std", "index_stores", "log", "mean_std", "paired_test", "protocol_header",
-           "split_stores", "store_complete", "timed"]
+__all__ = ["PAPER_TABLE_I", "campaign_stores", "fmt_mean_std", "generator_run", "index_stores", "log", "mean_std",
+           "moving_coverage", "paired_test", "protocol_header", "split_stores", "store_complete", "timed"]
+
+
+#: Table I of the paper: (DVIR, point refinement) -> RPCDL %, Chamfer m, modified Hausdorff m
+PAPER_TABLE_I = [
+    {"labels": labels, "refinement": refined, "rpcdl_pct": r, "chamfer_m": cd, "modified_hausdorff_m": mhd}
+    for labels, refined, r, cd, mhd in (("conventional", False, 59.07, 0.342, 0.387),
+                                        ("dvir", False, 74.39, 0.233, 0.286),
+                                        ("conventional", True, 68.68, 0.258, 0.312),
+                                        ("dvir", True, 78.64, 0.192, 0.248))
+]
 
 
 def log(recipe: Recipe, message: str) -> None:
@@ -38,10 +48,10 @@ def log(recipe: Recipe, message: str) -> None:
     print(f"{recipe.study}: {message}", file=sys.stderr, flush=True)
 
 
-def timed(recipe: Recipe, timings: dict[str, float], step: str, fn: Callable[[], Any]) -> Any:
-    """Run ``fn()``, record its wall time in seconds under ``timings[step]`` (results keep them)."""
+def timed(timings: dict[str, float], step: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """Run ``fn(*args, **kwargs)``, add its wall time in seconds to ``timings[step]`` (results keep them)."""
     t0 = time.perf_counter()
-    out = fn()
+    out = fn(*args, **kwargs)
     timings[step] = round(timings.get(step, 0.0) + time.perf_counter() - t0, 2)
     return out
 
@@ -58,53 +68,49 @@ def store_complete(store: Path) -> bool:
     return (store / "frames" / "truth.json").is_file() and len(list((store / "frames" / "radar").glob("*.json"))) >= n
 
 
-def split_stores(recipe: Recipe, names: Sequence[str], *, frames: int | None = None) -> dict[str, Path]:
+def split_stores(recipe: Recipe, names: Sequence[str], *, frames: int | None = None,
+                 sensors: Sequence[str] | None = None) -> dict[str, Path]:
     """Simulate the split's sequences ``names`` into ``DATA/stores/NAME``; name -> store path.
 
-    ``frames``: simulate only the first ``frames`` radar frames (a small recipe); the store then goes
-    to ``DATA/stores/NAME-fFRAMES`` so it is never mistaken for the full sequence.
+    A complete store is left alone, an interrupted one resumed (as ``simtest generate --resume``).
+    Ego drives' scene files go to ``DATA/stores/scenes/``.
+
+    Args:
+        recipe: the study's recipe (its split and data folder).
+        names: sequence names of the split.
+        frames: simulate only the first ``frames`` radar frames (a small recipe); the store then goes to
+            ``DATA/stores/NAME-fFRAMES`` so it is never mistaken for the full sequence.
+        sensors: streams to simulate among those the scene has (default all; e.g. ``("radar", "imu")``
+            when no camera is needed: the camera is the slowest sensor); a subset is named in the
+            store's folder name (``NAME-radar-imu``).
     """
+    import warnings
+
     from mmemp.split import SplitError, load_split
+    from simtest.pipeline import generate
+    from simtest.scenario.loader import ScenarioWarning, load_scene
 
     split = load_split(recipe.split)
     out: dict[str, Path] = {}
+    suffix = ("" if frames is None else f"-f{frames}") + ("" if sensors is None else "-" + "-".join(sensors))
+    scene_dir = recipe.data_dir / "stores" / "scenes"
     for name in names:
         try:
             seq = split.get(name)
         except SplitError as exc:
-            raise RecipeError(f"{recipe.display(recipe.path)}: {exc}; name a sequence of the split file") from None
-        store = recipe.data_dir / "stores" / (name if frames is None else f"{name}-f{frames}")
+            raise RecipeError(f"{recipe.path}: {exc}; name a sequence of the split file") from None
+        store = recipe.data_dir / "stores" / f"{name}{suffix}"
         out[name] = store
         if store_complete(store):
             continue
         log(recipe, f"simulating {name} ({seq.split}) into {recipe.display(store)}")
-        scene_dir = recipe.data_dir / "stores" / "scenes"
         scene_dir.mkdir(parents=True, exist_ok=True)
-        args = seq.generate_args(scene_dir, store)
-        if frames is not None:
-            if seq.ego is not None:  # ego drives carry their frame count in the written scene
-                args = ["generate", str(_with_frames(seq.write_scene(scene_dir), frames)), "-o", str(store)]
-            else:
-                args = [a for a in args]
-                if "--frames" in args:
-                    args[args.index("--frames") + 1] = str(frames)
-                else:
-                    args += ["--frames", str(frames)]
-        _simtest(args + ["--resume", "-q"])
-    return out
-
-
-def _with_frames(scene: Path, frames: int) -> Path:
-    import tomllib
-
-    import tomli_w
-
-    doc = tomllib.loads(scene.read_text())
-    doc.setdefault("frames", {})["count"] = int(frames)
-    out = scene.with_name(f"{scene.stem}-f{frames}.toml")
-    text = tomli_w.dumps(doc)
-    if not out.is_file() or out.read_text() != text:
-        out.write_text(text)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScenarioWarning)
+            scenario = load_scene(seq.write_scene(scene_dir))
+        kw = {} if sensors is None else {"sensors": tuple(sensors)}
+        generate(scenario, store, n_frames=frames if frames is not None else seq.frames, seed=seq.seed,
+                 progress=False, resume=(store / "manifest.json").is_file(), **kw)
     return out
 
 
@@ -146,6 +152,87 @@ def index_stores(index_path: Path, split: str | None = None) -> list[Path]:
     base = Path(index_path).parent
     return [base / r.get("store", r["name"]) for r in rows
             if r.get("status") == "done" and (split is None or r.get("split") == split)]
+
+
+def generator_run(recipe: Recipe, name: str, overrides: dict[str, Any], seed: int, train: Sequence[Path],
+                  val: Sequence[Path], *, key: str = "train") -> Path:
+    """A trained generator ``DATA/models/<name>/best.pt``, reused when its training config and stores are the
+    ones asked for (recorded in ``study.json`` beside it), else trained again from scratch.
+
+    Args:
+        recipe: the study's recipe.
+        name: the run's folder name.
+        overrides: :class:`~mmemp.models.train.TrainConfig` fields (recipe key ``key``); ``seed`` set apart.
+        seed: training seed.
+        train, val: training and validation stores (the threshold is chosen on ``val``).
+        key: the recipe key of ``overrides`` (named in errors).
+    """
+    import shutil
+    from dataclasses import asdict
+
+    from mmemp.errors import MmempError
+    from mmemp.models.train import TrainConfig, train_generator
+
+    try:
+        config = TrainConfig.from_dict({**overrides, "seed": seed})
+    except (MmempError, TypeError) as exc:
+        raise recipe.fail(key, f"{exc}; the keys are those of mmemp.models.train.TrainConfig") from None
+    run_dir = recipe.data_dir / "models" / name
+    want = {"config": asdict(config), "train": [p.name for p in train], "validation": [p.name for p in val]}
+    stamp = run_dir / "study.json"
+    if (run_dir / "best.pt").is_file() and stamp.is_file() and json.loads(stamp.read_text()) == want:
+        return run_dir / "best.pt"
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    log(recipe, f"train generator {name}: {config.labels} labels, seed {seed} ({len(train)} stores, "
+                f"validation {len(val)})")
+    train_generator(list(train), run_dir, config, val_stores=list(val), progress=False,
+                    command=f"mmemp study {recipe.display(recipe.path)}")
+    stamp.write_text(json.dumps(want, indent=1) + "\n")
+    return run_dir / "best.pt"
+
+
+# -- figures the method packages do not compute -------------------------------------------------------
+
+def moving_coverage(store: str | Path, sweep_dir: str | Path, rows: Sequence[dict[str, Any]],
+                    truth_snr_db: float) -> list[float | None]:
+    """RPCDL restricted to truth points on moving objects, for each row of a sweep.
+
+    Reads the per-frame ``metrics/NNNNNN.npz`` that evaluation left in each row's points directory
+    (their ``nn_truth_to_pred_m`` is in the order of the visible truth cloud). An object moves in
+    a frame when its truth speed exceeds :data:`MOVING_SPEED_MPS`. This is where the dynamic VI
+    reconstruction should matter: the conventional one misplaces exactly these points.
+
+    Returns:
+        per row, 100 x covered / moving truth points pooled over frames (None when none moves).
+    """
+    import numpy as np
+
+    from mmemp.data import MOVING_SPEED_MPS
+    from mmemp.metrics import GeometryResult
+    from mmemp.pipeline import visible_truth
+    from simtest.store import open_sequence
+
+    reader = open_sequence(store)
+    speed = np.linalg.norm(np.asarray(reader.truth("radar").v_world_object), axis=-1)  # [frames, objects]
+    moving = {}
+    for i in reader.complete_frames():
+        oid = visible_truth(reader, i, truth_snr_db)["object_id"]
+        ids = np.flatnonzero(speed[i] > MOVING_SPEED_MPS)
+        moving[i] = np.isin(oid, ids)
+    out: list[float | None] = []
+    for r in rows:
+        sub = Path(sweep_dir) / r["points_dir"] / "metrics"
+        covered = total = 0
+        for i, m in moving.items():
+            if not m.any():
+                continue
+            g = GeometryResult.load(sub, stem=f"{i:06d}")
+            covered += int((g.nn_truth_to_pred_m[m] <= g.delta_m).sum())
+            total += int(m.sum())
+        out.append(100.0 * covered / total if total else None)
+    return out
+
 
 
 # -- statistics -----------------------------------------------------------------------------------------

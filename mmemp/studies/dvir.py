@@ -1,10 +1,12 @@
 """The DVIR report: variant table, the paper's preliminary study, label agreement, degenerate inputs.
 
-    python -m mmemp.recon.study DATA -o reports/dvir [--seeds 10]
+    mmemp study reports/dvir/study.toml
 
-writes ``dvir.json`` (every number), ``dvir.md`` (the tables) and ``preliminary_study.png``. DATA
-is a sequence with moving objects (``scenes/urban_crossing.toml``). The reconstruction itself reads
-no truth; this module is evaluation and reads it.
+simulates the recipe's sequence of the frozen split (``[data] sequence``, a drive with moving
+objects and a camera: ``urban_crossing_s11``) into ``DATA/stores/`` unless it is there, and writes
+``dvir.json`` (every number), ``README.md`` (the protocol from the recipe, then the tables) and
+``preliminary_study.png``. The reconstruction itself reads no truth; this module is evaluation and
+reads it.
 
 Preliminary study (the paper's Fig. "preliminary study", here on the supervision rather than on a
 trained generator, which this stage does not have): for every radar frame, N features on moving
@@ -19,9 +21,7 @@ moving-object points mark).
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -224,10 +224,14 @@ def _f(x, spec=".3f"):
     return format(x, ".3g") if abs(x) >= 1000 else format(x, spec)
 
 
-def write_markdown(doc: dict, path: Path) -> None:
-    lines = ["# Dynamic visual-inertial reconstruction on urban_crossing", "",
-             f"Sequence generated from `scenes/{Path(doc.get('scene') or '?').name}` "
-             f"(`python -m mmemp.recon.study DATA -o reports/dvir`); "
+def write_markdown(doc: dict, path: Path, recipe) -> None:
+    from mmemp.studies.common import protocol_header
+
+    n = recipe.get("data.frames", None, int)
+    lines = protocol_header(recipe, "Dynamic visual-inertial reconstruction on urban_crossing",
+                            sequences={"scored": [recipe.get("data.sequence", "urban_crossing_s11", str)]},
+                            extra=[("Frames", f"the first {n} radar frames" if n else "the sequence's own")])
+    lines += [f"Store `{doc.get('data')}`, simulated from `{doc.get('scene')}`; "
              f"pose source: VIO-like drift (seed {doc['pose_seed']}) unless noted; "
              "pixel noise 0.5 px on KLT tracks; exact instance masks. Objects that fail a degeneracy check "
              "are solved anyway here (`forced`) so that every formulation has numbers; `ok` counts the "
@@ -296,39 +300,45 @@ def write_markdown(doc: dict, path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def main(argv: list[str] | None = None) -> int:
+#: recipe keys the study reads (docs/studies.md)
+RECIPE_KEYS = ("data.sequence", "data.frames", "dvir.draws", "dvir.pose_seed", "dvir.benchmark")
+
+
+def run(recipe) -> dict:
+    """The variant tables (drifting VIO and true poses), the preliminary study, mask robustness and the
+    degenerate cases on the recipe's sequence."""
     from mmemp.recon.output import _jsonable
+    from mmemp.studies.common import split_stores
     from simtest.store import open_sequence
 
-    ap = argparse.ArgumentParser(prog="python -m mmemp.recon.study", description=__doc__.splitlines()[0])
-    ap.add_argument("data")
-    ap.add_argument("-o", "--output", required=True)
-    ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--pose-seed", type=int, default=0)
-    ap.add_argument("--benchmark", default=None, help="benchmark line to quote in the report")
-    args = ap.parse_args(argv)
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
-    reader = open_sequence(args.data)
+    name = recipe.get("data.sequence", "urban_crossing_s11", str)
+    store = split_stores(recipe, [name], frames=recipe.get("data.frames", None, int))[name]
+    pose_seed = recipe.get("dvir.pose_seed", 0, int)
+    reader = open_sequence(store)
     tables, quality, rec_drift = {}, {}, None
     for pose in ("drift", "truth"):
-        t = variant_table(reader, pose=pose, seed=args.pose_seed)
+        t = variant_table(reader, pose=pose, seed=pose_seed)
         tables[pose] = t["evaluation"]
         quality[pose] = t["quality"]
         if pose == "drift":
             rec_drift = t["reconstruction"]
-    study = preliminary_study(reader, rec_drift, seeds=args.seeds)
-    doc = {"data": str(args.data), "scene": reader.manifest.get("scene_file"), "pose_seed": args.pose_seed,
-           "tables": tables, "quality": quality, "study": study, "masks": mask_robustness(reader),
-           "degenerate": degenerate_cases()}
-    if args.benchmark:
-        doc["benchmark"] = args.benchmark
-    (out / "dvir.json").write_text(json.dumps(_jsonable(doc), indent=1))
-    plot_study(study, out / "preliminary_study.png")
-    write_markdown(doc, out / "dvir.md")
-    print(f"wrote {out / 'dvir.md'}, {out / 'dvir.json'}, {out / 'preliminary_study.png'}")
-    return 0
+    study = preliminary_study(reader, rec_drift, seeds=recipe.get("dvir.draws", 10, int))
+    doc = {"data": recipe.display(store), "scene": recipe.display(reader.manifest.get("scene_file") or "?"),
+           "pose_seed": pose_seed, "tables": tables, "quality": quality, "study": study,
+           "masks": mask_robustness(reader), "degenerate": degenerate_cases()}
+    if recipe.has("dvir.benchmark"):
+        doc["benchmark"] = recipe.get("dvir.benchmark", None, str)
+    return _jsonable(doc)
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def write(results: dict, recipe) -> None:
+    """``dvir.json``, ``preliminary_study.png`` and ``README.md`` (protocol first) into the report folder."""
+    out = recipe.report_dir
+    out.mkdir(parents=True, exist_ok=True)
+    doc = dict(results)
+    for key in ("data", "scene"):  # never an absolute or temporary path in a report
+        if isinstance(doc.get(key), str):
+            doc[key] = recipe.display(doc[key])
+    (out / "dvir.json").write_text(json.dumps(doc, indent=1) + "\n")
+    plot_study(doc["study"], out / "preliminary_study.png")
+    write_markdown(doc, out / "README.md", recipe)

@@ -7,22 +7,24 @@ comparison reads each curve at the same clutter counts by linear interpolation b
 points (none outside a sweep's range). Metrics and aggregation are ``mmemp evaluate``'s:
 Chamfer and modified Hausdorff are medians over frames, RPCDL is pooled.
 
-``python -m mmemp.models.compare --store S... --model NAME=CKPT... --work DIR --report DIR``
-writes ``comparison.json``, ``comparison.md`` and ``rpcdl_vs_clutter.png`` into the report
-directory; the points directories stay under the work directory. Reading every curve at equal
+``mmemp study reports/generator/study.toml`` writes the scene variants that are missing
+(:func:`scene_variants`), simulates the split's generator sequences (radar + IMU), trains one
+generator per ``[models.NAME]`` table and seed (reused when unchanged), and writes
+``comparison.json``, ``comparison.md``, ``rpcdl_vs_clutter.png`` and ``README.md`` into the report
+directory; the points directories stay under ``DATA/work``. Reading every curve at equal
 clutter sets each threshold *on the scored sequence*: a comparison of curves, not an operating
 point a deployment could use.
 
-``--fixed`` adds the fixed operating points (:func:`fixed_operating_point`): each generator at
+The fixed operating points (:func:`fixed_operating_point`): each generator at
 its checkpoint's own threshold (chosen on validation by training), CA-/OS-CFAR at their default
-false-alarm probability, nothing read off the scored sequence. ``--group NAME=M1,M2,...``
-(training seeds of one recipe) adds their mean and standard deviation over the members
-(``doc["fixed_groups"]``); ``--unseen STORE...`` marks stores of geometry unseen in training.
+false-alarm probability, nothing read off the scored sequence. A model table's ``group``
+(training seeds of one recipe) pools its members into mean and standard deviation; test stores
+of geometry unseen in training (the split's ``unseen``) are marked.
 """
 
 from __future__ import annotations
 
-import argparse
+import copy
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from mmemp.ablation import PAPER_TABLE_I
-from mmemp.data import MOVING_SPEED_MPS
+from mmemp.studies.common import PAPER_TABLE_I, moving_coverage
+from mmemp.studies.recipe import PROJECT_ROOT
 
 __all__ = ["CFAR_THRESHOLDS_DB", "CLUTTER_LEVELS", "FIXED_METRICS", "PAPER", "at_clutter", "compare",
            "fixed_operating_point", "group_stats", "write_report"]
@@ -80,43 +82,6 @@ def at_clutter(rows: Sequence[dict[str, Any]], level: float, keys: Sequence[str]
     for key in (*keys, "threshold_db"):
         a, b = lo.get(key), hi.get(key)
         out["threshold" if key == "threshold_db" else key] = None if a is None or b is None else (1 - w) * a + w * b
-    return out
-
-
-def moving_coverage(store: str | Path, sweep_dir: str | Path, rows: Sequence[dict[str, Any]],
-                    truth_snr_db: float) -> list[float | None]:
-    """RPCDL restricted to truth points on moving objects, for each row of a sweep.
-
-    Reads the per-frame ``metrics/NNNNNN.npz`` that evaluation left in each row's points directory
-    (their ``nn_truth_to_pred_m`` is in the order of the visible truth cloud). An object moves in
-    a frame when its truth speed exceeds :data:`MOVING_SPEED_MPS`. This is where the dynamic VI
-    reconstruction should matter: the conventional one misplaces exactly these points.
-
-    Returns:
-        per row, 100 x covered / moving truth points pooled over frames (None when none moves).
-    """
-    from mmemp.metrics import GeometryResult
-    from mmemp.pipeline import visible_truth
-    from simtest.store import open_sequence
-
-    reader = open_sequence(store)
-    speed = np.linalg.norm(np.asarray(reader.truth("radar").v_world_object), axis=-1)  # [frames, objects]
-    moving = {}
-    for i in reader.complete_frames():
-        oid = visible_truth(reader, i, truth_snr_db)["object_id"]
-        ids = np.flatnonzero(speed[i] > MOVING_SPEED_MPS)
-        moving[i] = np.isin(oid, ids)
-    out: list[float | None] = []
-    for r in rows:
-        sub = Path(sweep_dir) / r["points_dir"] / "metrics"
-        covered = total = 0
-        for i, m in moving.items():
-            if not m.any():
-                continue
-            g = GeometryResult.load(sub, stem=f"{i:06d}")
-            covered += int((g.nn_truth_to_pred_m[m] <= g.delta_m).sum())
-            total += int(m.sum())
-        out.append(100.0 * covered / total if total else None)
     return out
 
 
@@ -413,39 +378,195 @@ def _fixed_lines(doc: dict[str, Any]) -> list[str]:
     return lines
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--store", nargs="+", required=True, help="held-out sequence stores")
-    ap.add_argument("--model", nargs="+", required=True, metavar="NAME=CKPT", help="generators to compare")
-    ap.add_argument("--work", required=True, help="directory for the sweeps' points directories")
-    ap.add_argument("--report", required=True, help="report directory")
-    ap.add_argument("--notes", default="", help="a paragraph placed at the top of comparison.md")
-    ap.add_argument("--fixed", action="store_true",
-                    help="also score the fixed operating points (checkpoint threshold; CFAR default Pfa)")
-    ap.add_argument("--group", nargs="+", default=[], metavar="NAME=M1,M2,...",
-                    help="with --fixed: models to pool as one recipe (mean ± std over them, e.g. training seeds)")
-    ap.add_argument("--seeds", nargs="+", type=int, default=[], help="with --fixed: the training seeds, recorded")
-    ap.add_argument("--split-name", default="frozen-1", help="with --fixed: the split's name, recorded")
-    ap.add_argument("--unseen", nargs="+", default=[], metavar="STORE",
-                    help="with --fixed: names of stores whose geometry no training sequence has, recorded")
-    ap.add_argument("-q", "--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    models = dict(m.split("=", 1) for m in args.model)
-    groups = {g.split("=", 1)[0]: g.split("=", 1)[1].split(",") for g in args.group}
-    for g, members in groups.items():
-        missing = [m for m in members if m not in models]
-        if missing:
-            ap.error(f"--group {g}: {', '.join(missing)} not among the --model names")
-    doc = compare(args.store, models, args.work, progress=not args.quiet)
-    if args.fixed:
-        runs = fixed_operating_point(args.store, models, args.work, progress=not args.quiet)
-        doc["frozen"] = {"split": args.split_name, "seeds": args.seeds, "groups": groups,
-                         "unseen": list(args.unseen), "runs": runs,
-                         "fixed_operating_point": group_stats(runs, groups)}
-    for path in write_report(doc, args.report, args.notes):
-        print(f"wrote {path}")
-    return 0
+# -- the study: scene variants, stores, training, comparison -------------------------------------------------
+
+#: recipe keys the study reads (docs/studies.md)
+RECIPE_KEYS = ("data.train", "data.validation", "data.test", "models.*", "compare.shipped", "compare.notes")
+SCENES_DIR = PROJECT_ROOT / "reports" / "generator" / "scenes"
+N_VARIANTS = 4
+VARIANT_SEED = 20240601
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def _value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(round(v, 3))
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(type(v))
+
+
+def dumps(doc: dict, header: str) -> str:
+    """A minimal TOML writer for scene files: tables, arrays of tables, inline tables."""
+    lines = [f"# {line}" for line in header.splitlines()] + [""]
+
+    def table(name: str, body: dict, array: bool = False) -> None:
+        plain = {k: v for k, v in body.items() if not isinstance(v, dict) or k == "config"}
+        lines.append(f"[[{name}]]" if array else f"[{name}]")
+        lines.extend(f"{k} = {_value(v)}" for k, v in plain.items())
+        lines.append("")
+        for k, v in body.items():
+            if isinstance(v, dict) and k != "config":
+                table(f"{name}.{k}", v)
+
+    for key, value in doc.items():
+        if isinstance(value, dict):
+            table(key, value)
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            for item in value:
+                table(key, item, array=True)
+    return "\n".join(lines)
+
+
+def _shift(obj: dict, rng: np.random.Generator, dx: float, dy: float) -> None:
+    p = obj["position_m"]
+    obj["position_m"] = [p[0] + float(rng.uniform(-dx, dx)), p[1] + float(rng.uniform(-dy, dy)), p[2]]
+
+
+def street_canyon_variant(base: dict, rng: np.random.Generator) -> dict:
+    doc = copy.deepcopy(base)
+    half_width = float(rng.uniform(6.5, 8.5))
+    for o in doc["objects"]:
+        name = o["name"]
+        if name == "facade_left":
+            o["position_m"][1] = half_width + float(rng.uniform(-0.5, 0.5))
+        elif name == "facade_right":
+            o["position_m"][1] = -half_width + float(rng.uniform(-0.5, 0.5))
+        elif name.startswith("parked_car"):
+            _shift(o, rng, 5.0, 0.5)
+        elif name.startswith("pole"):
+            _shift(o, rng, 6.0, 0.5)
+        elif name == "moving_car":
+            _shift(o, rng, 8.0, 1.2)
+            o["velocity_mps"] = [float(rng.uniform(-13.0, -4.0)), 0.0, 0.0]
+    return doc
+
+
+def urban_crossing_variant(base: dict, rng: np.random.Generator) -> dict:
+    doc = copy.deepcopy(base)
+    doc["ego"]["speeds_mps"] = [float(s * rng.uniform(0.7, 1.3)) for s in doc["ego"]["speeds_mps"]]
+    for o in doc["objects"]:
+        name = o["name"]
+        if name.startswith("building"):
+            _shift(o, rng, 6.0, 2.0)
+        elif name == "parked_car":
+            _shift(o, rng, 6.0, 1.0)
+        elif name == "pole":
+            _shift(o, rng, 6.0, 1.0)
+    for a in doc.get("actors", []):
+        dx = float(rng.uniform(-8.0, 8.0))
+        a["waypoints_xy_m"] = [[x + dx, y] for x, y in a["waypoints_xy_m"]]
+        a["speeds_mps"] = float(a["speeds_mps"] * rng.uniform(0.7, 1.3))
+    return doc
+
+
+def scene_variants() -> dict[str, str]:
+    """The generator study's scene variants: file name -> TOML text (objects, actors and walls moved from the
+    shipped ``street_canyon`` and ``urban_crossing``; one seeded draw, so the same text on every machine).
+
+    Training and validation sequences of the split come from these variants; the held-out test sequences
+    are the shipped scenes themselves, with seeds no training run uses, so the test geometry is never seen
+    in training.
+    """
+    import tomllib
+
+    rng = np.random.default_rng(VARIANT_SEED)
+    makers = {"street_canyon": street_canyon_variant, "urban_crossing": urban_crossing_variant}
+    out = {}
+    for scene, make in makers.items():
+        base = tomllib.loads((PROJECT_ROOT / "scenes" / f"{scene}.toml").read_text())
+        for k in range(N_VARIANTS):
+            doc = make(base, rng)
+            doc["scene"]["name"] = f"{scene}_v{k}"
+            doc["scene"]["description"] = f"{base['scene']['description']} (variant {k}: objects moved)"
+            # the header keeps the name of the script that first wrote the files: their bytes are frozen (the
+            # split's scene hashes are the hashes of these bytes)
+            out[f"{scene}_v{k}.toml"] = dumps(doc, f"Variant {k} of scenes/{scene}.toml for the generator study; "
+                                                   "written by reports/generator/make_scenes.py.")
+    return out
+
+
+def ensure_scenes(directory: Path = SCENES_DIR) -> list[Path]:
+    """Write the scene variants that are missing from ``directory`` (the split names them; existing files are
+    frozen and never rewritten). Returns the files written."""
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, text in scene_variants().items():
+        if not (directory / name).is_file():
+            (directory / name).write_text(text)
+            written.append(directory / name)
+    return written
+
+
+def run(recipe) -> dict[str, Any]:
+    """Scene variants, radar + IMU stores of the split's generator sequences, one generator per recipe model and
+    seed, then the matched-clutter curves and the fixed operating points on the test stores."""
+    from mmemp.split import load_split
+    from mmemp.studies.common import generator_run, log, split_stores
+
+    ensure_scenes()
+    split = load_split(recipe.split)
+    parts = {p: recipe.get(f"data.{p}", [s.name for s in split.sequences(p, "generator")], list)
+             for p in ("train", "validation", "test")}
+    stores = split_stores(recipe, [n for ns in parts.values() for n in ns], sensors=("radar", "imu"))
+    train, val = [stores[n] for n in parts["train"]], [stores[n] for n in parts["validation"]]
+    models: dict[str, str] = {}
+    groups: dict[str, list[str]] = {}
+    seeds_used: list[int] = []
+    for name, table in recipe.require("models", dict).items():
+        if not isinstance(table, dict):
+            raise recipe.fail(f"models.{name}", "expected a table of training settings")
+        over = dict(table)
+        seeds = over.pop("seeds", list(recipe.seeds))
+        group = over.pop("group", None)
+        for seed in seeds:
+            key = f"{name}-s{seed}"
+            models[key] = str(generator_run(recipe, key, over, seed, train, val, key=f"models.{name}"))
+            if group:
+                groups.setdefault(group, []).append(key)
+                seeds_used.append(seed)
+    shipped = recipe.get("compare.shipped", None, Path)
+    if shipped is not None:
+        models["shipped"] = str(shipped)
+    test = [stores[n] for n in parts["test"]]
+    work = recipe.data_dir / "work"
+    log(recipe, f"sweeps and fixed operating points on {len(test)} test stores")
+    doc = compare(test, models, work, progress=False)
+    runs = fixed_operating_point(test, models, work, progress=False)
+    doc["frozen"] = {"split": split.name, "seeds": sorted(set(seeds_used)), "groups": groups,
+                     "unseen": [n for n in parts["test"] if split.get(n).unseen], "runs": runs,
+                     "fixed_operating_point": group_stats(runs, groups)}
+    doc["models"] = {k: recipe.display(v) for k, v in models.items()}
+    return doc
+
+
+def write(results: dict[str, Any], recipe) -> None:
+    """``comparison.json``, ``comparison.md``, ``rpcdl_vs_clutter.png`` and ``README.md``: the protocol from the
+    recipe, the fixed operating points, then the reading kept in ``notes.md`` beside the recipe."""
+    from mmemp.split import load_split
+    from mmemp.studies.common import protocol_header
+
+    out = recipe.report_dir
+    write_report(results, out, recipe.get("compare.notes", "", str))
+    split = load_split(recipe.split)
+    parts = {p: recipe.get(f"data.{p}", [s.name for s in split.sequences(p, "generator")], list)
+             for p in ("train", "validation", "test")}
+    fz = results.get("frozen", {})
+    L = protocol_header(recipe, "RDM → point cloud generator: what this testbed measures",
+                        sequences={**parts, "test, unseen geometry": fz.get("unseen", [])},
+                        extra=[("Groups", "; ".join(f"`{g}` = {', '.join(m)}" for g, m in fz.get("groups", {}).items())
+                                or "none")])
+    L += _fixed_lines(results)
+    L += ["Matched-clutter curves (thresholds set on the test sequences: a curve comparison, not an operating "
+          "point), every figure: [`comparison.md`](comparison.md), [`comparison.json`](comparison.json).", ""]
+    notes = recipe.path.parent / "notes.md"
+    if notes.is_file():
+        L += [notes.read_text().rstrip(), ""]
+    (out / "README.md").write_text("\n".join(L))

@@ -10,7 +10,8 @@ Common keys (every study):
 ``study``     the module name under ``mmemp/studies/`` (required)
 ``seeds``     training / run seeds, a list of non-negative integers (default ``[0]``)
 ``split``     the split file, relative to the project root (default ``scenes/splits/frozen.toml``)
-``data``      the data folder, relative to the project root (default: see below; never under ``reports/``)
+``data_dir``  the data folder, relative to the project root (default: see below; never under ``reports/``);
+              ``[data]`` is left to the studies (which sequences, how many frames)
 ``[protocol]`` free text for the README's protocol header: ``summary``, ``operating_points``, ``truth``
 ``[small]``   keys that replace the ones above them under ``mmemp study --small`` (deep merge); the
               small run writes its report to ``<report>/small/`` and keeps its data apart
@@ -18,7 +19,7 @@ Common keys (every study):
 Paths in a recipe are relative to the project root (the folder holding ``scenes/``), so the same
 recipe means the same files from any working directory.
 
-Data folder, in order: ``mmemp study --data DIR``, the recipe's ``data`` key, ``$MMEMP_STUDY_DATA/<report
+Data folder, in order: ``mmemp study --data DIR``, the recipe's ``data_dir`` key, ``$MMEMP_STUDY_DATA/<report
 name>``, ``~/.cache/mmemp-studies/<report name>`` (``<report name>-small`` under ``--small``). A data
 folder inside ``reports/`` is refused: reports hold results, not stores or checkpoints.
 
@@ -46,7 +47,7 @@ REPORTS_ROOT = PROJECT_ROOT / "reports"
 DEFAULT_SPLIT = PROJECT_ROOT / "scenes" / "splits" / "frozen.toml"
 
 #: keys every recipe may hold
-COMMON_KEYS = frozenset({"study", "seeds", "split", "data", "protocol.summary", "protocol.operating_points",
+COMMON_KEYS = frozenset({"study", "seeds", "split", "data_dir", "protocol.summary", "protocol.operating_points",
                          "protocol.truth", "protocol.notes"})
 
 _MISSING = object()
@@ -212,7 +213,7 @@ def load_recipe(path: str | Path, *, data_dir: str | Path | None = None, small: 
 
     Args:
         path: the recipe file.
-        data_dir: the data folder (default: the recipe's ``data``, then :func:`default_data_dir`).
+        data_dir: the data folder (default: the recipe's ``data_dir``, then :func:`default_data_dir`).
         small: apply the recipe's ``[small]`` table and write to ``<folder>/small``.
         known_keys: the dotted keys the study reads (``"x.*"`` for any key under x); None: no check.
 
@@ -257,8 +258,8 @@ def load_recipe(path: str | Path, *, data_dir: str | Path | None = None, small: 
     name = path.parent.name + ("-small" if small else "")
     if data_dir is not None:
         data = Path(data_dir).expanduser()
-    elif probe.has("data"):
-        data = probe.get("data", None, Path)
+    elif probe.has("data_dir"):
+        data = probe.get("data_dir", None, Path)
     else:
         data = default_data_dir(name)
     data = Path(os.path.abspath(data))
@@ -267,7 +268,7 @@ def load_recipe(path: str | Path, *, data_dir: str | Path | None = None, small: 
             data.relative_to(Path(os.path.abspath(inside)))
         except ValueError:
             continue
-        raise RecipeError(f"{path}: [data] the data folder {data} lies inside {inside}; reports hold results "
+        raise RecipeError(f"{path}: [data_dir] the data folder {data} lies inside {inside}; reports hold results "
                           "only: give --data DIR outside reports/ (default ~/.cache/mmemp-studies/NAME)")
     report_dir = path.parent / "small" if small else path.parent
     return Recipe(study=study, report_dir=report_dir, data_dir=data, seeds=tuple(seeds), split=split.resolve(),

@@ -1,9 +1,10 @@
-"""The refinement report under the frozen protocol: ``python -m mmemp.refine.report DATA -o reports/refine``.
+"""The refinement report under the frozen protocol: ``mmemp study reports/refine/study.toml``.
 
-DATA holds one store per sequence of the frozen split (``scenes/splits/frozen.toml``, made by
-``python reports/refine/make_data.py DATA``). The protocol (docs/protocol.md):
+The recipe's data step simulates every ``uses = ["refine"]`` sequence of the frozen split
+(``scenes/splits/frozen.toml``) into ``DATA/stores/NAME`` (ego-moving radar + IMU drives); a second
+run keeps complete stores. The protocol (docs/protocol.md):
 
-* the ghost classifiers are trained on the split's *train* drives, with each of several seeds and
+* the ghost classifiers are trained on the split's *train* drives, with each of the recipe's seeds and
   both feature sets (position-free, the default, and all features), and their operating threshold
   is chosen on the *validation* drives (the probability at which 5 % of the pooled validation real
   points are marked); the models are kept under DATA/models and reused by a second run;
@@ -15,14 +16,15 @@ DATA holds one store per sequence of the frozen split (``scenes/splits/frozen.to
 * test drives through geometry no train/validation drive contains (``unseen`` in the split) are
   reported apart from new drives through the training streets.
 
-Writes ``summary.json``, ``README.md`` and PNG figures: ego-motion error of the flow network
-against ICP and the Doppler prior, ghost-removal curves with the fixed operating points marked,
-radar-odometry ATE from raw CFAR points, refined points and the truth cloud, and the EKF's NEES.
+:func:`run` returns the ``summary.json`` document; :func:`write` writes it, ``README.md`` (the
+protocol from the recipe first) and, when the run's arrays are at hand, the PNG figures: ego-motion
+error of the flow network against ICP and the Doppler prior, ghost-removal curves with the fixed
+operating points marked, radar-odometry ATE from raw CFAR points, refined points and the truth
+cloud, and the EKF's NEES. ``write`` of a saved ``summary.json`` rewrites the page alone.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -240,20 +242,20 @@ def _cell(r) -> str:
     return f"{_pct(r['recall'])} ({_pct(r['precision'])}), lost {_pct(r['real_lost'])}"
 
 
-def write_readme(summary: dict, path: Path) -> None:
-    """``README.md`` of the report: the protocol, then the tables of ``summary.json`` (figures are the PNGs)."""
+def write_readme(summary: dict, path: Path, recipe) -> None:
+    """``README.md`` of the report: the protocol (from the recipe, then the run's details), then the tables of
+    ``summary.json`` (figures are the PNGs)."""
+    from mmemp.studies.common import protocol_header
+
     seqs = summary["sequences"]
     proto = summary["protocol"]
     first = next(iter(seqs.values()))
     fixed_keys = list(first["ghosts_flow_transforms"]["fixed"])
-    L = ["# Refinement report (frozen protocol)", "",
-         "## Protocol", "",
-         f"- Split `{proto['split']}` ({proto['split_file']}); stores made by `python reports/refine/make_data.py "
-         "DATA`, this page by `python -m mmemp.refine.report DATA -o reports/refine` (every number below is "
-         "copied from `summary.json` by that command).",
-         f"- Train ({len(proto['train'])}): {', '.join(proto['train'])}. Validation ({len(proto['validation'])}): "
-         f"{', '.join(proto['validation'])}. Test ({len(proto['test'])}): {', '.join(proto['test'])}; of these "
-         f"unseen geometry (in no train/validation drive): {', '.join(proto['unseen']) or 'none'}.",
+    L = protocol_header(recipe, "Refinement report (frozen protocol)",
+                        sequences={"train": proto["train"], "validation": proto["validation"], "test": proto["test"],
+                                   "test, unseen geometry (in no train/validation drive)": proto["unseen"]})
+    L = L[:-1] + [
+         "- Every number below is copied from `summary.json` by that command.",
          f"- Points: {summary['points'].upper()} (Pfa 1e-4) of each store; Algorithm 1 with F = "
          f"{proto['frames']}, d0 = {proto['d0_m']} m, neighbours in the F-1 earlier frames; frames aligned by the "
          "shipped radar scene-flow network (trained on the train drives). Only checked frames (those with F-1 "
@@ -419,23 +421,23 @@ def train_models(data: Path, train: list[Path], validation: list[Path], seeds: l
     return out, json.loads(choice_path.read_text())
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m mmemp.refine.report",
-                                 description="The refinement report on the frozen split's test drives.")
-    ap.add_argument("data", help="directory of the split's stores (python reports/refine/make_data.py DATA)")
-    ap.add_argument("-o", "--output", default="reports/refine")
-    ap.add_argument("--split", default=None, help="split file (default: the frozen split)")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="classifier seeds (default 0 1 2)")
-    ap.add_argument("--refit", action="store_true", help="train the classifiers again even when DATA/models has them")
-    ap.add_argument("--ship", action="store_true",
-                    help="copy the first position-free model to the shipped weights (mmemp/refine/weights)")
-    ap.add_argument("--nees-runs", type=int, default=10)
-    ap.add_argument("--alpha", type=float, default=0.75, help="alpha of the EXPECTED rule (default 0.75)")
-    ap.add_argument("--points", default="ca-cfar", choices=("ca-cfar", "os-cfar"),
-                    help="CFAR points of each store to refine (DATA/NAME/points/NAME, made when absent)")
-    ap.add_argument("--only", nargs="+", metavar="NAME", help="score only these test sequences (a quick look)")
-    args = ap.parse_args(argv)
+#: recipe keys the study reads (docs/studies.md)
+RECIPE_KEYS = ("refine.points", "refine.alpha", "refine.nees_runs", "refine.refit", "refine.ship", "data.only")
 
+
+def run(recipe) -> dict:
+    """Build the stores and classifiers the report needs (reusing what exists) and score the test drives."""
+    from types import SimpleNamespace
+
+    from mmemp.studies.common import split_stores
+
+    args = SimpleNamespace(seeds=list(recipe.seeds), refit=recipe.get("refine.refit", False, bool),
+                           ship=recipe.get("refine.ship", False, bool),
+                           nees_runs=recipe.get("refine.nees_runs", 10, int),
+                           alpha=recipe.get("refine.alpha", 0.75, float),
+                           points=recipe.get("refine.points", "ca-cfar", str), only=recipe.get("data.only", None, list))
+    if args.points not in ("ca-cfar", "os-cfar"):
+        raise recipe.fail("refine.points", f"'{args.points}' is not ca-cfar or os-cfar")
     import shutil
 
     from mmemp.errors import MmempError
@@ -445,34 +447,29 @@ def main(argv: list[str] | None = None) -> int:
     from mmemp.refine.classifier import DEFAULT_WEIGHTS as CLF_WEIGHTS
     from mmemp.refine.evaluate import frame_transforms, refine_frame
     from mmemp.refine.sequence import load_sequence
-    from mmemp.split import DEFAULT_SPLIT, load_split
+    from mmemp.split import load_split
 
-    data, out = Path(args.data), Path(args.output)
-    split = load_split(args.split or DEFAULT_SPLIT)
+    split = load_split(recipe.split)
     if split.leaks():
         raise MmempError(f"{split.source}: the split leaks test data into training: {'; '.join(split.leaks())}")
     parts = {p: split.sequences(p, uses="refine") for p in ("train", "validation", "test")}
     if args.only:
         parts["test"] = [s for s in parts["test"] if s.name in args.only]
-    missing = [s.name for ss in parts.values() for s in ss if not (data / s.name / "manifest.json").exists()]
-    if missing:
-        raise MmempError(f"{data}: no store for {', '.join(missing)}; make them with "
-                         f"`python reports/refine/make_data.py {data}`")
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
+    split_stores(recipe, [s.name for ss in parts.values() for s in ss])
+    data = recipe.data_dir / "stores"
     flow = FlowModel.load()
     have_inertial = DEFAULT_WEIGHTS.exists()
     points = ("ca-cfar", "os-cfar")
-    classifiers, trees = train_models(data, [data / s.name for s in parts["train"]],
+    classifiers, trees = train_models(recipe.data_dir, [data / s.name for s in parts["train"]],
                                       [data / s.name for s in parts["validation"]], args.seeds, points, args.refit)
     shipped = classifiers["position-free"][0]
     if args.ship:
-        shutil.copyfile(data / "models" / f"ghost_position-free_s{args.seeds[0]}.skops", CLF_WEIGHTS)
+        shutil.copyfile(recipe.data_dir / "models" / f"ghost_position-free_s{args.seeds[0]}.skops", CLF_WEIGHTS)
     cfg = shipped.config.refine_config()
     unseen = [s.name for s in parts["test"] if s.unseen]
     summary: dict = {
-        "protocol": {"split": split.name, "split_file": str(Path(split.source).relative_to(Path.cwd()))
-                     if Path(split.source).is_relative_to(Path.cwd()) else str(split.source),
+        "protocol": {"split": split.name, "split_file": recipe.display(split.source),
                      "train": [s.name for s in parts["train"]], "validation": [s.name for s in parts["validation"]],
                      "test": [s.name for s in parts["test"]], "unseen": unseen, "seeds": args.seeds,
                      "alpha": args.alpha, "frames": cfg.stability.frames, "d0_m": cfg.stability.d0_m,
@@ -524,22 +521,29 @@ def main(argv: list[str] | None = None) -> int:
     groups = {"all": names, "seen": [n for n in names if n not in unseen], "unseen": [n for n in names if n in unseen]}
     summary["pooled"] = {g: {k: pooled_scores(summary["sequences"], ns, k) for k in fixed_keys}
                          for g, ns in groups.items() if ns}
-    plot_pr(all_curves, out / "ghost_pr_curves.png")
-    plot_traj(trajs, out / "odometry_trajectories.png")
-    (out / "ghost_pr_curves.json").write_text(json.dumps(all_curves, default=float) + "\n")
 
     from mmemp.odometry.consistency import nees_monte_carlo
 
     net = InertialModel.load() if have_inertial else None
     nees = nees_monte_carlo(args.nees_runs, duration_s=10.0, seed=1, network=net)
     summary["nees"] = {**nees.summary(), "with_inertial_network": net is not None, "duration_s": 10.0}
-    plot_nees(nees, out / "ekf_nees.png", f"EKF NEES, {'VI + IMU + learned displacement' if net else 'VI + IMU'}")
     summary["elapsed_s"] = round(time.time() - t0, 1)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
-    write_readme(summary, out / "README.md")
-    print(f"wrote {out}")
-    return 0
+    # arrays for the figures, not part of summary.json (write() draws them)
+    summary["_figures"] = {"curves": all_curves, "trajectories": trajs, "nees": nees,
+                           "nees_title": f"EKF NEES, {'VI + IMU + learned displacement' if net else 'VI + IMU'}"}
+    return summary
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def write(results: dict, recipe) -> None:
+    """``summary.json``, ``README.md`` (protocol from the recipe first) and, after :func:`run`, the figures."""
+    out = recipe.report_dir
+    out.mkdir(parents=True, exist_ok=True)
+    figures = results.get("_figures")
+    summary = {k: v for k, v in results.items() if not k.startswith("_")}
+    if figures is not None:
+        plot_pr(figures["curves"], out / "ghost_pr_curves.png")
+        plot_traj(figures["trajectories"], out / "odometry_trajectories.png")
+        (out / "ghost_pr_curves.json").write_text(json.dumps(figures["curves"], default=float) + "\n")
+        plot_nees(figures["nees"], out / "ekf_nees.png", figures["nees_title"])
+        (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    write_readme(summary, out / "README.md", recipe)
