@@ -399,23 +399,27 @@ def _fig(results: dict, path: Path) -> None:
 
 
 def _protocol_lines(results: dict, recipe: Recipe) -> list[str]:
+    from mmemp.studies.common import protocol_header
+
     p = results["protocol"]
-    return ["## Protocol", "",
-            f"- Split `{p['split']}` ({Path(recipe.split).name}); test drives that use the refinement data "
-            f"({len(p['test'])}): {', '.join(p['test'])}; unseen geometry: {', '.join(p['unseen']) or 'none'}. "
-            f"Nothing is trained or tuned here: the shipped scene-flow network (trained on the split's train "
-            f"drives) and the shipped ghost classifier (position-free, at its validation threshold "
-            f"{p['classifier_threshold']}) are used as they are.",
-            f"- Points: {p['points'].upper()} of each store (DATA/NAME/points/{p['points']}); the refinement "
-            f"checks frames from position {p['first_checked_frame']} on (F - 1 earlier frames aligned by the flow "
-            f"network on raw clouds); earlier frames are raw in every non-truth variant.",
-            f"- Seeds {p['seeds']}: the random draws of the matched-removal and matched-density variants "
-            f"(their medians: mean ± std over the seeds; tests use the per-drive or per-frame mean over seeds).",
-            "- ATE: RMSE of the chained `T_p^c` after SE(3) Umeyama alignment (evo, as the refinement report); "
-            "per-frame error: translation of `inv(T_true) T_est` for each consecutive pair. Paired Wilcoxon "
-            "signed-rank tests against `raw` under the same estimator, over drives (ATE) and over frames.",
-            f"- Recipe: `reports/localisation/study.toml`; rerun with `mmemp study reports/localisation/study.toml "
-            f"--data DATA` (DATA: the folder of the refinement stores).", ""]
+    return protocol_header(
+        recipe, "Localisation: which clouds make a good radar-odometry chain, and why",
+        sequences={"test drives (refinement data)": p["test"], "of these, unseen geometry": p["unseen"]},
+        extra=[("Models", "nothing is trained or tuned here: the shipped scene-flow network (trained on the "
+                          "split's train drives) and the shipped ghost classifier (position-free, seed 0) at its "
+                          f"validation threshold {p['classifier_threshold']}"),
+               ("Points", f"{p['points'].upper()} of each store (DATA/NAME/points/{p['points']}); the refinement "
+                          f"checks frames from position {p['first_checked_frame']} on (F - 1 earlier frames aligned "
+                          "by the flow network on raw clouds); earlier frames are raw in every non-truth variant"),
+               ("Seed use", "the random draws of the matched-removal, matched-density and Doppler-noise controls "
+                            "(their medians: mean ± std over the seeds; the tests use the per-drive or per-frame "
+                            "mean over the seeds)"),
+               ("Figures", "ATE: RMSE of the chained `T_p^c` after SE(3) Umeyama alignment (evo, as the refinement "
+                           "report); per-frame error: translation of `inv(T_true) T_est` of each consecutive pair; "
+                           "paired Wilcoxon signed-rank tests against `raw` under the same estimator, over drives "
+                           "(ATE) and over frames"),
+               ("Data", "DATA is the folder of the refinement stores (`python reports/refine/make_data.py DATA`); "
+                        "per-drive results are cached under DATA/localisation/")])
 
 
 def write(results: dict, recipe: Recipe) -> None:
@@ -426,8 +430,7 @@ def write(results: dict, recipe: Recipe) -> None:
     _fig(results, out / "ate_by_variant.png")
     S = results["summary"]
     tab, tests = S["table"], S["tests"]
-    L = ["# Localisation: which clouds make a good radar-odometry chain, and why", ""]
-    L += _protocol_lines(results, recipe)
+    L = _protocol_lines(results, recipe)
     ref = S["refinement"]
     L += ["## The refinement's removals (checked frames, all drives)", "",
           f"{ref['marked']} of {ref['points']} points marked ({100 * ref['marked'] / max(ref['points'], 1):.1f} %): "
