@@ -512,3 +512,39 @@ def test_refinement_report_runs_end_to_end(store, tmp_path):
     assert "test_drive" in text and str(tmp_path) not in text  # no absolute or temporary path in the page
     for png in ("ghost_pr_curves.png", "odometry_trajectories.png", "ekf_nees.png"):
         assert (out / png).stat().st_size > 1000
+
+
+def test_classifier_training_takes_a_campaign_index(store, tmp_path, monkeypatch):
+    """``python -m mmemp.refine.classifier --index DIR/index.json`` trains on the index's train stores and, without
+    --validation, picks its threshold on the index's validation stores; a split with no store is one error."""
+    import mmemp.refine.classifier as classifier_module
+    from mmemp.errors import MmempError
+    from mmemp.refine.classifier import main as train_main
+
+    import shutil
+
+    camp = tmp_path / "camp"
+    camp.mkdir()
+    for name in ("a", "b", "c"):  # copies: a training and a validation store must be different directories
+        shutil.copytree(store, camp / name, symlinks=True)
+    rows = [{"name": "a", "split": "train", "store": "a", "status": "done"},
+            {"name": "b", "split": "validation", "store": "b", "status": "done"},
+            {"name": "c", "split": "train", "store": "c", "status": "failed"}]
+    (camp / "index.json").write_text(json.dumps({"format": "simtest-campaign-index", "sequences": rows}))
+    seen = []
+    real = classifier_module.collect_training_set
+
+    def spy(stores, *args, **kwargs):
+        seen.append([Path(s).name for s in stores])
+        return real(stores, *args, **kwargs)
+
+    monkeypatch.setattr(classifier_module, "collect_training_set", spy)
+    out = tmp_path / "clf.skops"
+    assert train_main(["--index", str(camp / "index.json"), "--transforms", "truth", "--points", "ca-cfar",
+                       "-o", str(out)]) == 0
+    assert seen == [["a"], ["b"]]  # the failed row is left out; validation from the index
+    info = classifier_module.GhostClassifier.load(out).info
+    assert info["stores"] == ["a"] and info["validation_stores"] == ["b"]
+    assert info["threshold_method"] == "validation-pooled"
+    with pytest.raises(MmempError, match="no finished store in split 'test'"):
+        train_main(["--index", str(camp / "index.json"), "--split", "test", "-o", str(out)])

@@ -460,27 +460,11 @@ def collect_training_set(stores, config: FeatureConfig, points=("ca-cfar", "os-c
 
 
 def index_stores(index: str | Path, split: str, *, required: bool = True) -> list[Path]:
-    """The finished stores of one split of a campaign's ``index.json`` (rows ``name``, ``split``, ``store``
-    relative to the index's folder, ``status``), in index order; ``simtest.campaign.index.stores`` where it
-    exists. MmempError when the index is unreadable or, with ``required``, has no finished store of ``split``."""
-    index = Path(index)
-    try:
-        from simtest.campaign.index import stores as campaign_stores  # type: ignore[import-not-found]
-    except ImportError:
-        campaign_stores = None
-    if campaign_stores is not None:
-        out = [Path(p) for p in campaign_stores(index, split)]
-    else:
-        try:
-            doc = json.loads(index.read_text())
-        except (OSError, ValueError) as exc:
-            raise MmempError(f"{index}: not a readable campaign index ({exc}); give DIR/index.json of "
-                             "`simtest campaign`") from None
-        rows = doc.get("sequences", doc.get("rows")) if isinstance(doc, dict) else doc
-        if not isinstance(rows, list):
-            raise MmempError(f"{index}: no sequence rows; give DIR/index.json of `simtest campaign`")
-        out = [index.parent / r.get("store", r["name"]) for r in rows
-               if isinstance(r, dict) and r.get("status") == "done" and r.get("split") == split]
+    """The finished stores of one split of a campaign's dataset index (:func:`simtest.campaign.index.stores`),
+    in index order; with ``required``, MmempError when the split has none."""
+    from simtest.campaign.index import stores
+
+    out = stores(index, split)
     if required and not out:
         raise MmempError(f"{index}: [split] no finished store in split '{split}'; run the campaign "
                          "(`simtest campaign ... --resume`) or choose another --split")

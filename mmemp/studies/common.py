@@ -136,22 +136,11 @@ def campaign_stores(recipe: Recipe, campaign_file: Path, *, workers: int = 1) ->
 
 
 def index_stores(index_path: Path, split: str | None = None) -> list[Path]:
-    """The finished stores of a campaign index (one split, or all), in index order.
+    """The finished stores of a campaign index (one split, or all), in index order
+    (:func:`simtest.campaign.index.stores`)."""
+    from simtest.campaign.index import stores
 
-    Uses ``simtest.campaign.index.stores`` where it exists; else reads the rows (``name``, ``split``,
-    ``store`` relative to the index's folder or, in older indexes, the sequence name, ``status``).
-    """
-    try:
-        from simtest.campaign.index import stores as _stores  # type: ignore[import-not-found]
-    except ImportError:
-        _stores = None
-    if _stores is not None:
-        return [Path(p) for p in _stores(index_path, split)]
-    doc = json.loads(Path(index_path).read_text())
-    rows = doc.get("sequences", doc.get("rows", [])) if isinstance(doc, dict) else doc
-    base = Path(index_path).parent
-    return [base / r.get("store", r["name"]) for r in rows
-            if r.get("status") == "done" and (split is None or r.get("split") == split)]
+    return stores(index_path, split)
 
 
 def generator_run(recipe: Recipe, name: str, overrides: dict[str, Any], seed: int, train: Sequence[Path],
