@@ -77,6 +77,9 @@ def fast_time_s(preset: RadarPreset) -> np.ndarray:
     return np.arange(preset.samples_per_chirp) / preset.sample_rate_hz
 
 
+ORDER_EPS = 1e-6  # accuracy of the migration orders, relative to the moving paths' amplitudes (module doc)
+
+
 def _channel_weights(paths: RadarPaths, preset: RadarPreset):
     """Live paths' per-channel weights w [P, C] (amplitude, array and TDM-slot phases), f_D, f_fast and g [P].
 
@@ -140,8 +143,9 @@ def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, e
     move the tone, and exp(i g sigma kappa) = sum_n (i g Z)^n / n! (sigma kappa / Z)^n with
     Z = max |sigma kappa|: order n is one NUFFT of the migrating paths with strengths
     w (i g Z)^n / n!, multiplied by (sigma kappa / Z)^n. Orders stop where the remainder bound
-    (:func:`migration_orders`) falls below ``eps`` of the amplitudes: 7 orders at 10 m/s on
-    ``default`` (|g| Z = 0.27), none for a static scene.
+    (:func:`migration_orders`) falls below ``max(eps, ORDER_EPS)`` of the moving paths' amplitudes,
+    and those NUFFTs run at that accuracy (the cube is complex64: 6e-8), with FINUFFT's smaller
+    upsampling factor 1.25: 5 orders at 10 m/s on ``default`` (|g| Z = 0.27), none for a static scene.
     """
     import finufft
 
@@ -170,9 +174,10 @@ def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, e
         sigma = np.arange(S) - sc                                   # [S]
         Z = float(np.abs(kappa).max() * np.abs(sigma).max())
         x_max = float(np.abs(g[moving]).max() * Z)
-        n_ord = migration_orders(x_max, eps)
+        eps_ord = max(eps, ORDER_EPS)
+        n_ord = migration_orders(x_max, eps_ord)
         z = kappa[:, :, None] * (sigma[None, None, :] / Z)          # [C, K, S] in [-1, 1]
-        plan = finufft.Plan(1, (K, S), n_trans=C, eps=eps, isign=1, nthreads=1)
+        plan = finufft.Plan(1, (K, S), n_trans=C, eps=eps_ord, isign=1, nthreads=1, upsampfac=1.25)
         plan.setpts(a[moving].copy(), b[moving].copy())
         coef = np.ones(len(moving), complex)
         wm = w[moving]
