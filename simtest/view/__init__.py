@@ -86,7 +86,7 @@ def record_store(rec: rr.RecordingStream, reader: SequenceReader, *, points: lis
     n_obj = S.log_scene(rec, reader, world, frames, times)
     traj = S.log_ego_and_trajectories(rec, reader, frames, times)
     S.log_radar(rec, reader, frames, times)
-    n_cam = S.log_camera(rec, reader, times, frames, S.object_colours(reader, world))
+    n_cam = S.log_camera(rec, reader, times, frames)
     n_imu = S.log_imu(rec, reader)
     summary = RecordingSummary(len(frames), n_cam, n_imu, n_obj, traj)
     if points or refine or recon:

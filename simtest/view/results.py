@@ -67,7 +67,7 @@ def _points(rec: rr.RecordingStream, entity: str, xyz: np.ndarray, class_ids: np
     import rerun as rr
 
     rec.log(entity, rr.Points3D(np.asarray(xyz, np.float32).reshape(-1, 3), class_ids=class_ids,
-                                radii=rr.Radius.ui_points(size)))
+                                radii=rr.Radius.ui_points(size), show_labels=False))
 
 
 def _unique(name: str, taken: set[str]) -> str:

@@ -202,7 +202,7 @@ def log_radar(rec: rr.RecordingStream, reader: SequenceReader, frames: list[int]
         rec.log("radar/rdm/image", rr.Image(rdm_rgb(rdms[i], noise_db - 3, vmax, f)))
         rr_, dd = np.nonzero(multipath_cells(reader, reader.cells(i)))
         rec.log("radar/rdm/multipath", rr.Points2D(np.stack([(dd + 0.5) * f, R - 1 - rr_ + 0.5], axis=1).reshape(-1, 2),
-                                                   colors=[(255, 0, 0)], radii=0.6))
+                                                   colors=[(255, 0, 0)], radii=1.2))
         pt = reader.paths(i)
         visible = pt.snr_db > 0
         single = pt.n_interactions == 1
@@ -213,13 +213,23 @@ def log_radar(rec: rr.RecordingStream, reader: SequenceReader, frames: list[int]
         real_xyz = to_radar(pt.first_point_world_m[single & visible])
         mp_xyz = to_radar(pt.apparent_position_world_m[~single & visible])
         rec.log("world/radar/paths/real", rr.Points3D(
-            real_xyz, class_ids=np.full(len(real_xyz), SINGLE_PATH, np.uint16), radii=rr.Radius.ui_points(1.5)))
+            real_xyz, class_ids=np.full(len(real_xyz), SINGLE_PATH, np.uint16), radii=rr.Radius.ui_points(1.5),
+            show_labels=False))
         rec.log("world/radar/paths/multipath", rr.Points3D(
-            mp_xyz, class_ids=np.full(len(mp_xyz), MULTIPATH_PATH, np.uint16), radii=rr.Radius.ui_points(1.5)))
+            mp_xyz, class_ids=np.full(len(mp_xyz), MULTIPATH_PATH, np.uint16), radii=rr.Radius.ui_points(1.5),
+            show_labels=False))
 
 
-def log_camera(rec: rr.RecordingStream, reader: SequenceReader, radar_t: np.ndarray, radar_frames: list[int],
-               colours: list[tuple[int, int, int]]) -> int:
+def instance_colours(n: int) -> list[tuple[int, int, int]]:
+    """``n`` distinct RGB colours (tab20, cycled) for instance masks: mesh colours follow the materials and
+    would hide a facade's mask on a facade."""
+    from matplotlib import colormaps
+
+    tab = colormaps["tab20"].colors
+    return [tuple(int(255 * c) for c in tab[j % len(tab)]) for j in range(n)]
+
+
+def log_camera(rec: rr.RecordingStream, reader: SequenceReader, radar_t: np.ndarray, radar_frames: list[int]) -> int:
     """Camera pose, pinhole, RGB, depth [m] and instance masks of every camera frame; returns the count."""
     import rerun as rr
 
@@ -232,6 +242,7 @@ def log_camera(rec: rr.RecordingStream, reader: SequenceReader, radar_t: np.ndar
                                              camera_xyz=rr.ViewCoordinates.FLU, image_plane_distance=1.0),
             static=True)
     info = [rr.AnnotationInfo(id=0, label="none", color=(0, 0, 0))]
+    colours = instance_colours(len(reader.object_names))
     info += [rr.AnnotationInfo(id=j + 1, label=name, color=colours[j]) for j, name in enumerate(reader.object_names)]
     rec.log("world/camera/image/instances", rr.AnnotationContext(info), static=True)
     for ci in cams:
