@@ -88,6 +88,11 @@ def test_controls_remove_what_they_say():
             assert len(o) == len(c) - g.sum() and not np.asarray(o.is_ghost).any()
         else:
             assert len(o) == len(c)
+        # ghosts alone, and as many real points removed as there are ghosts (every ghost kept)
+        if k >= first:
+            assert len(v["ghosts_only"][k]) == g.sum() and np.asarray(v["ghosts_only"][k].is_ghost).all()
+            rr = v["real_removed_matched@0"][k]
+            assert len(rr) == len(c) - min(g.sum(), real.sum()) and np.asarray(rr.is_ghost).sum() == g.sum()
         # put back: the marked ghosts removed, every real point there
         pb = v["refined_put_back"][k]
         assert len(pb) == len(c) - (m & g).sum() and np.asarray(pb.is_real).sum() == real.sum()

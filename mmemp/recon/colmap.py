@@ -110,8 +110,9 @@ def colmap_points(inputs: ReconInputs, config: ColmapConfig = ColmapConfig(),
             cv2.imwrite(str(work / "images" / n), g)
         db_path = work / "database.db"
         K = inputs.K
-        reader = pycolmap.ImageReaderOptions(
-            camera_model="PINHOLE", camera_params=",".join(repr(float(x)) for x in (K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5)))
+        params = (K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5)  # fx, fy, cx, cy in COLMAP's pixel convention
+        reader = pycolmap.ImageReaderOptions(camera_model="PINHOLE",
+                                             camera_params=",".join(repr(float(x)) for x in params))
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.num_threads = config.threads
         extraction.sift.max_num_features = config.max_num_features

@@ -71,7 +71,8 @@ def score_sources(reader, recs: dict, *, dvir_source: str) -> dict:
             static = ~truth.movable[tid] & (fp.object_id == -1) & np.isfinite(err)
             Te = np.linalg.inv(rec.inputs.pose_source.poses([fp.time_s])[0])
             Tt = np.linalg.inv(truth.T_world_camera(fp.time_s))
-            e_cam = np.linalg.norm((fp.points_world @ Te[:3, :3].T + Te[:3, 3]) - (X @ Tt[:3, :3].T + Tt[:3, 3]), axis=1)
+            x_est, x_true = fp.points_world @ Te[:3, :3].T + Te[:3, 3], X @ Tt[:3, :3].T + Tt[:3, 3]
+            e_cam = np.linalg.norm(x_est - x_true, axis=1)
             good = moving & np.isfinite(err)
             stat_f.append(_med(err[static]))
             dyn_f.append(_med(err[good]))
@@ -157,7 +158,8 @@ def run(recipe: Recipe) -> dict:
 
 
 _ROWS = ("static_median_m", "dyn_median_m", "dyn_cam_median_m", "static_points_per_frame",
-         "moving_points_per_frame", "movable_segment_points_per_frame", "moving_objects_covered", "label_recall_truth", "dyn_cell_recall")
+         "moving_points_per_frame", "movable_segment_points_per_frame", "moving_objects_covered",
+         "label_recall_truth", "dyn_cell_recall")
 
 
 def summarise(runs: dict, poses) -> dict:
@@ -216,7 +218,8 @@ def write(results: dict, recipe: Recipe) -> None:
         L += ["", f"## {pose} poses", "",
               "Errors in cm against the exact feature truth (mean ± std over the seeds); coverage per radar frame.",
               "", "| source | static cm | moving cm (world) | moving cm (camera) | static pts/frame | moving pts/frame "
-                  "| pts/frame on movable segments | moving objects with a point | label recall (truth cells) | moving-cell recall |",
+                  "| pts/frame on movable segments | moving objects with a point | label recall (truth cells) "
+                  "| moving-cell recall |",
               "|---|---|---|---|---|---|---|---|---|---|"]
         for s in SOURCES:
             r = B["sources"][s]
@@ -253,7 +256,7 @@ def findings(results: dict) -> list[str]:
     for pose in results["poses"]:
         src = results["summary"][pose]["sources"]
 
-        def m(s, k):
+        def m(s, k, src=src):
             return src[s][k]["mean"]
 
         c, v, d = (m(s, "static_median_m") for s in SOURCES)
@@ -267,5 +270,6 @@ def findings(results: dict) -> list[str]:
                    f"{100 * (m('conventional', 'moving_objects_covered') or 0):.0f} %, DVIR "
                    f"{100 * (m('dvir', 'moving_objects_covered') or 0):.0f} %; moving-point error (camera frame): "
                    f"COLMAP {_cm(src['colmap']['dyn_cam_median_m'])} cm, conventional "
-                   f"{_cm(src['conventional']['dyn_cam_median_m'])} cm, DVIR {_cm(src['dvir']['dyn_cam_median_m'])} cm.")
+                   f"{_cm(src['conventional']['dyn_cam_median_m'])} cm, "
+                   f"DVIR {_cm(src['dvir']['dyn_cam_median_m'])} cm.")
     return out

@@ -21,6 +21,10 @@ variant except the truth ones, as in the refinement report):
 * ``random_matched``: raw minus as many points as the refinement removes in that frame, drawn at
   random (one draw per recipe seed) - the same loss of density without the choice;
 * ``oracle_ghosts``: raw minus exactly its ghost points (truth labels);
+* ``real_removed_matched``: raw minus as many random *real* points as the frame has ghosts (per
+  seed): against ``oracle_ghosts``, whether a ghost carries as much of the alignment as a real point
+  (a mirror image of a static reflector is itself a static point of the world);
+* ``ghosts_only``: the ghost points alone (whether they hold a chain on their own);
 * ``refined_put_back``: the refinement with its false removals (marked points that are not ghosts)
   put back: raw minus the marked ghosts;
 * ``truth``: the radar-visible truth cloud (:meth:`SequenceData.truth_cloud`);
@@ -66,14 +70,15 @@ if TYPE_CHECKING:
 
 __all__ = ["ESTIMATORS", "VARIANTS", "drive_results", "run", "summarise", "write"]
 
-VARIANTS = ("raw", "refined", "random_matched", "oracle_ghosts", "refined_put_back", "truth", "truth_matched",
-            "truth_matched_noisy")
-SEEDED = ("random_matched", "truth_matched", "truth_matched_noisy")
+VARIANTS = ("raw", "refined", "random_matched", "oracle_ghosts", "real_removed_matched", "ghosts_only",
+            "refined_put_back", "truth", "truth_matched", "truth_matched_noisy")
+SEEDED = ("random_matched", "real_removed_matched", "truth_matched", "truth_matched_noisy")
 ESTIMATORS = ("flow", "doppler", "icp", "icp_prior")
-VERSION = 1  # bump when the per-drive computation changes (invalidates the cache)
+VERSION = 2  # bump when the per-drive computation changes (invalidates the cache)
 
 _LABELS = {"raw": "raw CFAR", "refined": "refined", "random_matched": "raw - random (matched count)",
-           "oracle_ghosts": "raw - truth ghosts", "refined_put_back": "refined, false removals put back",
+           "oracle_ghosts": "raw - truth ghosts", "real_removed_matched": "raw - real points (as many as ghosts)",
+           "ghosts_only": "truth ghosts only", "refined_put_back": "refined, false removals put back",
            "truth": "truth cloud", "truth_matched": "truth at raw density",
            "truth_matched_noisy": "truth at raw density + raw Doppler noise"}
 
@@ -103,6 +108,15 @@ def _drop_random(cloud, n: int, rng: np.random.Generator):
     keep = np.ones(len(cloud), bool)
     if n > 0:
         keep[rng.choice(len(cloud), min(n, len(cloud)), replace=False)] = False
+    return cloud.select(keep)
+
+
+def _drop_real(cloud, rng: np.random.Generator):
+    """The cloud minus as many random real points as it has ghosts."""
+    real = np.nonzero(np.asarray(cloud.is_real, bool))[0]
+    n = min(int(np.asarray(cloud.is_ghost, bool).sum()), len(real))
+    keep = np.ones(len(cloud), bool)
+    keep[rng.choice(real, n, replace=False)] = False
     return cloud.select(keep)
 
 
@@ -139,10 +153,13 @@ def variant_clouds(seq, marks: list[np.ndarray], truth: list, seeds: tuple[int, 
     out["refined"] = [c.select(~m) for c, m in zip(raw, marks)]
     out["oracle_ghosts"] = [c.select(~np.asarray(c.is_ghost, bool)) if k >= first else c for k, c in enumerate(raw)]
     out["refined_put_back"] = [c.select(~(m & np.asarray(c.is_ghost, bool))) for c, m in zip(raw, marks)]
+    out["ghosts_only"] = [c.select(np.asarray(c.is_ghost, bool)) if k >= first else c for k, c in enumerate(raw)]
     out["truth"] = list(truth)
     for s in seeds:
         rng = np.random.default_rng(s)
         out[f"random_matched@{s}"] = [_drop_random(c, int(m.sum()), rng) for c, m in zip(raw, marks)]
+        rng = np.random.default_rng(3000 + s)
+        out[f"real_removed_matched@{s}"] = [_drop_real(c, rng) if k >= first else c for k, c in enumerate(raw)]
         rng = np.random.default_rng(1000 + s)
         out[f"truth_matched@{s}"] = [_subsample(t, len(c), rng) for t, c in zip(truth, raw)]
     sigma = doppler_scatter_mps(raw)
@@ -262,7 +279,7 @@ def _wilcoxon(a: np.ndarray, b: np.ndarray) -> dict:
     if len(d) == 0 or not np.any(d != 0):
         return {"n": int(len(d)), "p": None, "median_diff": _r(np.median(d)) if len(d) else None}
     r = wilcoxon(a, b)
-    return {"n": int(len(d)), "p": _r(r.pvalue, 6), "median_diff": _r(np.median(d)),
+    return {"n": int(len(d)), "p": float(r.pvalue), "median_diff": _r(np.median(d)),
             "worse_in": int((d > 0).sum())}
 
 
@@ -276,7 +293,10 @@ def summarise(drives: dict, seeds: tuple[int, ...]) -> dict:
             if len(ate_d) == 0:
                 continue
             raw_d, raw_f, _ = _per_drive(drives, "raw", est, seeds)
+            rot = np.concatenate([d["variants"][k][est]["frame_rot_deg"] for d in drives.values()
+                                  for k in ([f"{v}@{s}" for s in seeds] if v in SEEDED else [v])])
             row = {"ate_median_m": _r(np.median(ate_d)), "frame_cm_median": _r(np.median(frames), 3),
+                   "frame_rot_deg_median": _r(np.median(rot), 4),
                    "ate_per_drive_m": {n: _r(x) for n, x in zip(drives, ate_d)}}
             if len(per_seed) > 1:
                 med = [np.median(x) for x in per_seed]
@@ -288,6 +308,7 @@ def summarise(drives: dict, seeds: tuple[int, ...]) -> dict:
     # the two direct questions: refined against matched random removal (is it the choice of points or
     # the count?), and truth against truth at raw density (is it the density?)
     pairs = {"refined_vs_random_matched": ("refined", "random_matched"),
+             "ghosts_removed_vs_real_removed": ("oracle_ghosts", "real_removed_matched"),
              "refined_vs_put_back": ("refined", "refined_put_back"),
              "truth_vs_truth_matched": ("truth", "truth_matched"),
              "truth_matched_vs_raw": ("truth_matched", "raw")}
@@ -359,21 +380,22 @@ def run(recipe: Recipe) -> dict:
         f.write_text(json.dumps({"key": key, "result": res}) + "\n")
         drives[s.name] = res
         print(f"localisation: {s.name} done ({time.time() - t0:.0f} s)", file=sys.stderr)
-    return {"protocol": {"split": split.name, "test": [s.name for s in test], "unseen": [s.name for s in test
-                                                                                         if s.unseen],
-                         "points": points, "seeds": list(seeds), "flow_model": flow.info.get("stores", None),
-                         "classifier": {k: clf.info.get(k) for k in ("seed", "feature_set") if k in clf.info},
-                         "classifier_threshold": _r(clf.threshold), "first_checked_frame": next(iter(drives.values()))["first_checked"]},
-            "drives": drives, "summary": summarise(drives, seeds)}
+    first = next(iter(drives.values()))["first_checked"]
+    protocol = {"split": split.name, "test": [s.name for s in test], "unseen": [s.name for s in test if s.unseen],
+                "points": points, "seeds": list(seeds), "flow_model": flow.info.get("stores", None),
+                "classifier": {k: clf.info.get(k) for k in ("seed", "feature_set") if k in clf.info},
+                "classifier_threshold": _r(clf.threshold), "first_checked_frame": first}
+    return {"protocol": protocol, "drives": drives, "summary": summarise(drives, seeds)}
 
 
 def _p(t: dict | None) -> str:
     if not t or t.get("p") is None:
         return "-"
-    return f"{t['p']:.3g}"
+    return f"{t['p']:.1e}" if t["p"] < 1e-3 else f"{t['p']:.3f}"
 
 
 def _fig(results: dict, path: Path) -> None:
+    """Per drive, each variant's ATE over raw's under the same estimator (log scale; 1 = as good as raw)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -381,18 +403,26 @@ def _fig(results: dict, path: Path) -> None:
 
     tab = results["summary"]["table"]
     ests = [e for e in ESTIMATORS if e != "icp"]
-    fig, axes = plt.subplots(1, len(ests), figsize=(4.2 * len(ests), 4.2), sharey=False)
+    drives = list(results["drives"])
+    fig, axes = plt.subplots(1, len(ests), figsize=(4.4 * len(ests), 4.6), sharey=True)
+    cmap = plt.get_cmap("tab10")
     for ax, est in zip(axes, ests):
-        data = [list(tab[v][est]["ate_per_drive_m"].values()) for v in VARIANTS if est in tab[v]]
         names = [v for v in VARIANTS if est in tab[v]]
-        ax.boxplot(data, showfliers=True)
-        for i, d in enumerate(data):
-            ax.plot(np.full(len(d), i + 1) + np.linspace(-0.15, 0.15, len(d)), d, ".", alpha=0.6)
-        ax.set_xticks(range(1, len(names) + 1), [_LABELS[n] for n in names], rotation=60, ha="right", fontsize=7)
-        ax.set_title(est)
-        ax.set_ylabel("ATE RMSE [m]")
+        raw = np.array([tab["raw"][est]["ate_per_drive_m"][d] for d in drives])
+        for j, d in enumerate(drives):
+            y = [tab[v][est]["ate_per_drive_m"][d] / raw[j] for v in names]
+            ax.plot(range(len(names)), y, "-o", color=cmap(j % 10), ms=3, lw=0.7, alpha=0.7,
+                    label=d if est == ests[0] else None)
+        med = [np.median([tab[v][est]["ate_per_drive_m"][d] / raw[j] for j, d in enumerate(drives)]) for v in names]
+        ax.plot(range(len(names)), med, "k_", ms=18, mew=2.5, label="median" if est == ests[0] else None)
+        ax.axhline(1.0, color="0.5", lw=0.8)
+        ax.set_xticks(range(len(names)), [_LABELS[n] for n in names], rotation=60, ha="right", fontsize=7)
         ax.set_yscale("log")
-    fig.suptitle("Radar odometry per test drive: cloud variant x estimator")
+        ax.set_title({"flow": "scene-flow network", "doppler": "Doppler prior alone",
+                      "icp_prior": "ICP from the Doppler prior"}[est])
+    axes[0].set_ylabel("ATE / ATE of raw CFAR (same drive, same estimator)")
+    axes[0].legend(fontsize=6, ncol=2)
+    fig.suptitle("Radar odometry on the test drives: each cloud variant against raw CFAR")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -457,6 +487,12 @@ def write(results: dict, recipe: Recipe) -> None:
     for v in VARIANTS:
         L.append(f"| {_LABELS[v]} | " + " | ".join(f"{tab[v][e]['frame_cm_median']:.1f}" if e in tab[v] else "-"
                                                       for e in ESTIMATORS) + " |")
+    L += ["", "Per-frame rotation error [deg], median over all test frames (the Doppler prior has no rotation: its "
+          "column is the true per-frame rotation of these drives):", "",
+          "| clouds | " + " | ".join(ESTIMATORS) + " |", "|---|" + "---|" * len(ESTIMATORS)]
+    for v in VARIANTS:
+        L.append(f"| {_LABELS[v]} | " + " | ".join(f"{tab[v][e]['frame_rot_deg_median']:.3f}" if e in tab[v] else "-"
+                                                      for e in ESTIMATORS) + " |")
     L += ["", "Per drive, flow network (ATE RMSE [m]; seeded variants: mean over seeds):", "",
           "| drive | " + " | ".join(_LABELS[v] for v in VARIANTS) + " |", "|---|" + "---|" * len(VARIANTS)]
     for n in results["drives"]:
@@ -472,6 +508,7 @@ def write(results: dict, recipe: Recipe) -> None:
     L += ["", "## Direct comparisons (paired Wilcoxon p over drives / frames; median difference of ATE [m])", "",
           "| comparison | " + " | ".join(ESTIMATORS) + " |", "|---|" + "---|" * len(ESTIMATORS)]
     names = {"refined_vs_random_matched": "refined vs matched random removal",
+             "ghosts_removed_vs_real_removed": "ghosts removed vs as many real points removed",
              "refined_vs_put_back": "refined vs refined with false removals put back",
              "truth_vs_truth_matched": "truth vs truth at raw density",
              "truth_matched_vs_raw": "truth at raw density vs raw"}
@@ -483,7 +520,7 @@ def write(results: dict, recipe: Recipe) -> None:
                          f"{_p(t['frames'])})")
         L.append(f"| {names[k]} | " + " | ".join(cells) + " |")
     L += ["", "## Reading", ""] + findings(results) + ["",
-          "Figure: `ate_by_variant.png` (per-drive ATE, each variant under each estimator; log scale). "
+          "Figure: `ate_by_variant.png` (per drive, each variant's ATE over raw's under the same estimator). "
           "Numbers: `summary.json`. The design note: docs/localisation.md.", ""]
     (out / "README.md").write_text("\n".join(L))
 
@@ -505,7 +542,25 @@ def findings(results: dict) -> list[str]:
     t = tests["refined_vs_random_matched"]["flow"]
     out.append(f"- Refined against the same number of random removals (network): median difference "
                f"{t['drives']['median_diff']:+.2f} m, p {_p(t['drives'])} over drives, {_p(t['frames'])} over frames.")
+    for v in ("oracle_ghosts", "real_removed_matched", "ghosts_only", "refined_put_back", "truth", "truth_matched",
+              "truth_matched_noisy"):
+        out.append(f"- {_LABELS[v]}: network {med(v, 'flow'):.2f} m against raw {med('raw', 'flow'):.2f} m "
+                   f"(p {_p(tab[v]['flow']['vs_raw_drives'])} over drives); Doppler prior alone "
+                   f"{med(v, 'doppler'):.2f} m against {med('raw', 'doppler'):.2f} m "
+                   f"(p {_p(tab[v]['doppler']['vs_raw_drives'])}).")
+    inp = results["summary"]["inputs"]
+    out.append(f"- The network's input: raw {inp['raw']['points_median']:.0f} points a frame (it keeps "
+               f"{inp['raw']['kept_median']:.0f}, median range {inp['raw']['range_m_median']:.1f} m); refined "
+               f"{inp['refined']['points_median']:.0f}; truth {inp['truth']['points_median']:.0f} (it keeps "
+               f"{inp['truth']['kept_median']:.0f}, the strongest, median range "
+               f"{inp['truth']['range_m_median']:.1f} m).")
+    fr = {v: tab[v]["flow"]["frame_cm_median"] for v in ("raw", "truth")}
+    dp = {v: tab[v]["doppler"]["frame_cm_median"] for v in ("raw", "truth")}
+    out.append(f"- Per frame, the network against its own Doppler prior: raw {fr['raw']:.1f} against "
+               f"{dp['raw']:.1f} cm, "
+               f"truth {fr['truth']:.1f} against {dp['truth']:.1f} cm (the prior has no rotation; the test drives are "
+               "straight).")
     t = tests["truth_vs_truth_matched"]["flow"]
-    out.append(f"- Truth against truth at raw density (network): median difference {t['drives']['median_diff']:+.2f} m, "
-               f"p {_p(t['drives'])} over drives, {_p(t['frames'])} over frames.")
+    out.append(f"- Truth against truth at raw density (network): median difference "
+               f"{t['drives']['median_diff']:+.2f} m, p {_p(t['drives'])} over drives, {_p(t['frames'])} over frames.")
     return out
