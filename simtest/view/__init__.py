@@ -113,6 +113,16 @@ def _check_save_path(path: Path) -> None:
         raise UsageError(f"--save {path}: cannot write there ({exc.strerror}); choose a writable path") from None
 
 
+def _viewer_executable() -> str | None:
+    """The ``rerun`` command beside this Python (a virtual environment that is not activated), else None:
+    the SDK then searches PATH."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).parent / "rerun"
+    return None if shutil.which("rerun") else (str(beside) if beside.is_file() else None)
+
+
 def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
@@ -166,9 +176,10 @@ def view_command(args) -> int:
         rec.save(partial, default_blueprint=blueprint(reader))
     else:
         try:
-            rec.spawn(default_blueprint=blueprint(reader))
+            rr.spawn(recording=rec, executable_path=_viewer_executable(), default_blueprint=blueprint(reader))
         except Exception as exc:  # no viewer binary, or it could not start
-            raise UsageError(f"{NO_DISPLAY} ({' '.join(str(exc).split())[:120]})") from None
+            raise UsageError(f"cannot start the Rerun viewer ({' '.join(str(exc).split())[:100]}); use --save "
+                             "FILE.rrd and open it with `rerun FILE.rrd`") from None
     done = False
     try:
         s = record_store(rec, reader, points=getattr(args, "points", None) or [],
