@@ -1,11 +1,15 @@
 """Seconds per radar frame on a scene, split by stage (median over frames).
 
-    python benchmarks/radar_frame.py [scene.toml] [frames] [rays|scatterers]
+    python benchmarks/radar_frame.py [scene.toml] [frames] [rays|scatterers] [--preset NAME] [--frozen]
 
-The third argument overrides the scene's ``[solver] diffuse_model``.
+The third argument overrides the scene's ``[solver] diffuse_model``; ``--preset`` the radar
+preset (e.g. ``cascade``, goal <= 3 s a frame); ``--frozen`` turns ``[solver]
+intra_frame_motion`` off (delays frozen in the frame, Doppler of object centres), for a
+before/after on one machine.
 
 The first frame (Dr.Jit kernel compilation) is reported apart and left out of the medians.
-Last line: ``synthesis_over_paths=R total_s=T`` (goal on a 2-core CPU: R <= 0.25, T <= 3).
+Last line: ``synthesis_over_paths=R total_s=T`` (goals on a 2-core CPU: R <= 0.25, T <= 1.5 on
+``street_canyon``; T <= 3 with ``--preset cascade``).
 """
 
 from __future__ import annotations
@@ -20,16 +24,31 @@ from simtest.world.radio_scene import RadioScene
 
 
 def main() -> None:
-    scene = sys.argv[1] if len(sys.argv) > 1 else "scenes/street_canyon.toml"
-    n = int(sys.argv[2]) if len(sys.argv) > 2 else 6
-    sc = load_scene(scene)
-    if len(sys.argv) > 3:
-        from dataclasses import replace
+    from dataclasses import replace
 
+    args = sys.argv[1:]
+    preset = None
+    if "--preset" in args:
+        i = args.index("--preset")
+        preset = args[i + 1]
+        del args[i:i + 2]
+    frozen = "--frozen" in args
+    args = [a for a in args if a != "--frozen"]
+    scene = args[0] if args else "scenes/street_canyon.toml"
+    n = int(args[1]) if len(args) > 1 else 6
+    sc = load_scene(scene)
+    if len(args) > 2:
         from simtest.scenario.loader import DiffuseModel
 
-        sc = replace(sc, solver=replace(sc.solver, diffuse_model=DiffuseModel(sys.argv[3])))
-    print(f"diffuse_model={sc.solver.diffuse_model.value}")
+        sc = replace(sc, solver=replace(sc.solver, diffuse_model=DiffuseModel(args[2])))
+    if frozen:
+        sc = replace(sc, solver=replace(sc.solver, intra_frame_motion=False))
+    if preset is not None:
+        from simtest.radar.presets import load_preset
+
+        sc = replace(sc, radar=replace(sc.radar, preset=load_preset(preset)))
+    print(f"diffuse_model={sc.solver.diffuse_model.value} preset={sc.radar.preset.name} "
+          f"intra_frame_motion={sc.solver.intra_frame_motion}")
     t0 = time.perf_counter()
     world = RadioScene(sc)
     print(f"scene build: {time.perf_counter() - t0:.2f} s ({len(sc.objects)} objects)")

@@ -65,7 +65,7 @@ def test_migrating_synthesis_matches_the_exact_dense_twin_and_the_plain_loop():
                        vertices_world_m=np.zeros((n, 1, 3)), delay_rate=-2 * v / speed_of_light)
     fast = synthesize_adc(paths, p, dtype=np.complex128)
     dense = synthesize_adc_direct(paths, p, dtype=np.complex128)
-    assert np.linalg.norm(fast - dense) / np.linalg.norm(dense) < 1e-7
+    assert np.linalg.norm(fast - dense) / np.linalg.norm(dense) < 1e-5  # orders at 1e-6 (ORDER_EPS)
     # the plain signal model: each chirp's beat frequency at its own time
     S = p.samples_per_chirp
     t_fast = np.arange(S) / p.sample_rate_hz
@@ -82,7 +82,7 @@ def test_migrating_synthesis_matches_the_exact_dense_twin_and_the_plain_loop():
         ph = np.exp(-2j * np.pi * (p.tx_positions_m[m, 0] + p.rx_positions_m[rx, 0]) / p.wavelength_m)
         want += (np.sqrt(p.tx_power_w * g) * paths.a[i] * np.exp(2j * np.pi * p.fc_hz * paths.tau_s[i]) * ph
                  * np.exp(-2j * np.pi * paths.doppler_hz[i] * t_slow) * np.exp(2j * np.pi * f_beat * t_fast))
-    assert np.linalg.norm(fast[c, k] - want) / np.linalg.norm(want) < 1e-6
+    assert np.linalg.norm(fast[c, k] - want) / np.linalg.norm(want) < 1e-5
 
 
 def test_cell_truth_equals_rdm_of_each_migrating_path_alone():

@@ -13,9 +13,10 @@ touched when the dominant object of a cell is chosen.
 
 Motion inside the frame (paths with ``delay_rate``, :mod:`simtest.radar.synthesis`): a path's
 beat frequency drifts across the frame and its RD kernel is no longer separable, so a
-migrating path's kernel is computed exactly, by the same Taylor expansion as the synthesis,
-order by order separable (:func:`migrating_kernels`; agrees with the path's own RDM to ~1e-6 of
-its peak). Its SNR uses the range kernel averaged over the chirps (:func:`cell_kernels`).
+migrating path's kernel is its range kernel averaged over the chirps (:func:`cell_kernels`,
+exact range marginal), corrected near its peak by the exact kernel, computed by the same
+Taylor expansion as the synthesis, order by order separable (:func:`migration_corrections`);
+it agrees with the path's own RDM to ~1e-6 of its peak. Its SNR uses the averaged kernel.
 ``range_m`` is the range at the frame start.
 
 Path SNR is what an ideal detector sees at the path's best cell, straddle loss included:
@@ -124,7 +125,8 @@ def straddle_gain(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
 
 
 MIGRATION_TRUTH_EPS = 1e-5  # Taylor remainder of a migrating path's exact kernel, relative to its amplitude
-_CHUNK = 256                # migrating paths per block of [chunk, R, D] kernels
+MIGRATION_HALF_WINDOW = 8   # the exact kernel replaces the separable one within +-this many bins of the path
+_CHUNK = 2048               # migrating paths per block
 
 
 def migrating(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
@@ -132,58 +134,70 @@ def migrating(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
     return np.abs(migration_bins(paths, preset)) > _MIN_MIGRATION_BINS
 
 
-def migrating_kernels(paths: RadarPaths, preset: RadarPreset):
-    """Exact RD power kernels [chunk, R, D] of migrating paths, chunk by chunk: yields (index, kernel).
+def migration_corrections(paths: RadarPaths, preset: RadarPreset, kr: np.ndarray, kd: np.ndarray):
+    """Exact-minus-separable kernels of migrating paths near their peaks, chunk by chunk.
 
-    The kernel of path p is |X_p(r, d)|^2, X_p the range-Doppler processing (same windows and
-    FFTs as :func:`simtest.radar.processing.range_doppler`) of its unit tone with the migration
-    cross term exp(i g (k + mu) s), expanded in the Taylor series of
+    Yields (index [n], flat cell index [n, W, W] into the [R, D] grid, correction [n, W, W]),
+    W = 2 :data:`MIGRATION_HALF_WINDOW` + 1, for the paths of ``paths`` (all migrating) whose
+    separable kernels are ``kr`` [P, R] and ``kd`` [P, D] (:func:`cell_kernels`).
+
+    The exact kernel of path p is |X_p(r, d)|^2, X_p the range-Doppler processing (same windows
+    and FFTs as :func:`simtest.radar.processing.range_doppler`) of its unit tone with the
+    migration cross term exp(i g (k + mu) s), expanded in the Taylor series of
     :func:`simtest.radar.synthesis.synthesize_adc`, which separates order by order:
     X_p = sum_n (i g Z)^n / n! R_n(r) D_n(d), R_n the windowed range FFT of sigma^n e^{i s b'},
     D_n the Doppler one of kappa^n e^{i k a'}. mu is the mean TX slot offset (the channels'
     own differ by under 0.01 range bins at half a bin of migration); orders stop at
-    :data:`MIGRATION_TRUTH_EPS`. Kernels sum to 1 over the grid for a path well inside it, as
-    the separable ones do.
+    :data:`MIGRATION_TRUTH_EPS`. The two kernels have the same range marginal and differ by
+    the tilt, which falls off with the window's sidelobes: beyond the window the separable
+    kernel is kept (1e-6 of the peak at 30 m/s, ``tests/test_intraframe_motion.py``).
     """
     R, K = preset.samples_per_chirp, preset.chirps_per_tx
     beta_r, beta_d = path_bins(paths, preset)
     g = migration_rate(paths, preset)
+    mid = beta_r + migration_bins(paths, preset) / 2
     kc, sc = (K - 1) / 2, (R - 1) / 2
     mu = (preset.n_tx - 1) / (2 * preset.n_tx)
     kappa = np.arange(K) + mu - kc
     sigma = np.arange(R) - sc
     zk, zs = np.abs(kappa).max(), np.abs(sigma).max()
     wr, wd = window(R), window(K)
+    off = np.arange(-MIGRATION_HALF_WINDOW, MIGRATION_HALF_WINDOW + 1)
     for start in range(0, len(paths), _CHUNK):
         idx = np.arange(start, min(start + _CHUNK, len(paths)))
         gi = g[idx]
         # the tone at frame start (bins beta) with the migration's linear parts, as in the synthesis
         a = -2 * np.pi * (beta_d[idx] - K // 2) / K + gi * sc
         b = 2 * np.pi * beta_r[idx] / R + gi * kc
-        e_s = np.exp(1j * np.outer(b, np.arange(R)))            # [n, R]
-        e_k = np.exp(1j * np.outer(a, np.arange(K)))            # [n, K]
+        ri = np.mod(np.round(mid[idx]).astype(np.int64)[:, None] + off, R)          # [n, W]
+        di = np.mod(np.round(beta_d[idx]).astype(np.int64)[:, None] + off, K)      # [n, W]
+        e_s = np.exp(1j * np.outer(b, np.arange(R)))
+        e_k = np.exp(1j * np.outer(a, np.arange(K)))
         n_ord = migration_orders(float(np.abs(gi).max() * zk * zs), MIGRATION_TRUTH_EPS)
-        X = np.zeros((len(idx), R, K), complex)
+        X = np.zeros((len(idx), len(off), len(off)), complex)
         coef = np.ones(len(idx), complex)
         for n in range(n_ord + 1):
             if n:
                 coef = coef * 1j * gi * zk * zs / n
-            rn = np.fft.fft(wr * (sigma / zs) ** n * e_s, axis=1)
-            dn = np.fft.fftshift(np.fft.ifft(wd * (kappa / zk) ** n * e_k, axis=1) * K, axes=1)
+            rn = np.take_along_axis(np.fft.fft(wr * (sigma / zs) ** n * e_s, axis=1), ri, axis=1)
+            dn = np.take_along_axis(np.fft.fftshift(np.fft.ifft(wd * (kappa / zk) ** n * e_k, axis=1) * K, axes=1),
+                                    di, axis=1)
             X += (coef[:, None] * rn)[:, :, None] * dn[:, None, :]
-        yield idx, (X.real**2 + X.imag**2)
+        sep = np.take_along_axis(kr[idx], ri, axis=1)[:, :, None] * np.take_along_axis(kd[idx], di, axis=1)[:, None, :]
+        yield idx, ri[:, :, None] * K + di[:, None, :], (X.real**2 + X.imag**2) - sep
 
 
 def cell_energy(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
     """Noise-free energy [R, D] of the integrated RDM, paths summed incoherently [W]."""
     amp = path_amplitudes(paths, preset)
     e = preset.n_virtual * np.abs(amp) ** 2
-    mig = migrating(paths, preset)
-    kr, kd = cell_kernels(paths.select(~mig), preset)
-    out = kr.T @ (e[~mig][:, None] * kd)
-    moving = paths.select(mig)
-    for idx, ker in migrating_kernels(moving, preset):
-        out += np.tensordot(e[mig][idx], ker, axes=1)
+    kr, kd = cell_kernels(paths, preset)
+    out = kr.T @ (e[:, None] * kd)
+    mig = np.flatnonzero(migrating(paths, preset))
+    R, D = preset.samples_per_chirp, preset.chirps_per_tx
+    for idx, cells, corr in migration_corrections(paths.select(mig), preset, kr[mig], kd[mig]):
+        out += np.bincount(cells.reshape(-1), weights=(e[mig][idx][:, None, None] * corr).reshape(-1),
+                           minlength=R * D).reshape(R, D)
     return out
 
 
@@ -191,10 +205,8 @@ def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTr
     amp = path_amplitudes(paths, preset)
     live = amp != 0
     paths, amp = paths.select(live), amp[live]
-    mig = migrating(paths, preset)
     e_p = preset.n_virtual * np.abs(amp) ** 2
     kr, kd = cell_kernels(paths, preset)
-    kr[mig], kd[mig] = 0.0, 0.0  # their exact kernels are added below
     weighted = e_p[:, None] * kd        # [P, D]
 
     # one product for all groups: column block 0 real, 1 multipath, 2 + o object o
@@ -208,10 +220,15 @@ def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTr
     # explicit shapes: a frame with no path (noise only) is a valid frame with zero energy
     e = (kr.T @ (groups[:, :, None] * weighted[:, None, :]).reshape(len(paths), (2 + n_obj) * D)).reshape(
         R, 2 + n_obj, D)
-    if mig.any():
-        gm = groups[mig] * e_p[mig][:, None]
-        for idx, ker in migrating_kernels(paths.select(mig), preset):
-            e += np.tensordot(gm[idx], ker, axes=(0, 0)).transpose(1, 0, 2)
+    mig = np.flatnonzero(migrating(paths, preset))
+    if len(mig):
+        gm = groups[mig]
+        for idx, cells, corr in migration_corrections(paths.select(mig), preset, kr[mig], kd[mig]):
+            w = e_p[mig][idx][:, None, None] * corr
+            for col in np.flatnonzero(gm[idx].any(axis=0)):
+                on = gm[idx, col] > 0
+                e[:, col] += np.bincount(cells[on].reshape(-1), weights=w[on].reshape(-1),
+                                         minlength=R * D).reshape(R, D)
     e_real, e_mp, per_obj = e[:, 0], e[:, 1], e[:, 2:].transpose(1, 0, 2)
     total = e_real + e_mp
     # "no energy": below 1e-12 of the strongest cell, i.e. numerically zero side-lobe tails
