@@ -288,6 +288,15 @@ def test_bad_inputs_are_one_line(store, tmp_path, capsys, monkeypatch):
     assert "refine.json" in _err(capsys)[0]
     assert main(["view", str(store), "--recon", str(tmp_path), "--save", str(tmp_path / "d.rrd")]) == 2
     assert "mmemp-recon" in _err(capsys)[0]
+    scene = Path(open_sequence(store).manifest["scene_file"])
+    text = scene.read_text()
+    try:
+        scene.write_text(text + "\n# edited\n")
+        assert main(["view", str(store), "--save", str(tmp_path / "e.rrd")]) == 2
+        err = _err(capsys)
+        assert len(err) == 1 and str(scene) in err[0] and "changed since the store" in err[0]
+    finally:
+        scene.write_text(text)
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main(["view", str(store)]) == 2
