@@ -127,8 +127,9 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def blueprint(reader: SequenceReader | None = None):
-    """Default layout: 3-D world (eye behind and above the radar's first pose), camera, RDM, IMU plots."""
+def blueprint(reader: SequenceReader | None = None, refine: bool = False, recon: bool = False):
+    """Default layout: 3-D world (eye behind and above the radar's first pose), camera (if the store has
+    one), RDM, IMU plots (if it has an IMU), and the plots of refinement and reconstruction results."""
     import numpy as np
     import rerun.blueprint as rrb
 
@@ -140,19 +141,31 @@ def blueprint(reader: SequenceReader | None = None):
         fwd = fwd / max(np.linalg.norm(fwd), 1e-9)
         p = T[:3, 3]
         eye = rrb.EyeControls3D(position=p - 14 * fwd + [0, 0, 9], look_target=p + 14 * fwd, eye_up=[0, 0, 1])
+    right, shares = [], []
+    if reader is None or reader.complete_frames("camera"):
+        right.append(rrb.Tabs(rrb.Spatial2DView(origin="world/camera/image", name="camera",
+                                                contents=["world/camera/image/rgb", "world/camera/image/instances"]),
+                              rrb.Spatial2DView(origin="world/camera/image", name="depth",
+                                                contents=["world/camera/image/depth"])))
+        shares.append(3)
+    right.append(rrb.Spatial2DView(origin="radar/rdm", name="RDM (red: multipath-dominated cells)"))
+    shares.append(2)
+    plots = []
+    if reader is None or reader.has("imu/t_s"):
+        plots += [rrb.TimeSeriesView(origin="imu/accel", name="accelerometer"),
+                  rrb.TimeSeriesView(origin="imu/gyro", name="gyro")]
+    if refine:
+        plots.append(rrb.TimeSeriesView(origin="refine", name="removed points (real, ghost, noise)"))
+    if recon:
+        plots.append(rrb.TimeSeriesView(origin="recon", name="dynamic feature to truth [m]"))
+    if plots:
+        right.append(rrb.Horizontal(*plots))
+        shares.append(2)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="world", name="world (scene, radar points, truth)", eye_controls=eye,
                               contents=["+ world/**", "- world/camera/image/depth", "- world/camera/image/instances"]),
-            rrb.Vertical(
-                rrb.Tabs(rrb.Spatial2DView(origin="world/camera/image", name="camera",
-                                           contents=["world/camera/image/rgb", "world/camera/image/instances"]),
-                         rrb.Spatial2DView(origin="world/camera/image", name="depth",
-                                           contents=["world/camera/image/depth"])),
-                rrb.Spatial2DView(origin="radar/rdm", name="RDM (red: multipath-dominated cells)"),
-                rrb.Horizontal(rrb.TimeSeriesView(origin="imu/accel", name="accelerometer"),
-                               rrb.TimeSeriesView(origin="imu/gyro", name="gyro")),
-                row_shares=[3, 2, 2]),
+            rrb.Vertical(*right, row_shares=shares),
             column_shares=[3, 2]),
         collapse_panels=True)
 
@@ -169,14 +182,15 @@ def view_command(args) -> int:
     reader = open_sequence(args.store)
     import rerun as rr
 
+    layout = blueprint(reader, refine=bool(getattr(args, "refine", None)), recon=bool(getattr(args, "recon", None)))
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
     rec.set_log_time_enabled(False)  # the sequence clock is the only time that means anything here
     partial = save.with_name(save.name + ".part") if save is not None else None
     if partial is not None:
-        rec.save(partial, default_blueprint=blueprint(reader))
+        rec.save(partial, default_blueprint=layout)
     else:
         try:
-            rr.spawn(recording=rec, executable_path=_viewer_executable(), default_blueprint=blueprint(reader))
+            rr.spawn(recording=rec, executable_path=_viewer_executable(), default_blueprint=layout)
         except Exception as exc:  # no viewer binary, or it could not start
             raise UsageError(f"cannot start the Rerun viewer ({' '.join(str(exc).split())[:100]}); use --save "
                              "FILE.rrd and open it with `rerun FILE.rrd`") from None
