@@ -205,12 +205,19 @@ class CameraRenderer:
 
             self._parts: list[_Part] = []
             shapes: dict[str, object] = {}
+            # objects that share a texture array (or a colour) share one BSDF: a surface
+            # interaction dispatches over the distinct BSDFs, so a city of hundreds of
+            # buildings in a few textures shades as fast as a street
+            bsdfs: dict[object, object] = {}
             for i, obj in enumerate(objects):
                 name = f"obj{i}"
                 verts, faces, uv = mesh_uv(obj.mesh, obj.texture_tile_m)
                 mesh = mi.Mesh(name, vertex_count=len(verts), face_count=len(faces), has_vertex_normals=False,
                                has_vertex_texcoords=True)
-                mesh.set_bsdf(self._bsdf(mi, obj))
+                key = ("tex", id(obj.texture)) if obj.texture is not None else ("rgb", obj.color)
+                if key not in bsdfs:
+                    bsdfs[key] = self._bsdf(mi, obj)
+                mesh.set_bsdf(bsdfs[key])
                 p = mi.traverse(mesh)
                 v = verts.astype(np.float32)
                 f = faces.astype(np.uint32)
@@ -304,7 +311,7 @@ class CameraRenderer:
         u = mi.Float(pixel % k.width)
         v = mi.Float(pixel // k.width)
         if rng_seed is not None:
-            rng = mi.PCG32(size=dr.width(lane), initstate=rng_seed, initseq=lane)
+            rng = mi.PCG32(size=dr.width(lane), initstate=dr.opaque(mi.UInt64, rng_seed), initseq=lane)
             du, dv = rng.next_float32(), rng.next_float32()
             n = math.isqrt(spp)
             if n * n == spp:
@@ -315,10 +322,10 @@ class CameraRenderer:
             v += dv - 0.5
         d_cv = mi.Vector3f((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0)
         norm = dr.norm(d_cv)
-        R = T_world_cv[:3, :3]
-        d_w = mi.Vector3f(*(float(R[i, 0]) * d_cv.x + float(R[i, 1]) * d_cv.y + float(R[i, 2]) * d_cv.z
-                            for i in range(3)))
-        origin = mi.Point3f(*(float(c) for c in T_world_cv[:3, 3]))
+        # the pose enters as opaque variables, not literals: one compiled kernel serves every frame
+        R = [[dr.opaque(mi.Float, float(T_world_cv[i, j])) for j in range(3)] for i in range(3)]
+        d_w = mi.Vector3f(*(R[i][0] * d_cv.x + R[i][1] * d_cv.y + R[i][2] * d_cv.z for i in range(3)))
+        origin = mi.Point3f(*(dr.opaque(mi.Float, float(c)) for c in T_world_cv[:3, 3]))
         return mi.Ray3f(origin, d_w / norm), norm
 
     def _render_depth_id(self, mi, T_world_cv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -129,19 +129,34 @@ def _read_parts(path: str, mtime_ns: int, size: int) -> dict[str, _Part] | str:
     import trimesh
 
     try:
-        scene = trimesh.load_scene(path)
+        if path.lower().endswith(".ply"):  # one mesh: trimesh's PLY parser alone, 4x faster than its loader
+            from trimesh.exchange.ply import load_ply
+
+            with open(path, "rb") as fh:
+                kw = load_ply(fh, skip_materials=True)
+            cols = {k: kw[k] for k in ("face_colors", "vertex_colors") if kw.get(k) is not None}
+            faces = kw.get("faces")
+            mesh = trimesh.Trimesh(vertices=kw["vertices"], faces=faces if faces is not None else np.zeros((0, 3), int),
+                                   process=False, **cols)
+            geoms = {Path(path).name: (np.eye(4), mesh)}
+        else:
+            scene = trimesh.load_scene(path)
+            geoms = {}
+            for node in scene.graph.nodes_geometry:
+                T, gname = scene.graph[node]
+                geoms[str(node)] = (T, scene.geometry[gname])
     except Exception as exc:  # trimesh raises many types for bad files
         return f"cannot read it ({type(exc).__name__}: {str(exc)[:200]})"
     parts: dict[str, _Part] = {}
-    for node in scene.graph.nodes_geometry:
-        T, gname = scene.graph[node]
-        geom = scene.geometry[gname]
+    for node, (T, geom) in geoms.items():
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
-            parts[str(node)] = _Part(None, "", None, None)
+            parts[node] = _Part(None, "", None, None)
             continue
-        mesh = geom.copy()
-        mesh.apply_transform(T)
-        parts[str(node)] = _Part(mesh, *_visual(mesh))
+        mesh = geom
+        if not np.array_equal(T, np.eye(4)):
+            mesh = geom.copy()
+            mesh.apply_transform(T)
+        parts[node] = _Part(mesh, *_visual(mesh))
     return parts
 
 
