@@ -154,7 +154,8 @@ def _settings(recipe: Recipe) -> Settings:
     return Settings(train=names["train"], validation=names["validation"], test=names["test"], frames=frames,
                     test_frames=test_frames, levels=tuple(levels),
                     truth_seeds=tuple(recipe.get("labels.truth_seeds", list(recipe.seeds), list)),
-                    pose_seed=recipe.get("labels.pose_seed", 0, int), noise_seed=recipe.get("labels.noise_seed", 0, int),
+                    pose_seed=recipe.get("labels.pose_seed", 0, int),
+                    noise_seed=recipe.get("labels.noise_seed", 0, int),
                     window=recipe.get("labels.window", 9, int), train_config=train_cfg,
                     delta_m=recipe.get("evaluate.delta_m", 1.0, float))
 
@@ -180,8 +181,9 @@ def build_stores(recipe: Recipe, names: tuple[str, ...], frames: int | None) -> 
     out = list(split_stores(recipe, names, frames=frames).values())
     for store in out:
         if not open_sequence(store).complete_frames("camera"):
-            raise recipe.fail("data", f"sequence store {store.name} has no camera frames (its scene configures "
-                                      "no [sensors.camera]); VI labels need them: name sequences with a camera")
+            raise recipe.fail("data", f"sequence store {recipe.display(store)} has no camera frames; VI labels "
+                                      "need them: name sequences whose scene has a [sensors.camera] (or delete "
+                                      "a store simulated without its camera)")
     return out
 
 
@@ -510,7 +512,8 @@ def run(recipe: Recipe) -> dict[str, Any]:
     return {"study": "label_density", "split": split.name, "small": bool(getattr(recipe, "small", False)),
             "stores": {part: [{"name": p.name, "sequence": sequence_of[p], "frames": _n_frames(p)} for p in v]
                        for part, v in stores.items()},
-            "levels": [{"name": lv.name, "tracker": lv.tracker, "seeds": list(_seeds(lv, recipe, s))} for lv in s.levels],
+            "levels": [{"name": lv.name, "tracker": lv.tracker, "seeds": list(_seeds(lv, recipe, s))}
+                       for lv in s.levels],
             "truth_seeds": list(s.truth_seeds), "train_config": {k: v for k, v in asdict(TrainConfig(**base)).items()
                                                                   if k not in ("labels", "seed")},
             "label_pose_seed": s.pose_seed, "delta_m": s.delta_m, "labels": label_docs,
@@ -667,14 +670,17 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
     for lv in results["levels"]:
         f, t = L[lv["name"]]["fit"], L[lv["name"]]["test"]
         knobs = ", ".join(f"{k} {v}" for k, v in lv["tracker"].items()) or "defaults"
-        md.append(f"| {lv['name']} | {knobs} | {', '.join(map(str, lv['seeds']))} | {_fmt(f['points_per_frame'], '.0f')} "
-                  f"| {_fmt(f['labelled_per_frame'], '.0f')} | {_fmt(f['cells_per_frame'], '.0f')} | "
-                  f"{_fmt(f['precision'], '.2f')} | {_fmt(f['recall'], '.2f')} | {_fmt(t['labelled_per_frame'], '.0f')} |")
+        md.append(f"| {lv['name']} | {knobs} | {', '.join(map(str, lv['seeds']))} | "
+                  f"{_fmt(f['points_per_frame'], '.0f')} | {_fmt(f['labelled_per_frame'], '.0f')} | "
+                  f"{_fmt(f['cells_per_frame'], '.0f')} | "
+                  f"{_fmt(f['precision'], '.2f')} | {_fmt(f['recall'], '.2f')} | "
+                  f"{_fmt(t['labelled_per_frame'], '.0f')} |")
     f = L[TRUTH]["fit"]
     md += [f"| truth | cell truth | {', '.join(map(str, results['truth_seeds']))} | - | - | "
            f"{_fmt(f['cells_per_frame'], '.0f')} | 1.00 | 1.00 | - |", ""]
     md += ["## Training (validation cells against each run's own labels)", "",
-           "| labels | seed | best epoch | threshold | val F1 | val AP | train s |", "|---|---:|---:|---:|---:|---:|---:|"]
+           "| labels | seed | best epoch | threshold | val F1 | val AP | train s |",
+           "|---|---:|---:|---:|---:|---:|---:|"]
     for name, rs in results["runs"].items():
         for seed, r in rs.items():
             md.append(f"| {name} | {seed} | {r['best_epoch']} | {r['threshold']:.2f} | {r['val_f1']:.3f} | "
@@ -683,8 +689,9 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
            "![label density](label_density.png)", ""]
     for store, doc in results["test"].items():
         md += [f"### {store}{' (unseen geometry)' if doc['unseen'] else ''}", "",
-               "| method | labelled pts/frame | points/frame | RPCDL % (camera) | Chamfer m (camera) | MHD m (camera) | "
-               "RPCDL % (radar) | Chamfer m (radar) | MHD m (radar) |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+               "| method | labelled pts/frame | points/frame | RPCDL % (camera) | Chamfer m (camera) | "
+               "MHD m (camera) | RPCDL % (radar) | Chamfer m (radar) | MHD m (radar) |",
+               "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for kind in CFAR_KINDS:
             c, r = doc["methods"][kind]["camera"], doc["methods"][kind]["radar"]
             md.append(f"| {kind.upper()}, Pfa 1e-4 | - | {_fmt(r['points_per_frame'], '.0f')} | "
