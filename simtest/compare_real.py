@@ -12,6 +12,10 @@ is subtracted from every cell.
   range bins (zero Doppler at bin D // 2).
 - ``histogram``: density of the floor region's cell values, 0.25 dB bins over [-6, 40) dB.
 - ``floor_iqr_db``: interquartile range of the floor region's cell values [dB].
+- ``range_energy_db`` [R]: per range bin, 10 log10 of the mean linear power over frames and
+  Doppler bins (the energy profile: it sees returns that fill few Doppler bins).
+- ``floor_quantiles_db``: the 5, 25, 75 and 95 % quantiles of the floor region's cells and
+  10 log10 of their mean linear power.
 - ``fraction_above``: fraction of all cells above floor + X dB, X in :data:`ABOVE_DB`.
 
 The comparison adds, per statistic, the simulated minus the real value: the range profile's
@@ -88,6 +92,9 @@ def rdm_statistics(rdm_db: np.ndarray) -> dict:
         "range_profile_db": np.median(x, axis=(0, 2)).tolist(),
         "doppler_profile_db": np.median(x[:, rows, :], axis=(0, 1)).tolist(),
         "histogram_density": hist.tolist(),
+        "range_energy_db": (10 * np.log10(np.mean(10 ** (x / 10), axis=(0, 2)))).tolist(),
+        "floor_quantiles_db": [*np.percentile(region, [5, 25, 75, 95]).tolist(),
+                               float(10 * np.log10(np.mean(10 ** (region / 10))))],
         "fraction_above": {f"{a:g}": float((x > a).mean()) for a in ABOVE_DB},
     }
 

@@ -7,12 +7,11 @@ conductivity are Dr.Jit floats with gradients enabled (the ITU-R values at the c
 fitted scales). Sionna's ``PathSolver`` differentiates only with ``loop_mode = "evaluated"`` (its
 default "symbolic" loops do not support AD), so the solver here is built that way.
 
-How a gradient is made. Sionna samples each interaction as specular or diffuse with
-probabilities (1 - S^2) and S^2 and divides a diffuse path's solid angle by that probability;
-the probabilities are stored during the trace, outside the AD graph. A path's coefficient is
-therefore S / S_sampled x (geometry) for a diffuse bounce and sqrt(1 - S^2) x Fresnel for a
-specular one, and its derivative at fixed samples is the derivative of the expected field: the
-sample set itself is redrawn every step. The path coefficients ``paths.a`` go through the numpy
+How a gradient is made. Sionna samples each interaction as specular or diffuse and divides a
+diffuse path's solid angle by the drawn probability; the fitted materials draw with fixed
+probabilities (:func:`_calibration_material_class`), so the set of paths does not move with the
+parameters and each coefficient is a smooth function of them: S x (geometry) for a diffuse bounce,
+sqrt(1 - S^2) x Fresnel for a specular one. The path coefficients ``paths.a`` go through the numpy
 half (:mod:`simtest.calibrate.tail`), which returns dL/da per Sionna path; one ``dr.backward``
 of sum(Re(dL/da) Re a + Im(dL/da) Im a) then gives dL/dtheta for every material parameter.
 
@@ -77,8 +76,9 @@ class DiffScene:
                 eps0 = float(np.asarray(old.relative_permittivity)[0])
                 sigma0 = float(np.asarray(old.conductivity)[0])
                 s0 = float(by_id[oid].scattering_coefficient)
-                m = rt.RadioMaterial(f"cal-{len(shared)}", thickness=float(np.asarray(old.thickness)[0]),
-                                     relative_permittivity=eps0, conductivity=sigma0, scattering_coefficient=s0)
+                m = _calibration_material_class()(
+                    f"cal-{len(shared)}", thickness=float(np.asarray(old.thickness)[0]), relative_permittivity=eps0,
+                    conductivity=sigma0, scattering_coefficient=s0)
                 shared[key] = m
                 self._materials.append((m, eps0, sigma0, s0, props))
             so.radio_material = shared[key]
@@ -148,6 +148,49 @@ class DiffScene:
         """dL/dtheta accumulated by :meth:`backward` since :meth:`set_values`."""
         dr = self._dr
         return {name: float(np.asarray(dr.grad(v))[0]) for name, v in self.vars.items()}
+
+
+SAMPLED_DIFFUSE_FRACTION = 0.5   # of the reflections off a fitted material that are sampled diffuse
+
+
+def _calibration_material_class():
+    """A ``RadioMaterial`` that samples its interaction types with fixed probabilities.
+
+    Sionna draws specular vs diffuse with probabilities 1 - S^2 and S^2 and divides by the
+    drawn probability, an unbiased estimate of the same field for any proposal. With S in the
+    proposal the set of paths jumps whenever S moves (a ray switches type), so the loss is a
+    step function of S that a pathwise gradient does not see. Here the proposal is fixed
+    (:data:`SAMPLED_DIFFUSE_FRACTION` of the reflections diffuse, probabilities outside the AD
+    graph): the paths are the same at every S, their coefficients smooth functions of it (S for a
+    diffuse bounce, sqrt(1 - S^2) for a specular one), and the gradient is that of the loss.
+    """
+    import drjit as dr
+    import mitsuba as mi
+    import sionna.rt as rt
+    from sionna.rt.constants import InteractionType
+
+    global _MATERIAL_CLASS
+    if _MATERIAL_CLASS is not None:
+        return _MATERIAL_CLASS
+
+    class CalibrationMaterial(rt.RadioMaterial):
+        def _event_probabilities(self, r_te, r_tm, t_te, t_tm, enabled_interactions):
+            r = dr.detach(dr.square(dr.abs(r_te)) + dr.square(dr.abs(r_tm)))
+            t = dr.detach(dr.square(dr.abs(t_te)) + dr.square(dr.abs(t_tm)))
+            q = SAMPLED_DIFFUSE_FRACTION
+            prs = dr.select(enabled_interactions & InteractionType.SPECULAR > 0, r * (1.0 - q), mi.Float(0.0))
+            prd = dr.select(enabled_interactions & InteractionType.DIFFUSE > 0, r * q, mi.Float(0.0))
+            pt = dr.select(enabled_interactions & InteractionType.REFRACTION > 0, t, mi.Float(0.0))
+            total = prs + prd + pt
+            none_int = total <= 0.0
+            norm = dr.select(none_int, 1.0, dr.rcp(total))
+            return prs * norm, prd * norm, pt * norm, none_int
+
+    _MATERIAL_CLASS = CalibrationMaterial
+    return CalibrationMaterial
+
+
+_MATERIAL_CLASS = None
 
 
 def _convert_index(sp, traced: RadarPaths) -> np.ndarray:
