@@ -461,7 +461,7 @@ def run(recipe) -> dict[str, Any]:
             "timings_s": timings, "wall_s": round(time.perf_counter() - t_start, 1)}
 
 
-def _row(results: dict, store: str, method: str, refined: bool, truth: str) -> dict | None:
+def _table_row(results: dict, store: str, method: str, refined: bool, truth: str) -> dict | None:
     return next((r for r in results["rows"] if (r["store"], r["method"], r["refinement"], r["truth"])
                  == (store, method, refined, truth)), None)
 
@@ -512,8 +512,8 @@ def write(results: dict[str, Any], recipe) -> None:
         methods = results["labels"]["sources"] + results["cfar"]
         for method in methods:
             for refined in (False, True):
-                rc, rr = _row(results, store, method, refined, "camera"), _row(results, store, method, refined,
-                                                                               "radar")
+                rc = _table_row(results, store, method, refined, "camera")
+                rr = _table_row(results, store, method, refined, "radar")
                 cells = []
                 for k, _, spec in cols:
                     cells += [fmt_mean_std(rc["stats"][k], spec), fmt_mean_std(rr["stats"][k], spec)]
@@ -558,12 +558,12 @@ def write(results: dict[str, Any], recipe) -> None:
         for j, (key, label, _) in enumerate(cols):
             ax = axes[i, j]
             for k, refined in enumerate((False, True)):
-                st = [_row(results, store, s, refined, truth)["stats"][key] for s in sources]
+                st = [_table_row(results, store, s, refined, truth)["stats"][key] for s in sources]
                 xs = [n + (k - 0.5) * 0.38 for n in range(len(sources))]
                 ax.bar(xs, [s["mean"] or 0 for s in st], width=0.36, yerr=[s["std"] or 0 for s in st], capsize=3,
                        label="refined" if refined else "no refinement")
             for c, ls in zip(results["cfar"], (":", "--")):
-                ax.axhline(_row(results, store, c, False, truth)["stats"][key]["mean"] or 0, color="grey", ls=ls,
+                ax.axhline(_table_row(results, store, c, False, truth)["stats"][key]["mean"] or 0, color="grey", ls=ls,
                            lw=1, label=c)
             ax.set_xticks(range(len(sources)), sources)
             ax.set_title(f"{label}, truth = {truth}", fontsize=9)
