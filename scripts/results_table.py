@@ -115,7 +115,36 @@ def generator_rows() -> list[tuple[str, str, str]]:
     return [("Does the generator beat CFAR?", ans, "[`reports/generator/`](reports/generator/README.md)")]
 
 
+def ablation_study_row(a: dict) -> str:
+    """The answer from a Table I made by ``mmemp study reports/ablation/study.toml`` (both truths, seeds, tests)."""
+    store = next(iter(a["runs"]))
+
+    def rp(method, refined, truth):
+        r = next(r for r in a["rows"] if (r["store"], r["method"], r["refinement"], r["truth"])
+                 == (store, method, refined, truth))["stats"]["rpcdl_pct"]
+        return "-" if r["mean"] is None else f"{r['mean']:.1f}" + ("" if r["std"] is None else f" ± {r['std']:.1f}")
+
+    def verdict(claim, truth):
+        t = next((t for t in a["tests"] if t["store"] == store and t["claim"] == claim and t["truth"] == truth
+                  and t["metric"] == "rpcdl_pct"), None)
+        return "-" if t is None else t["verdict"] + ("" if t["p"] is None else f", p {t['p']:.2g}")
+
+    claim = "DVIR labels beat conventional labels"
+    parts = []
+    for truth, label in (("camera", "camera-feature truth (the paper's protocol)"), ("radar", "exact radar truth")):
+        parts.append(f"{label}: RPCDL with DVIR labels {rp('dvir', False, truth)} % (refined "
+                     f"{rp('dvir', True, truth)}), conventional {rp('conventional', False, truth)} % "
+                     f"({rp('conventional', True, truth)}), truth labels {rp('truth', False, truth)} % "
+                     f"({rp('truth', True, truth)}); DVIR > conventional per frame: {verdict(claim, truth)}")
+    return (f"test split ({store}), {len(a['seeds'])} seeds per label source, thresholds fixed on validation: "
+            + "; ".join(parts) + "; the paper reports 74.39 / 78.64 (DVIR) against 59.07 / 68.68 (conventional)")
+
+
 def ablation_rows() -> list[tuple[str, str, str]]:
+    study = _load("reports/ablation/ablation.json")
+    if study is not None and study.get("study") == "ablation":
+        return [("Do VI labels (DVIR) help the generator, and does refinement help (Table I)?",
+                 ablation_study_row(study), "[`reports/ablation/`](reports/ablation/README.md)")]
     a = _load("reports/ablation/learned/ablation.json")
     if a is None:
         return []

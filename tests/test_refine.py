@@ -476,13 +476,13 @@ def test_refinement_report_runs_end_to_end(store, tmp_path):
     from simtest.scenario import load_scene
 
     data = tmp_path / "data"
-    (data / "stores").mkdir(parents=True)
-    (data / "stores" / "test_drive").symlink_to(store)
+    data.mkdir()
+    (data / "test_drive").symlink_to(store)
     drives = [("train_drive", "train", 5), ("val_drive", "validation", 6)]
     for name, _, seed in drives:
         scene = tmp_path / f"{name}.toml"
         scene.write_text(RIG.replace("seed = 4", f"seed = {seed}").replace("count = 7", "count = 6"))
-        generate(load_scene(scene), data / "stores" / name, progress=False)
+        generate(load_scene(scene), data / name, progress=False)
     (tmp_path / "test_drive.toml").write_text(RIG)
     split = tmp_path / "split.toml"
     rows = [("test_drive", "test", 4)] + drives
@@ -517,11 +517,11 @@ def test_refinement_report_runs_end_to_end(store, tmp_path):
 def test_classifier_training_takes_a_campaign_index(store, tmp_path, monkeypatch):
     """``python -m mmemp.refine.classifier --index DIR/index.json`` trains on the index's train stores and, without
     --validation, picks its threshold on the index's validation stores; a split with no store is one error."""
+    import shutil
+
     import mmemp.refine.classifier as classifier_module
     from mmemp.errors import MmempError
     from mmemp.refine.classifier import main as train_main
-
-    import shutil
 
     camp = tmp_path / "camp"
     camp.mkdir()

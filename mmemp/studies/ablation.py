@@ -494,7 +494,7 @@ def write(results: dict[str, Any], recipe) -> None:
                ("Labels", f"{', '.join(results['labels']['sources'])}; DVIR = the `{results['labels']['dvir_variant']}`"
                 " reconstruction, conventional = static triangulation (`mmemp reconstruct`, drifting VIO stand-in)"),
                ("Generator thresholds", f"chosen on validation (best cell F1 against the run's own labels): {thr}"),
-               ("Refinement", f"rule `{rule['rule']}` at {rule['threshold']:.3g} with `{rule['transforms']}` "
+               ("Refinement", f"rule `{rule['rule']}` at {_fmt(rule['threshold'], '.3g')} with `{rule['transforms']}` "
                 "alignment (the shipped classifier's validation operating point); CFAR at its default Pfa"),
                ("Wall time", f"{results['wall_s']:.0f} s for this run (" + ", ".join(
                    f"{k} {v:.0f} s" for k, v in results["timings_s"].items()) + "); a rerun reuses every step")])

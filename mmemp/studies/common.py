@@ -69,8 +69,8 @@ def store_complete(store: Path) -> bool:
 
 
 def split_stores(recipe: Recipe, names: Sequence[str], *, frames: int | None = None,
-                 sensors: Sequence[str] | None = None) -> dict[str, Path]:
-    """Simulate the split's sequences ``names`` into ``DATA/stores/NAME``; name -> store path.
+                 sensors: Sequence[str] | None = None, folder: str = "stores") -> dict[str, Path]:
+    """Simulate the split's sequences ``names`` into ``DATA/<folder>/NAME``; name -> store path.
 
     A complete store is left alone, an interrupted one resumed (as ``simtest generate --resume``).
     Ego drives' scene files go to ``DATA/stores/scenes/``.
@@ -81,8 +81,8 @@ def split_stores(recipe: Recipe, names: Sequence[str], *, frames: int | None = N
         frames: simulate only the first ``frames`` radar frames (a small recipe); the store then goes to
             ``DATA/stores/NAME-fFRAMES`` so it is never mistaken for the full sequence.
         sensors: streams to simulate among those the scene has (default all; e.g. ``("radar", "imu")``
-            when no camera is needed: the camera is the slowest sensor); a subset is named in the
-            store's folder name (``NAME-radar-imu``).
+            when no camera is needed: the camera is the slowest sensor).
+        folder: the stores' folder under DATA (``""``: DATA itself, the refinement drives' layout).
     """
     import warnings
 
@@ -92,14 +92,15 @@ def split_stores(recipe: Recipe, names: Sequence[str], *, frames: int | None = N
 
     split = load_split(recipe.split)
     out: dict[str, Path] = {}
-    suffix = ("" if frames is None else f"-f{frames}") + ("" if sensors is None else "-" + "-".join(sensors))
-    scene_dir = recipe.data_dir / "stores" / "scenes"
+    suffix = "" if frames is None else f"-f{frames}"
+    root = recipe.data_dir / folder if folder else recipe.data_dir
+    scene_dir = root / "scenes"
     for name in names:
         try:
             seq = split.get(name)
         except SplitError as exc:
             raise RecipeError(f"{recipe.path}: {exc}; name a sequence of the split file") from None
-        store = recipe.data_dir / "stores" / f"{name}{suffix}"
+        store = root / f"{name}{suffix}"
         out[name] = store
         if store_complete(store):
             continue

@@ -1,8 +1,8 @@
 """The refinement report under the frozen protocol: ``mmemp study reports/refine/study.toml``.
 
 The recipe's data step simulates every ``uses = ["refine"]`` sequence of the frozen split
-(``scenes/splits/frozen.toml``) into ``DATA/stores/NAME`` (ego-moving radar + IMU drives); a second
-run keeps complete stores. The protocol (docs/protocol.md):
+(``scenes/splits/frozen.toml``) into ``DATA/NAME`` (ego-moving radar + IMU drives; their scene files
+into ``DATA/scenes/``); a second run keeps complete stores. The protocol (docs/protocol.md):
 
 * the ghost classifiers are trained on the split's *train* drives, with each of the recipe's seeds and
   both feature sets (position-free, the default, and all features), and their operating threshold
@@ -456,8 +456,9 @@ def run(recipe) -> dict:
     if args.only:
         parts["test"] = [s for s in parts["test"] if s.name in args.only]
     t0 = time.time()
-    split_stores(recipe, [s.name for ss in parts.values() for s in ss])
-    data = recipe.data_dir / "stores"
+    # DATA/NAME and DATA/models: the layout the refinement drives always had (other studies read it)
+    split_stores(recipe, [s.name for ss in parts.values() for s in ss], folder="")
+    data = recipe.data_dir
     flow = FlowModel.load()
     have_inertial = DEFAULT_WEIGHTS.exists()
     points = ("ca-cfar", "os-cfar")
