@@ -304,6 +304,16 @@ def test_bad_inputs_are_one_line(store, tmp_path, capsys, monkeypatch):
                             "`rerun FILE.rrd`"]
 
 
+def test_a_viewer_that_cannot_start_is_one_line(store, capsys, monkeypatch):
+    import simtest.view
+
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(simtest.view, "_viewer_executable", lambda: "/nonexistent/rerun")
+    assert main(["view", str(store)]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and err[0].startswith("error: cannot start the Rerun viewer") and "--save" in err[0]
+
+
 def test_cli_error_has_no_traceback(tmp_path):
     """The command itself, on a directory that is no store: one line, exit status 2, no file left."""
     res = subprocess.run([sys.executable, "-m", "simtest.cli", "view", str(tmp_path), "--save",
