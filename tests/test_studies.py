@@ -124,3 +124,43 @@ def test_every_shipped_recipe_loads_with_its_study_keys(tmp_path):
         assert len(r.seeds) >= (3 if name != "dvir" else 1)
     s = load_recipe(PROJECT_ROOT / "reports" / "ablation" / "study.toml", data_dir=tmp_path / "s", small=True)
     assert s.get("data.frames", None, int) == 12 and s.seeds == (0, 1, 2)
+
+
+def test_table_i_aggregates_seeds_and_tests_the_papers_claims_per_frame(tmp_path):
+    """Fabricated per-frame figures with a known ordering: DVIR better than conventional on every frame under the
+    camera truth, identical under the radar truth; refinement changes nothing. The verdicts must say exactly that."""
+    from mmemp.studies.ablation import TRUTHS, _aggregate
+
+    path = _recipe(tmp_path, 'study = "ablation"\nseeds = [0, 1, 2]\n')
+    r = load_recipe(path, data_dir=tmp_path / "d")
+    rng = np.random.default_rng(0)
+    base = rng.uniform(20, 40, 12)
+
+    def run(shift_camera: float, seed: int) -> dict:
+        out = {}
+        for refined in ("raw", "refined"):
+            out[refined] = {}
+            for truth in TRUTHS:
+                shift = shift_camera if truth == "camera" else 0.0
+                frames = {i: {"rpcdl_pct": base[i] + shift + 0.01 * seed, "chamfer_m": 1.0 - shift / 100,
+                              "modified_hausdorff_m": 2.0} for i in range(12)}
+                out[refined][truth] = {"rpcdl_pct": float(np.mean([f["rpcdl_pct"] for f in frames.values()])),
+                                       "frames": frames}
+        return out
+
+    runs = {f"dvir_s{s}": run(5.0, s) for s in range(3)} | {f"conventional_s{s}": run(0.0, s) for s in range(3)}
+    rows, tests = _aggregate(r, {"store": runs}, ["conventional", "dvir"], [])
+    dvir_cam = next(x for x in rows if (x["method"], x["refinement"], x["truth"]) == ("dvir", False, "camera"))
+    assert dvir_cam["stats"]["rpcdl_pct"]["n"] == 3
+    assert dvir_cam["stats"]["rpcdl_pct"]["mean"] == pytest.approx(np.mean(base) + 5.01)
+    assert dvir_cam["stats"]["rpcdl_pct"]["std"] == pytest.approx(0.01)
+
+    def verdict(claim, truth, metric):
+        return next(t for t in tests if (t["claim"], t["truth"], t["metric"]) == (claim, truth, metric))
+
+    t = verdict("DVIR labels beat conventional labels", "camera", "rpcdl_pct")
+    assert t["verdict"] == "holds" and t["a_better_frames"] == 12 and t["median_diff"] == pytest.approx(5.0)
+    assert verdict("DVIR labels beat conventional labels", "camera", "chamfer_m")["verdict"] == "holds"
+    assert verdict("DVIR labels beat conventional labels", "radar", "rpcdl_pct")["verdict"] == \
+        "too few frames to test"  # no frame differs
+    assert verdict("refinement improves the dvir-label generator", "camera", "rpcdl_pct")["median_diff"] == 0
