@@ -47,8 +47,10 @@ def naive_adc(paths: RadarPaths, p) -> np.ndarray:
                                                 + paths.u_rx_radar[i] @ p.rx_positions_m[n]) / lam)
                 for k in range(K):
                     t_slow = (k * p.n_tx + m) * p.chirp_period_s
+                    # each chirp's own delay (range migration), first order in the motion
+                    tau_k = tau + (0.0 if paths.delay_rate is None else paths.delay_rate[i] * t_slow)
                     out[c, k] += amp * spatial * np.exp(-2j * np.pi * fd * t_slow) * np.exp(
-                        2j * np.pi * (p.slope_hz_per_s * tau - fd) * t_fast)
+                        2j * np.pi * (p.slope_hz_per_s * tau_k - fd) * t_fast)
     return out
 
 
@@ -60,6 +62,21 @@ def test_fast_synthesis_matches_plain_loop():
         assert np.linalg.norm(fast.astype(np.complex128) - slow) / np.linalg.norm(slow) < 1e-4
         # and cell by cell, relative to the strongest sample
         assert np.abs(fast - slow).max() < 1e-4 * np.abs(slow).max()
+
+
+def test_migrating_synthesis_matches_plain_loop():
+    from dataclasses import replace
+
+    p = load_preset("default")
+    rng = np.random.default_rng(7)
+    paths = random_paths(rng, 30, p)
+    v = rng.uniform(-35, 35, len(paths))  # radial speeds [m/s], approaching positive
+    paths = replace(paths, doppler_hz=2 * v / p.wavelength_m, delay_rate=-2 * v / 299792458.0)
+    slow = naive_adc(paths, p)
+    frozen = naive_adc(replace(paths, delay_rate=None), p)
+    assert np.linalg.norm(frozen - slow) / np.linalg.norm(slow) > 0.1  # migration matters at these speeds
+    for fast in (synthesize_adc(paths, p, dtype=np.complex128), synthesize_adc_direct(paths, p, dtype=np.complex128)):
+        assert np.linalg.norm(fast - slow) / np.linalg.norm(slow) < 1e-5
 
 
 def test_nufft_and_dense_synthesis_agree_on_many_paths():

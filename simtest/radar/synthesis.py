@@ -59,10 +59,10 @@ def path_amplitudes(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
 def spatial_phases(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
     """[P, C] virtual-channel phase factors; channel c = tx * n_rx + rx."""
     k = 2 * np.pi / preset.wavelength_m
-    ph_tx = paths.u_tx_radar @ preset.tx_positions_m.T  # [P, n_tx]
-    ph_rx = paths.u_rx_radar @ preset.rx_positions_m.T  # [P, n_rx]
-    ph = (ph_tx[:, :, None] + ph_rx[:, None, :]).reshape(len(paths), -1)
-    return np.exp(-1j * k * ph)
+    # the TX and RX factors apart: n_tx + n_rx exponentials per path instead of n_tx n_rx
+    e_tx = np.exp(-1j * k * (paths.u_tx_radar @ preset.tx_positions_m.T))  # [P, n_tx]
+    e_rx = np.exp(-1j * k * (paths.u_rx_radar @ preset.rx_positions_m.T))  # [P, n_rx]
+    return (e_tx[:, :, None] * e_rx[:, None, :]).reshape(len(paths), -1)
 
 
 def slow_time_s(preset: RadarPreset) -> np.ndarray:
@@ -160,15 +160,16 @@ def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, e
     # migration's linear parts shift the tones and add a per-channel constant phase
     a = 2 * np.pi * (np.mod(-f_d * preset.chirp_repetition_s + g * (sc / (2 * np.pi)) + 0.5, 1.0) - 0.5)
     b = 2 * np.pi * (np.mod(f_fast / preset.sample_rate_hz + g * (kc / (2 * np.pi)) + 0.5, 1.0) - 0.5)
-    w = w * np.exp(1j * np.outer(g * sc, mu - kc))
+    moving = np.flatnonzero(g != 0)
     # FINUFFT's modes run -N/2 .. N/2-1; shift them to 0 .. N-1
     w = w * np.exp(1j * (K // 2 * a + S // 2 * b))[:, None]
+    if len(moving):
+        w[moving] *= np.exp(1j * np.outer(g[moving] * sc, mu - kc))
     # one thread: multithreaded type-1 spreading adds the threads' subgrids in the order they
     # finish, so the cube is not bit-reproducible (flatironinstitute/finufft#428) and would depend
     # on the core count; at a frame's path counts one thread costs at most ~10 ms (2e4 paths)
     adc = finufft.nufft2d1(a, b, np.ascontiguousarray(w.T), n_modes=(K, S), eps=eps, isign=1, nthreads=1)
     adc = adc.reshape(C, K, S)
-    moving = np.flatnonzero(g != 0)
     if len(moving):
         kappa = np.arange(K)[None, :] + mu[:, None] - kc            # [C, K]
         sigma = np.arange(S) - sc                                   # [S]
