@@ -88,7 +88,7 @@ def _r9(x: float) -> float:
     return round(float(x), 9) + 0.0  # + 0.0: no "-0.0" in the file
 
 
-def _traffic_ego(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
+def _own_ego(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
     ego = doc["ego"]
     if "source" in ego:
         _fail(where, f"[grid/random] {key}: the base scene's ego follows the traffic; vary the traffic instead or "
@@ -97,7 +97,7 @@ def _traffic_ego(doc: dict[str, Any], key: str, where: str) -> dict[str, Any]:
 
 
 def _ego_heading(doc: dict[str, Any], deg: float, where: str) -> None:
-    ego = _traffic_ego(doc, "ego_heading_deg", where)
+    ego = _own_ego(doc, "ego_heading_deg", where)
     c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
     if "waypoints_xy_m" in ego:
         (x0, y0), *_ = ego["waypoints_xy_m"]
@@ -113,7 +113,7 @@ def _ego_heading(doc: dict[str, Any], deg: float, where: str) -> None:
 
 
 def _ego_lateral(doc: dict[str, Any], shift_m: float, where: str) -> None:
-    ego = _traffic_ego(doc, "ego_lateral_m", where)
+    ego = _own_ego(doc, "ego_lateral_m", where)
     if "waypoints_xy_m" in ego:
         (x0, y0), (x1, y1), *_ = ego["waypoints_xy_m"]
         n = math.hypot(x1 - x0, y1 - y0)
