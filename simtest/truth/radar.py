@@ -13,10 +13,10 @@ touched when the dominant object of a cell is chosen.
 
 Motion inside the frame (paths with ``delay_rate``, :mod:`simtest.radar.synthesis`): a path's
 beat frequency drifts across the frame and its RD kernel is no longer separable, so a
-migrating path's kernel is its range kernel averaged over the chirps (:func:`cell_kernels`,
-exact range marginal), corrected near its peak by the exact kernel, computed by the same
+migrating path's kernel is the separable one at its mean range over the frame
+(:func:`cell_kernels`), replaced near its peak by the exact kernel, computed by the same
 Taylor expansion as the synthesis, order by order separable (:func:`migration_corrections`);
-it agrees with the path's own RDM to ~1e-6 of its peak. Its SNR uses the averaged kernel.
+it agrees with the path's own RDM to ~1e-6 of its peak. Its SNR uses the separable kernel.
 ``range_m`` is the range at the frame start.
 
 Path SNR is what an ideal detector sees at the path's best cell, straddle loss included:
@@ -83,36 +83,25 @@ def _kernel(beta: np.ndarray, n: int) -> np.ndarray:
     return hann_power_kernel(beta, n)  # periodic in n, so circular offsets come for free
 
 
-MIGRATION_STEP_BINS = 1 / 16  # range step between the sub-blocks of a migrating path's range kernel
 _MIN_MIGRATION_BINS = 1e-4     # below this a path's range kernel is its frame-start one
 
 
 def cell_kernels(paths: RadarPaths, preset: RadarPreset) -> tuple[np.ndarray, np.ndarray]:
-    """Window power responses of each path: range [P, R] and Doppler [P, D].
+    """Separable window power responses of each path: range [P, R] and Doppler [P, D].
 
-    A migrating path (``delay_rate``, module doc) has the range kernel of its beat frequency
-    chirp by chirp, averaged with the Doppler window's power weights: the frame's chirps are
-    cut into J blocks, J such that the range moves by at most :data:`MIGRATION_STEP_BINS`
-    between blocks, each block at its weighted centre.
+    A migrating path (``delay_rate``, module doc) gets the range kernel at its mean range over
+    the frame (the chirps weighted by the Doppler window's power); near its peak the exact
+    kernel replaces it (:func:`migration_corrections`), and far from it the two differ at the
+    second order of the migration times a sidelobe.
     """
     beta_r, beta_d = path_bins(paths, preset)
     R, K = preset.samples_per_chirp, preset.chirps_per_tx
-    kr = _kernel(beta_r, R)
     mig_bins = migration_bins(paths, preset)
-    mig = np.flatnonzero(np.abs(mig_bins) > _MIN_MIGRATION_BINS)
-    if len(mig):
-        n_blocks = int(min(K, max(2, np.ceil(np.abs(mig_bins[mig]).max() / MIGRATION_STEP_BINS))))
+    if np.any(np.abs(mig_bins) > _MIN_MIGRATION_BINS):
         w2 = window(K) ** 2
-        blocks = np.array_split(np.arange(K), n_blocks)
-        mu = (preset.n_tx - 1) / (2 * preset.n_tx)  # mean TX slot offset, in repetitions
-        rate = mig_bins[mig] / K                     # range bins per chirp
-        acc = np.zeros((len(mig), R))
-        for blk in blocks:
-            wb = w2[blk].sum() / w2.sum()
-            k_mean = (w2[blk] * blk).sum() / w2[blk].sum()
-            acc += wb * _kernel(beta_r[mig] + rate * (k_mean + mu), R)
-        kr[mig] = acc
-    return kr, _kernel(beta_d, K)
+        k_mean = (w2 * np.arange(K)).sum() / w2.sum() + (preset.n_tx - 1) / (2 * preset.n_tx)
+        beta_r = beta_r + mig_bins / K * k_mean
+    return _kernel(beta_r, R), _kernel(beta_d, K)
 
 
 def straddle_gain(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
@@ -155,7 +144,7 @@ def migration_corrections(paths: RadarPaths, preset: RadarPreset, kr: np.ndarray
     R, K = preset.samples_per_chirp, preset.chirps_per_tx
     beta_r, beta_d = path_bins(paths, preset)
     g = migration_rate(paths, preset)
-    mid = beta_r + migration_bins(paths, preset) / 2
+    mid = beta_r + migration_bins(paths, preset) / 2  # the window's centre
     kc, sc = (K - 1) / 2, (R - 1) / 2
     mu = (preset.n_tx - 1) / (2 * preset.n_tx)
     kappa = np.arange(K) + mu - kc
