@@ -240,15 +240,20 @@ _MAKERS = {
 
 
 def tint(texture: np.ndarray, rgb_linear) -> np.ndarray:
-    """``texture`` uint8 sRGB [S, S, 3] recoloured so that its mean linear albedo is ``rgb_linear`` [3].
+    """``texture`` uint8 sRGB [S, S, 3] recoloured to the colour ``rgb_linear`` [3] (linear RGB).
 
-    Keeps the pattern (its linear luminance relative to the mean), so an object shown in its own
+    The hue is the colour's; the mean albedo is the geometric mean of the colour's and the
+    texture's own (display colours such as Sionna's are brighter than a facade or a road), and
+    the pattern (linear luminance relative to its mean) is kept, so an object shown in its own
     colour still has the corners a feature tracker needs.
     """
     c = texture.astype(np.float64) / 255.0
     lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
     lum = lin.mean(axis=2)
-    out = np.clip(lum[..., None] / max(float(lum.mean()), 1e-6) * np.asarray(rgb_linear, dtype=float), 0.0, 1.0)
+    rgb = np.clip(np.asarray(rgb_linear, dtype=float), 0.0, 1.0)
+    mean_tex, mean_rgb = max(float(lum.mean()), 1e-6), max(float(rgb.mean()), 1e-6)
+    out = lum[..., None] / mean_tex * np.sqrt(mean_tex * mean_rgb) * rgb / mean_rgb
+    out = np.clip(out, 0.0, 1.0)
     out = np.where(out <= 0.0031308, 12.92 * out, 1.055 * out ** (1 / 2.4) - 0.055)
     return _to_uint8(out)
 
