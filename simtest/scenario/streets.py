@@ -7,8 +7,8 @@ A 2-D footprint test, made at load time on the included shapes (``[[include]]``)
   ground under the path (no higher than the clearance) never counts. Anything overhead
   counts, so an arch or a bridge blocks like a wall.
 * A vehicle's path is three lines: its centre line and the two side lines half its width
-  (:data:`HALF_WIDTH_M`) to the left and right of its heading, sampled every :data:`STEP_M`
-  of travel. The path is blocked at the first sample whose step to the next sample crosses a
+  (:data:`HALF_WIDTH_M`) to the left and right of its heading, sampled every half
+  :data:`STEP_M` of travel. The path is blocked at the first sample whose step to the next sample crosses a
   projected edge of a footprint triangle, or which lies inside a projected triangle (a path
   that starts inside a building). Touching a vertex or running along an edge is not a crossing.
 
@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 CLEARANCE_M = 0.3    # a triangle lower than this above the path is ground or kerb, not a building
-STEP_M = 0.25        # path sampling along the travel
+STEP_M = 0.25        # path sampling along the travel: two samples per STEP_M
 MAX_SAMPLES = 400_000  # per path; a longer path is sampled more coarsely
 HALF_WIDTH_M = {"ego": 0.9, "car": 0.9, "truck": 1.25, "cyclist": 0.3, "pedestrian": 0.25}
 
@@ -100,7 +100,7 @@ def _crosses(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
 
 def sample_trajectory(traj, t0_s: float | None = None, t1_s: float | None = None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """(times [n], positions [n, 2], left unit vectors [n, 2], z) of a trajectory every STEP_M of travel."""
+    """(times [n], positions [n, 2], left unit vectors [n, 2], z) of a trajectory, every STEP_M / 2 of travel."""
     t0 = traj.t_start_s if t0_s is None else max(t0_s, traj.t_start_s)
     t1 = traj.t_end_s if t1_s is None else min(t1_s, traj.t_end_s)
     coarse = np.linspace(t0, t1, 257)
