@@ -19,7 +19,7 @@ term already, fc tau_dot = -f_D. Left out: S tau_dot t_fast^2, at most 2 pi x th
 bins x T_chirp / T_frame, 0.016 rad for half a bin on ``default``.)
 
 The sum over paths is a type-1 non-uniform FFT (FINUFFT); with migration the cross term is
-expanded in a Taylor series about the centre of the (chirp, sample) grid, each order one more
+expanded in Chebyshev polynomials (Jacobi-Anger) about the centre of the (chirp, sample) grid, each order one more
 NUFFT over the same points, with as many orders as the bound on the remainder asks
 (:func:`migration_orders`). A dense product per chirp and the obvious loop over paths are
 its test twins (``tests/test_synthesis.py``); the dense twin evaluates the cross term exactly.
@@ -116,6 +116,22 @@ def _tx_of_channel(preset: RadarPreset) -> np.ndarray:
     return np.repeat(np.arange(preset.n_tx), preset.n_rx)
 
 
+def chebyshev_orders(x_max: float, eps: float) -> int:
+    """Chebyshev orders N of exp(i x z), |z| <= 1, |x| <= x_max, so that the tail is below eps.
+
+    |J_n(x)| <= (x/2)^n / n!, so the tail sum_{n > N} 2 |J_n(x)| is at most
+    2 (x/2)^(N+1) e^(x/2) / (N+1)!: half the Taylor series' growth per order.
+    """
+    if x_max <= 0:
+        return 0
+    h = x_max / 2
+    n, term = 0, 2 * h * np.exp(h)
+    while term > eps and n < 60:
+        n += 1
+        term *= h / (n + 1)
+    return n
+
+
 def migration_orders(x_max: float, eps: float) -> int:
     """Taylor orders N so that the remainder of exp(i z), |z| <= x_max, is below eps: x^(N+1) e^x / (N+1)! <= eps."""
     if x_max <= 0:
@@ -140,12 +156,14 @@ def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, e
     Migrating paths (g != 0, :func:`migration_rate`) carry exp(i g (k + mu_m) s), mu_m = m / n_tx.
     With kappa = k + mu_m - k_c and sigma = s - s_c about the grid centre (k_c, s_c), it is
     exp(i g s_c (mu_m - k_c)) exp(i k g s_c) exp(i s g k_c) exp(i g sigma kappa): the linear parts
-    move the tone, and exp(i g sigma kappa) = sum_n (i g Z)^n / n! (sigma kappa / Z)^n with
-    Z = max |sigma kappa|: order n is one NUFFT of the migrating paths with strengths
-    w (i g Z)^n / n!, multiplied by (sigma kappa / Z)^n. Orders stop where the remainder bound
-    (:func:`migration_orders`) falls below ``max(eps, ORDER_EPS)`` of the moving paths' amplitudes,
-    and those NUFFTs run at that accuracy (the cube is complex64: 6e-8), with FINUFFT's smaller
-    upsampling factor 1.25: 5 orders at 10 m/s on ``default`` (|g| Z = 0.27), none for a static scene.
+    move the tone, and with z = sigma kappa / Z in [-1, 1] (Z = max |sigma kappa|) and x = g Z,
+    exp(i x z) = sum_n i^n (2 - [n = 0]) J_n(x) T_n(z) (Jacobi-Anger, Chebyshev polynomials T_n):
+    order n is one NUFFT of the migrating paths with strengths w i^n (2 - [n = 0]) J_n(x_p),
+    multiplied by T_n(z). Orders stop where the tail bound (:func:`chebyshev_orders`) falls below
+    ``max(eps, ORDER_EPS)`` of the moving paths' amplitudes, and those NUFFTs run at that accuracy
+    (the cube is complex64: 6e-8), with FINUFFT's smaller upsampling factor 1.25: orders 0-4 at
+    10 m/s on ``default`` (|x| = 0.27), none for a static scene. (The cell truth expands the same
+    factor in its Taylor series, which separates in sigma and kappa.)
     """
     import finufft
 
@@ -168,25 +186,33 @@ def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, e
     # one thread: multithreaded type-1 spreading adds the threads' subgrids in the order they
     # finish, so the cube is not bit-reproducible (flatironinstitute/finufft#428) and would depend
     # on the core count; at a frame's path counts one thread costs at most ~10 ms (2e4 paths)
-    adc = finufft.nufft2d1(a, b, np.ascontiguousarray(w.T), n_modes=(K, S), eps=eps, isign=1, nthreads=1)
-    adc = adc.reshape(C, K, S)
+    still = np.flatnonzero(g == 0) if len(moving) else slice(None)
+    if len(moving) == len(g):
+        adc = np.zeros((C, K, S), complex)
+    else:
+        adc = finufft.nufft2d1(a[still], b[still], np.ascontiguousarray(w[still].T), n_modes=(K, S), eps=eps,
+                               isign=1, nthreads=1).reshape(C, K, S)
     if len(moving):
+        from scipy.special import jv
+
         kappa = np.arange(K)[None, :] + mu[:, None] - kc            # [C, K]
         sigma = np.arange(S) - sc                                   # [S]
         Z = float(np.abs(kappa).max() * np.abs(sigma).max())
-        x_max = float(np.abs(g[moving]).max() * Z)
+        x = g[moving] * Z
         eps_ord = max(eps, ORDER_EPS)
-        n_ord = migration_orders(x_max, eps_ord)
+        n_ord = chebyshev_orders(float(np.abs(x).max()), eps_ord)
         z = kappa[:, :, None] * (sigma[None, None, :] / Z)          # [C, K, S] in [-1, 1]
         plan = finufft.Plan(1, (K, S), n_trans=C, eps=eps_ord, isign=1, nthreads=1, upsampfac=1.25)
         plan.setpts(a[moving].copy(), b[moving].copy())
-        coef = np.ones(len(moving), complex)
         wm = w[moving]
-        zn = np.ones_like(z)
-        for n in range(1, n_ord + 1):
-            coef = coef * (1j * g[moving] * Z) / n
-            zn = zn * z
-            adc += zn * plan.execute(np.ascontiguousarray((wm * coef[:, None]).T)).reshape(C, K, S)
+        t_prev, t_n = np.ones_like(z), z
+        for n in range(n_ord + 1):
+            # Jacobi-Anger: exp(i x z) = sum_n i^n (2 - [n = 0]) J_n(x) T_n(z), J_n(-x) = (-1)^n J_n(x)
+            coef = (1j**n) * (1.0 if n == 0 else 2.0) * jv(n, x)
+            t = t_prev if n == 0 else t_n
+            adc += t * plan.execute(np.ascontiguousarray((wm * coef[:, None]).T)).reshape(C, K, S)
+            if n >= 1:
+                t_prev, t_n = t_n, 2 * z * t_n - t_prev
     return adc.astype(dtype)
 
 
