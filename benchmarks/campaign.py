@@ -48,14 +48,14 @@ by = "none"
 """
 
 
-def _warm() -> int:
-    """A worker's imports (the task body's first seconds), done before the clock starts."""
-    import simtest.pipeline  # noqa: F401
+def _warm() -> tuple[int, str]:
+    """A worker's imports (the task body's first seconds), done before the clock starts; (pid, simtest's folder)."""
+    import simtest.pipeline
     from simtest.llvm import import_mitsuba
 
     import_mitsuba()
     time.sleep(0.5)  # hold the CPU so that the next warm task starts another worker
-    return os.getpid()
+    return os.getpid(), str(Path(simtest.pipeline.__file__).resolve().parents[1])
 
 
 def run(workers: int, threads: int | None, campaign, out: Path) -> tuple[float, float, dict[str, str]]:
@@ -65,15 +65,19 @@ def run(workers: int, threads: int | None, campaign, out: Path) -> tuple[float, 
     from simtest.campaign.runner import run_campaign
     from simtest.llvm import configure_llvm
 
-    env = {"DRJIT_LIBLLVM_PATH": configure_llvm(dict(os.environ))}
+    # the workers import the simulator from this tree (a copy of it stays fixed while others edit theirs)
+    env = {"DRJIT_LIBLLVM_PATH": configure_llvm(dict(os.environ)),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
     t0 = time.perf_counter()
     ray.init(num_cpus=workers, include_dashboard=False, runtime_env={"env_vars": env}, log_to_driver=False,
              logging_level="ERROR")
     try:
         warm = ray.remote(num_cpus=1)(_warm)
-        pids = ray.get([warm.remote() for _ in range(workers)])
-        if len(set(pids)) != workers:
-            print(f"note: warm-up reached {len(set(pids))} of {workers} workers", file=sys.stderr)
+        got = ray.get([warm.remote() for _ in range(workers)])
+        if len({pid for pid, _ in got}) != workers:
+            print(f"note: warm-up reached {len({pid for pid, _ in got})} of {workers} workers", file=sys.stderr)
+        if any(Path(src) != ROOT / "simtest" for _, src in got):
+            raise SystemExit(f"error: the workers import simtest from {got[0][1]}, not {ROOT / 'simtest'}")
         start_s = time.perf_counter() - t0
         t1 = time.perf_counter()
         rows = run_campaign(campaign, out, workers=workers, threads=threads, progress=False)
@@ -116,8 +120,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"run {rep + 1}, {w} worker{'s' if w > 1 else ''}: {wall:.1f} s, {n / wall:.2f} fps "
                       f"(ray_start {start_s:.1f} s, not counted)", flush=True)
     load1 = os.getloadavg()
-    if any(dg != digests[0] for dg in digests):
-        print("error: the runs gave different stores", file=sys.stderr)
+    differ = [k for k, dg in enumerate(digests) if dg != digests[0]]
+    if differ:
+        print(f"error: runs {[k + 1 for k in differ]} (in the order above) gave other stores than the first "
+              "(was the simulator's code edited while this ran?)", file=sys.stderr)
         return 1
     fps1, fps2 = n / statistics.median(walls[1]), n / statistics.median(walls[2])
     threads = f"{args.threads} thread(s) per task" if args.threads else "threads per task = cores // workers"

@@ -71,6 +71,18 @@ def test_expansion_is_deterministic_and_hashes_match_the_loader(tmp_path):
     assert split == {1: "train", 2: "validation", 3: "test"}
 
 
+@pytest.mark.parametrize("campaign", sorted((ROOT / "scenes" / "campaigns").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_campaign_writes_scenes_the_loader_reads(tmp_path, campaign):
+    from simtest.campaign.runner import check_scenes
+
+    c = load_campaign(campaign)
+    rows = write_scenes(c, tmp_path / "o")
+    check_scenes(c, rows)
+    assert len(rows) == len(c.sequences) and {r["split"] for r in rows.values()} <= {"train", "validation", "test"}
+    for r in rows.values():
+        assert load_scene(r["scene_file"]).sha256 == r["scene_sha256"]
+
+
 def test_changing_one_seed_changes_exactly_one_sequence(tmp_path):
     one = load_campaign(_campaign(tmp_path, "[grid]\nseed = [1, 2, 3]", "a.toml"))
     two = load_campaign(_campaign(tmp_path, "[grid]\nseed = [1, 5, 3]", "b.toml"))
