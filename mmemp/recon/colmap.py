@@ -59,6 +59,7 @@ class ColmapConfig:
         min_tri_angle_deg: smallest triangulation angle a 3-D point keeps (COLMAP default 1.5).
         max_reproj_error_px: largest reprojection error of an observation that is kept (COLMAP default 4).
         threads: CPU threads of extraction and matching.
+        quiet: keep COLMAP's info and warning lines off stderr (its errors still show).
     """
 
     matcher: str = "exhaustive"
@@ -67,6 +68,7 @@ class ColmapConfig:
     min_tri_angle_deg: float = 1.5
     max_reproj_error_px: float = 4.0
     threads: int = 2
+    quiet: bool = True
 
     def __post_init__(self) -> None:
         if self.matcher not in ("exhaustive", "sequential"):
@@ -81,7 +83,8 @@ class ColmapPoints:
         X_world: [P, 3] points in the pose source's world [m].
         uv: [P, F, 2] observations (testbed pixel convention), NaN where the point is not observed.
         error_px: [P] COLMAP's mean reprojection error of each point [px].
-        summary: counts of the run (images, features, matches, points, observations).
+        summary: counts of the run (images, features and those on movable segments, matches, points,
+            observations, mean reprojection error).
     """
 
     X_world: np.ndarray
@@ -101,6 +104,9 @@ def colmap_points(inputs: ReconInputs, config: ColmapConfig = ColmapConfig(),
 
     tmp = work_dir is None
     work = Path(tempfile.mkdtemp(prefix="colmap-")) if tmp else Path(work_dir)
+    level = pycolmap.logging.minloglevel
+    if config.quiet:
+        pycolmap.logging.minloglevel = 2  # restored below: COLMAP's log level is process-wide
     try:
         if work.exists() and not tmp:
             shutil.rmtree(work)
@@ -134,6 +140,14 @@ def colmap_points(inputs: ReconInputs, config: ColmapConfig = ColmapConfig(),
             images = db.read_all_images()
             n_features = int(sum(db.num_keypoints_for_image(im.image_id) for im in images))
             n_matches = int(db.num_matches())
+            # diagnostic only (the masks never enter COLMAP): how many features lie on movable segments
+            on_movable = 0
+            for im in images:
+                kp = np.asarray(db.read_keypoints(im.image_id))[:, :2] - 0.5
+                seg = inputs.seg[names.index(im.name)]
+                u = np.clip(np.rint(kp[:, 0]).astype(int), 0, seg.shape[1] - 1)
+                v = np.clip(np.rint(kp[:, 1]).astype(int), 0, seg.shape[0] - 1)
+                on_movable += int((seg[v, u] >= 0).sum())
         finally:
             db.close()
         if len(cameras) != 1:
@@ -163,11 +177,13 @@ def colmap_points(inputs: ReconInputs, config: ColmapConfig = ColmapConfig(),
             for el in p.track.elements:
                 image = out.images[el.image_id]
                 uv[i, frame_of[el.image_id]] = np.asarray(image.points2D[el.point2D_idx].xy) - 0.5
-        summary = {"images": len(images), "features": n_features, "matched_pairs": n_matches, "points": int(P),
+        summary = {"images": len(images), "features": n_features, "features_on_movable_segments": on_movable,
+                   "matches": n_matches, "points": int(P),
                    "observations": int(np.isfinite(uv[..., 0]).sum()),
                    "mean_reprojection_error_px": float(np.mean(err)) if P else None}
         return ColmapPoints(X, uv, err, summary)
     finally:
+        pycolmap.logging.minloglevel = level
         if tmp:
             shutil.rmtree(work, ignore_errors=True)
 

@@ -39,7 +39,7 @@ __all__ = ["RECIPE_KEYS", "run", "score_sources", "write"]
 
 RECIPE_KEYS = ("stores", "frames", "poses", "colmap.matcher", "colmap.max_num_features", "colmap.min_tri_angle_deg",
                "colmap.max_reproj_error_px")
-VERSION = 2
+VERSION = 3
 SOURCES = ("colmap", "conventional", "dvir")
 MOVING_MPS = 0.1
 
@@ -101,7 +101,7 @@ def score_sources(reader, recs: dict, *, dvir_source: str) -> dict:
 
 
 def _one(recipe: Recipe, store: Path, pose: str, seed: int, cfg) -> dict:
-    from mmemp.recon.colmap import COLMAP, colmap_reconstruction
+    from mmemp.recon.colmap import COLMAP, colmap_points, colmap_reconstruction
     from mmemp.recon.dvir import BEST_VARIANT
     from mmemp.recon.inputs import PoseConfig, ReconInputs
     from mmemp.recon.pipeline import CONVENTIONAL, ReconConfig, reconstruct
@@ -113,11 +113,13 @@ def _one(recipe: Recipe, store: Path, pose: str, seed: int, cfg) -> dict:
     rec = reconstruct(inputs, ReconConfig(variants=(BEST_VARIANT,)))
     t_rec = time.perf_counter() - t0
     t0 = time.perf_counter()
-    crec = colmap_reconstruction(inputs, cfg)
+    pts = colmap_points(inputs, cfg)
+    crec = colmap_reconstruction(inputs, cfg, points=pts)
     t_col = time.perf_counter() - t0
     res = score_sources(reader, {"colmap": (crec, COLMAP), "conventional": (rec, CONVENTIONAL),
                                  "dvir": (rec, BEST_VARIANT.value)}, dvir_source=BEST_VARIANT.value)
     res["_timing_s"] = {"testbed_reconstruct": round(t_rec, 1), "colmap": round(t_col, 1)}
+    res["colmap_run"] = pts.summary
     return res
 
 
@@ -138,6 +140,7 @@ def run(recipe: Recipe) -> dict:
                        max_num_features=recipe.get("colmap.max_num_features", 8192, int),
                        min_tri_angle_deg=recipe.get("colmap.min_tri_angle_deg", 1.5, float),
                        max_reproj_error_px=recipe.get("colmap.max_reproj_error_px", 4.0, float))
+    settings = {k: v for k, v in asdict(cfg).items() if k != "quiet"}  # what changes the result
     stores = split_stores(recipe, names, frames=frames)
     cache = recipe.data_dir / "colmap_baseline"
     cache.mkdir(parents=True, exist_ok=True)
@@ -145,7 +148,7 @@ def run(recipe: Recipe) -> dict:
     for name, store in stores.items():
         for pose in poses:
             for seed in (recipe.seeds if pose == "drift" else recipe.seeds[:1]):
-                key = {"version": VERSION, "store": store.name, "pose": pose, "seed": seed, "colmap": asdict(cfg)}
+                key = {"version": VERSION, "store": store.name, "pose": pose, "seed": seed, "colmap": settings}
                 f = cache / f"{store.name}_{pose}_s{seed}.json"
                 doc = json.loads(f.read_text()) if f.exists() else {}
                 if doc.get("key") != key:
@@ -154,7 +157,7 @@ def run(recipe: Recipe) -> dict:
                     f.write_text(json.dumps(doc) + "\n")
                 runs[f"{name}|{pose}|{seed}"] = {"store": name, "pose": pose, "seed": seed, **doc["result"]}
     return {"stores": list(stores), "frames": frames, "poses": poses, "seeds": list(recipe.seeds),
-            "colmap": asdict(cfg), "runs": runs, "summary": summarise(runs, poses)}
+            "colmap": settings, "runs": runs, "summary": summarise(runs, poses)}
 
 
 _ROWS = ("static_median_m", "dyn_median_m", "dyn_cam_median_m", "static_points_per_frame",
@@ -188,6 +191,28 @@ def summarise(runs: dict, poses) -> dict:
     return out
 
 
+def _fig(results: dict, path: Path) -> None:
+    """Per-frame static error [cm] of each source under each pose source (box per source)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    poses = results["poses"]
+    fig, axes = plt.subplots(1, len(poses), figsize=(4.5 * len(poses), 3.8), sharey=True, squeeze=False)
+    for ax, pose in zip(axes[0], poses):
+        rs = [r for r in results["runs"].values() if r["pose"] == pose]
+        data = [[100 * x for r in rs for x in r[s]["frame_static_median_m"] if x is not None] for s in SOURCES]
+        ax.boxplot(data)
+        ax.set_xticks(range(1, len(SOURCES) + 1), ["COLMAP", "testbed\nconventional", "DVIR"])
+        ax.set_title(f"{pose} poses: static points")
+        ax.set_yscale("log")
+    axes[0][0].set_ylabel("per-frame median 3-D error [cm]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def _cm(ms: dict) -> str:
     if not ms or ms.get("mean") is None:
         return "-"
@@ -195,10 +220,11 @@ def _cm(ms: dict) -> str:
 
 
 def write(results: dict, recipe: Recipe) -> None:
-    """summary.json, colmap_baseline.png and README.md into recipe.report_dir."""
+    """summary.json, static_error.png and README.md into recipe.report_dir."""
     out = Path(recipe.report_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(results, indent=1) + "\n")
+    _fig(results, out / "static_error.png")
     S = results["summary"]
     timing = [r["_timing_s"] for r in results["runs"].values()]
     L = protocol_header(recipe, "COLMAP as the conventional baseline, beside the testbed's triangulation and DVIR",
@@ -239,7 +265,8 @@ def write(results: dict, recipe: Recipe) -> None:
             L.append(f"| {other.replace('_', ' ')}, {what} | {t['n']} | {md} | {t['a_better_frames']} / "
                      f"{t['b_better_frames']} | {p} |")
     L += ["", "## Reading", "", *findings(results), "",
-          "Numbers: `summary.json` (per run, per frame). Design: docs/localisation.md (section COLMAP).", ""]
+          "Figure: `static_error.png` (per-frame static error by source). Numbers: `summary.json` (per run, per "
+          "frame). Design: docs/localisation.md (section 2).", ""]
     (out / "README.md").write_text("\n".join(L))
 
 
@@ -272,4 +299,12 @@ def findings(results: dict) -> list[str]:
                    f"COLMAP {_cm(src['colmap']['dyn_cam_median_m'])} cm, conventional "
                    f"{_cm(src['conventional']['dyn_cam_median_m'])} cm, "
                    f"DVIR {_cm(src['dvir']['dyn_cam_median_m'])} cm.")
+    runs = list(results["runs"].values())
+    if runs and "colmap_run" in runs[0]:
+        f = sum(r["colmap_run"]["features"] for r in runs)
+        fm = sum(r["colmap_run"]["features_on_movable_segments"] for r in runs)
+        out.append(f"- COLMAP's SIFT features on movable segments: {fm} of {f} ({100 * fm / max(f, 1):.1f} %, "
+                   "all runs); "
+                   "those it matches it cannot triangulate consistently with the fixed poses (a moving point's "
+                   "rays do not meet), so its filters drop them.")
     return out
