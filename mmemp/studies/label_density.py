@@ -68,7 +68,8 @@ METRICS = {"rpcdl_pct": ("RPCDL %", True), "chamfer_m": ("Chamfer m", False),
            "modified_hausdorff_m": ("mod. Hausdorff m", False)}
 TRUTH = "truth"
 LABEL_PREFIX = "ld-"
-SENSORS = ("radar", "camera", "imu")
+#: points per frame of the mmEMP public VI point clouds (../shared/data/mmemp-real), for the figure
+PUBLIC_VI_POINTS = (100.0, 230.0)
 
 
 @dataclass(frozen=True)
@@ -553,6 +554,7 @@ def _draw(results: dict[str, Any], path: Path) -> None:
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     levels = [lv["name"] for lv in results["levels"]]
     xs = [_x_of(results, n) for n in levels]
@@ -578,6 +580,10 @@ def _draw(results: dict[str, Any], path: Path) -> None:
                 if t["mean"] is not None:
                     ax.axhline(t["mean"], color=c, ls=":", lw=1.5, label=f"truth labels, {tag}")
                 ax.set_xscale("log")
+                ax.xaxis.set_minor_formatter(NullFormatter())
+                if k == 0:
+                    ax.axvspan(*PUBLIC_VI_POINTS, color="0.85", zorder=0,
+                               label="public mmEMP VI clouds (points/frame)")
                 ax.set_xlabel("labelled points per frame (train + validation)")
                 ax.set_ylabel(label)
                 ax.set_title(f"{label}, truth = {p}", fontsize=9)
@@ -604,8 +610,11 @@ def answer(results: dict[str, Any]) -> list[str]:
                     lost = [n for n in levels if doc["tests"][n][ref][p][m]["worse"]]
                     if won:
                         n = won[0]
-                        parts.append(f"{label}: from **{_fmt(_x_of(results, n), '.0f')}** labelled points per frame "
-                                     f"(level {n}; p = {doc['tests'][n][ref][p][m]['p']:.2g})")
+                        first = "already at the sparsest level tested, " if n == levels[0] else "from "
+                        parts.append(f"{label}: {first}**{_fmt(_x_of(results, n), '.0f')}** labelled points per "
+                                     f"frame (level {n}; p = {doc['tests'][n][ref][p][m]['p']:.2g})"
+                                     + ("" if all(x in won for x in levels[levels.index(n):]) else
+                                        ", not at every denser level"))
                     else:
                         parts.append(f"{label}: **at no density tested** (worse at {len(lost)} of {len(levels)} "
                                      f"levels, p < 0.05)")
@@ -689,19 +698,20 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
            "![label density](label_density.png)", ""]
     for store, doc in results["test"].items():
         md += [f"### {store}{' (unseen geometry)' if doc['unseen'] else ''}", "",
-               "| method | labelled pts/frame | points/frame | RPCDL % (camera) | Chamfer m (camera) | "
-               "MHD m (camera) | RPCDL % (radar) | Chamfer m (radar) | MHD m (radar) |",
-               "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+               "| method | labelled pts/frame | points/frame | clutter/frame (radar) | RPCDL % (camera) | "
+               "Chamfer m (camera) | MHD m (camera) | RPCDL % (radar) | Chamfer m (radar) | MHD m (radar) |",
+               "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for kind in CFAR_KINDS:
             c, r = doc["methods"][kind]["camera"], doc["methods"][kind]["radar"]
             md.append(f"| {kind.upper()}, Pfa 1e-4 | - | {_fmt(r['points_per_frame'], '.0f')} | "
+                      f"{_fmt(r['clutter_per_frame'], '.0f')} | "
                       + " | ".join(_fmt(x[m], ".1f" if m == "rpcdl_pct" else ".2f") for x in (c, r) for m in METRICS)
                       + " |")
         for name in levels + [TRUTH]:
             c, r = doc["methods"][name]["camera"], doc["methods"][name]["radar"]
             x = _x_of(results, name) if name != TRUTH else None
             md.append(f"| generator, {name} labels ({c['rpcdl_pct']['n']} seeds) | {_fmt(x, '.0f')} | "
-                      f"{_pm(r['points_per_frame'], '.0f')} | "
+                      f"{_pm(r['points_per_frame'], '.0f')} | {_pm(r['clutter_per_frame'], '.0f')} | "
                       + " | ".join(_pm(y[m], ".1f" if m == "rpcdl_pct" else ".2f") for y in (c, r) for m in METRICS)
                       + " |")
         md += ["", "Paired per-frame tests against CA-CFAR (median difference generator − CFAR; frames better / "
@@ -719,7 +729,11 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
                 md.append(f"| {name} | {p} | " + " | ".join(cells) + " |")
         md.append("")
     md += ["## The answer (generated from the paired tests)", "",
-           "The lowest density whose generator beats the reference with p < 0.05 on the test frames:", ""]
+           "The lowest density whose generator beats the reference with p < 0.05 on the test frames. Read it "
+           "with the tables: at these fixed operating points a generator may emit more points, and more "
+           "clutter, than CFAR (so part of an RPCDL gain is bought with points; the distances charge for the "
+           "clutter), and the frames of one drive are not independent draws (neighbouring frames are near "
+           "copies), so the p values are optimistic.", ""]
     md += answer(results)
     md += ["", "Every figure is in `results.json`; per-frame figures in `DATA/points/STORE/*/metrics*.json`.", ""]
     (out / "README.md").write_text("\n".join(md))
