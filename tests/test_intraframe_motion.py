@@ -223,3 +223,23 @@ def test_walking_person_micro_doppler_spans_the_limb_speeds():
     assert 2.0 * v_walk < cycle.max() < 4.0 * v_walk  # the model's foot peak speed
     assert top == pytest.approx(foot, abs=2 * p.velocity_resolution_mps)
     assert v_axis[lit].min() <= 0.5  # planted feet: at rest
+
+
+def test_translating_box_doppler_equals_sionnas():
+    from simtest.world.radio_scene import RadioScene
+
+    box = trimesh.creation.box(extents=(1.8, 4.5, 1.5))
+    T0 = np.eye(4)
+    T0[:3, 3] = (12.0, 2.0, 0.8)
+    obj = WorldObject(0, "car", "static", RadioModel(Shape.BOX, box, material="metal", scattering_coefficient=0.5,
+                                                     thickness_m=0.01), box,
+                      ConstantVelocityMotion(T0, [-8.0, 1.5, 0.0]))
+    sc, world = one_object_scene(obj, samples=50_000)
+    ours = world.paths_at(0.0)
+    sc0 = replace(sc, solver=replace(sc.solver, intra_frame_motion=False))
+    sionna = RadioScene(sc0, World([obj], Motion(np.eye(4)))).paths_at(0.0)
+    assert len(ours) == len(sionna) > 10
+    # without rotation, every point of the box moves at its centre's velocity: the same Doppler
+    assert np.allclose(ours.doppler_hz, sionna.doppler_hz, rtol=1e-4, atol=1e-2)  # Sionna: float32
+    assert np.allclose(ours.delay_rate, -sc.radar.preset.wavelength_m * ours.doppler_hz / speed_of_light)
+    assert sionna.delay_rate is None
