@@ -38,9 +38,10 @@ if TYPE_CHECKING:
 __all__ = ["RECIPE_KEYS", "run", "score_sources", "write"]
 
 RECIPE_KEYS = ("stores", "frames", "poses", "colmap.matcher", "colmap.max_num_features", "colmap.min_tri_angle_deg",
+               "colmap.parity_angle_deg",
                "colmap.max_reproj_error_px")
-VERSION = 3
-SOURCES = ("colmap", "conventional", "dvir")
+VERSION = 4
+SOURCES = ("colmap", "colmap_parity", "conventional", "dvir")
 MOVING_MPS = 0.1
 
 
@@ -100,7 +101,9 @@ def score_sources(reader, recs: dict, *, dvir_source: str) -> dict:
     return out
 
 
-def _one(recipe: Recipe, store: Path, pose: str, seed: int, cfg) -> dict:
+def _one(recipe: Recipe, store: Path, pose: str, seed: int, cfg, parity_deg: float) -> dict:
+    from dataclasses import replace
+
     from mmemp.recon.colmap import COLMAP, colmap_points, colmap_reconstruction
     from mmemp.recon.dvir import BEST_VARIANT
     from mmemp.recon.inputs import PoseConfig, ReconInputs
@@ -116,8 +119,12 @@ def _one(recipe: Recipe, store: Path, pose: str, seed: int, cfg) -> dict:
     pts = colmap_points(inputs, cfg)
     crec = colmap_reconstruction(inputs, cfg, points=pts)
     t_col = time.perf_counter() - t0
-    res = score_sources(reader, {"colmap": (crec, COLMAP), "conventional": (rec, CONVENTIONAL),
-                                 "dvir": (rec, BEST_VARIANT.value)}, dvir_source=BEST_VARIANT.value)
+    # COLMAP at the testbed's own parallax floor: how much of its accuracy is its stricter angle filter
+    par = replace(cfg, min_tri_angle_deg=parity_deg)
+    prec = colmap_reconstruction(inputs, par, points=colmap_points(inputs, par))
+    res = score_sources(reader, {"colmap": (crec, COLMAP), "colmap_parity": (prec, COLMAP),
+                                 "conventional": (rec, CONVENTIONAL), "dvir": (rec, BEST_VARIANT.value)},
+                        dvir_source=BEST_VARIANT.value)
     res["_timing_s"] = {"testbed_reconstruct": round(t_rec, 1), "colmap": round(t_col, 1)}
     res["colmap_run"] = pts.summary
     return res
@@ -140,7 +147,9 @@ def run(recipe: Recipe) -> dict:
                        max_num_features=recipe.get("colmap.max_num_features", 8192, int),
                        min_tri_angle_deg=recipe.get("colmap.min_tri_angle_deg", 1.5, float),
                        max_reproj_error_px=recipe.get("colmap.max_reproj_error_px", 4.0, float))
+    parity = recipe.get("colmap.parity_angle_deg", 0.5, float)
     settings = {k: v for k, v in asdict(cfg).items() if k != "quiet"}  # what changes the result
+    settings["parity_angle_deg"] = parity
     stores = split_stores(recipe, names, frames=frames)
     cache = recipe.data_dir / "colmap_baseline"
     cache.mkdir(parents=True, exist_ok=True)
@@ -153,7 +162,7 @@ def run(recipe: Recipe) -> dict:
                 doc = json.loads(f.read_text()) if f.exists() else {}
                 if doc.get("key") != key:
                     log(recipe, f"{name}: {pose} poses, seed {seed}")
-                    doc = {"key": key, "result": _one(recipe, store, pose, seed, cfg)}
+                    doc = {"key": key, "result": _one(recipe, store, pose, seed, cfg, parity)}
                     f.write_text(json.dumps(doc) + "\n")
                 runs[f"{name}|{pose}|{seed}"] = {"store": name, "pose": pose, "seed": seed, **doc["result"]}
     return {"stores": list(stores), "frames": frames, "poses": poses, "seeds": list(recipe.seeds),
@@ -182,7 +191,7 @@ def summarise(runs: dict, poses) -> dict:
                     per_seed.append(float(np.mean(v)) if v else None)
                 row[k] = mean_std(per_seed)
             block["sources"][s] = row
-        for other in ("conventional", "dvir"):
+        for other in ("conventional", "colmap_parity"):
             for fig in ("frame_static_median_m", "frame_dyn_cam_median_m"):
                 a = [x for r in rs for x in r["colmap"][fig]]
                 b = [x for r in rs for x in r[other][fig]]
@@ -204,7 +213,8 @@ def _fig(results: dict, path: Path) -> None:
         rs = [r for r in results["runs"].values() if r["pose"] == pose]
         data = [[100 * x for r in rs for x in r[s]["frame_static_median_m"] if x is not None] for s in SOURCES]
         ax.boxplot(data)
-        ax.set_xticks(range(1, len(SOURCES) + 1), ["COLMAP", "testbed\nconventional", "DVIR"])
+        ax.set_xticks(range(1, len(SOURCES) + 1), ["COLMAP", "COLMAP\n(parity angle)", "testbed\nconventional",
+                                                   "DVIR"])
         ax.set_title(f"{pose} poses: static points")
         ax.set_yscale("log")
     axes[0][0].set_ylabel("per-frame median 3-D error [cm]")
@@ -237,7 +247,9 @@ def write(results: dict, recipe: Recipe) -> None:
                                ("Wall time", f"COLMAP {np.mean([t['colmap'] for t in timing]):.0f} s, testbed "
                                              f"reconstruction {np.mean([t['testbed_reconstruct'] for t in timing]):.0f}"
                                              " s per sequence (mean)")])
-    names = {"colmap": "COLMAP (SIFT + verified matches, poses fixed)", "conventional": "testbed conventional",
+    names = {"colmap": "COLMAP (SIFT + verified matches, poses fixed)",
+             "colmap_parity": f"COLMAP at the testbed's parallax floor ({results['colmap']['parity_angle_deg']} deg)",
+             "conventional": "testbed conventional",
              "dvir": "DVIR (" + next(iter(results["runs"].values()))["dvir"].get("variant", "dvir") + ")"}
     for pose in results["poses"]:
         B = S[pose]
@@ -286,11 +298,13 @@ def findings(results: dict) -> list[str]:
         def m(s, k, src=src):
             return src[s][k]["mean"]
 
-        c, v, d = (m(s, "static_median_m") for s in SOURCES)
+        c, cp, v, d = (m(s, "static_median_m") for s in SOURCES)
         if c is not None and v is not None:
             out.append(f"- {pose} poses: COLMAP's static points are {100 * c:.1f} cm off the truth (median), the "
                        f"testbed's triangulation {100 * v:.1f} cm, with {m('colmap', 'static_points_per_frame'):.0f} "
-                       f"against {m('conventional', 'static_points_per_frame'):.0f} points per frame.")
+                       f"against {m('conventional', 'static_points_per_frame'):.0f} points per frame; at the testbed's "
+                       f"parallax floor ({results['colmap']['parity_angle_deg']} deg) COLMAP gives {100 * cp:.1f} cm "
+                       f"with {m('colmap_parity', 'static_points_per_frame'):.0f}.")
         mc = m("colmap", "moving_objects_covered")
         out.append(f"- {pose} poses: moving objects in view with at least one point: COLMAP "
                    f"{'-' if mc is None else f'{100 * mc:.0f} %'}, testbed conventional "

@@ -407,7 +407,7 @@ def _fig(results: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(ests), figsize=(4.4 * len(ests), 4.6), sharey=True)
     cmap = plt.get_cmap("tab10")
     for ax, est in zip(axes, ests):
-        names = [v for v in VARIANTS if est in tab[v]]
+        names = [v for v in VARIANTS if est in tab[v] and v != "ghosts_only"]  # ghosts alone: 10-100x, in the table
         raw = np.array([tab["raw"][est]["ate_per_drive_m"][d] for d in drives])
         for j, d in enumerate(drives):
             y = [tab[v][est]["ate_per_drive_m"][d] / raw[j] for v in names]
@@ -420,7 +420,7 @@ def _fig(results: dict, path: Path) -> None:
         ax.set_yscale("log")
         ax.set_title({"flow": "scene-flow network", "doppler": "Doppler prior alone",
                       "icp_prior": "ICP from the Doppler prior"}[est])
-    axes[0].set_ylabel("ATE / ATE of raw CFAR (same drive, same estimator)")
+    axes[0].set_ylabel("ATE / raw CFAR's ATE (same drive)")
     axes[0].legend(fontsize=6, ncol=2)
     fig.suptitle("Radar odometry on the test drives: each cloud variant against raw CFAR")
     fig.tight_layout()
