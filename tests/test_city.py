@@ -82,6 +82,15 @@ def test_include_transform_crop_and_prefix(tmp_path):
         assert np.allclose(o.position_m, centre, atol=1e-4)
 
 
+def test_two_includes_of_one_file_need_a_prefix(tmp_path):
+    inc = f'file = "sionna:simple_street_canyon"\nmaterials = {MAP}'
+    path = write(tmp_path, inc + "\n\n[[include]]\n" + inc)
+    assert "[include[1].prefix] simple_street_canyon.xml: shape name 'building_1' is taken" in _error(path)
+    second = inc + '\nprefix = "b."\nposition_m = [0.0, 200.0, 0.0]'
+    sc = load_scene(write(tmp_path, inc + "\n\n[[include]]\n" + second))
+    assert len(sc.objects) == 14 and "b.building_1" in sc.object_names()
+
+
 def test_mesh_file_include_names_nodes_and_keeps_colours(tmp_path):
     house = trimesh.creation.box(extents=(10.0, 8.0, 12.0))
     house.apply_translation((20.0, 10.0, 6.0))

@@ -323,7 +323,10 @@ def load_scene(path: str | Path) -> Scenario:
                                mesh_part=sh.part, mesh_transform=sh.T_world_file, color_rgb=sh.color_rgb,
                                material=sh.material, scattering_coefficient=sh.scattering_coefficient,
                                thickness_m=sh.thickness_m)
-            _check_name(it, obj.name, names, "object")
+            if obj.name in names or L.RESERVED_NAME_RE.fullmatch(obj.name):
+                it.fail(f"{file.name}: shape name '{obj.name}' is taken (by another object or actor, or by the "
+                        "simulator's own names); give this include a prefix", "prefix")
+            names.add(obj.name)
             objects.append(obj)
     # waypoint paths become trajectories here, so that a path the builder refuses fails at load
     paths = [("ego", ego_t, rig_kw["ego"])] if rig_kw["ego"].kind is MotionKind.WAYPOINTS else []
