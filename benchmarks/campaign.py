@@ -49,7 +49,7 @@ by = "none"
 
 
 def _warm() -> tuple[int, str]:
-    """A worker's imports (the task body's first seconds), done before the clock starts; (pid, simtest's folder)."""
+    """A worker's imports (the task body's first seconds), done before the clock starts; (pid, the tree of simtest)."""
     import simtest.pipeline
     from simtest.llvm import import_mitsuba
 
@@ -76,8 +76,8 @@ def run(workers: int, threads: int | None, campaign, out: Path) -> tuple[float, 
         got = ray.get([warm.remote() for _ in range(workers)])
         if len({pid for pid, _ in got}) != workers:
             print(f"note: warm-up reached {len({pid for pid, _ in got})} of {workers} workers", file=sys.stderr)
-        if any(Path(src) != ROOT / "simtest" for _, src in got):
-            raise SystemExit(f"error: the workers import simtest from {got[0][1]}, not {ROOT / 'simtest'}")
+        if any(Path(src) != ROOT for _, src in got):
+            raise SystemExit(f"error: the workers import simtest from {got[0][1]}, not from {ROOT}")
         start_s = time.perf_counter() - t0
         t1 = time.perf_counter()
         rows = run_campaign(campaign, out, workers=workers, threads=threads, progress=False)
