@@ -124,6 +124,26 @@ def _xml(tmp_path: Path, shapes: str, bsdfs: str = "") -> None:
 CONCRETE = '<bsdf type="itu-radio-material" id="stone"><string name="type" value="concrete"/></bsdf>'
 
 
+def test_xml_to_world_transforms_and_primitives(tmp_path):
+    trimesh.creation.box(extents=(1.0, 2.0, 3.0)).export(tmp_path / "unit.ply")
+    _xml(tmp_path, '<shape type="ply" id="mesh-kiosk"><string name="filename" value="unit.ply"/>'
+                   '<transform name="to_world"><scale value="2"/><rotate z="1" angle="90"/>'
+                   '<translate x="10" y="0" z="3"/></transform><ref id="stone" name="bsdf"/></shape>'
+                   '<shape type="rectangle" id="lawn"><transform name="to_world"><scale x="5" y="4" z="1"/>'
+                   '<translate value="0, 20, 0"/></transform><bsdf type="itu-radio-material">'
+                   '<string name="type" value="wood"/></bsdf></shape>', CONCRETE)
+    sc = load_scene(write(tmp_path, 'file = "town.xml"'))
+    from simtest.world.model import build_world
+
+    by = {o.name: o for o in build_world(sc).objects}
+    # scaled 2x (2, 4, 6), turned 90 deg about z (4, 2, 6), then moved to (10, 0, 3): applied in file order
+    b = by["kiosk"].radio.mesh_local.bounds + by["kiosk"].motion.pose(0.0)[:3, 3]
+    assert np.allclose(b, [[8.0, -1.0, 0.0], [12.0, 1.0, 6.0]], atol=1e-9)
+    lawn = by["lawn"].radio.mesh_local.bounds + by["lawn"].motion.pose(0.0)[:3, 3]
+    assert np.allclose(lawn, [[-5.0, 16.0, 0.0], [5.0, 24.0, 0.0]]) and by["lawn"].radio.material == "wood"
+    assert by["lawn"].texture == "road" and by["kiosk"].texture == "facade"
+
+
 def test_missing_xml_is_one_line(tmp_path):
     text = _error(write(tmp_path, 'file = "missing.xml"'))
     assert "[include[0].file] 'missing.xml' not found" in text
