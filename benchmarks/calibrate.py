@@ -7,7 +7,8 @@ facades (`objects.facade_*.scattering_coefficient`) and a TX->RX coupling tap of
 ray seed. It writes the fit's JSON, TOML and figure, checks the facade gradient against a central
 difference of the loss (rays traced again) at the start point, and ends with
     iter_s=X max_rel_err=Y
-(X: seconds per iteration; Y: the largest |fitted - hidden| / |hidden| over the parameters, the
+(X: wall seconds per iteration -- on a shared machine it grows with the load, so the JSON has
+the CPU seconds too; Y: the largest |fitted - hidden| / |hidden| over the parameters, the
 coupling in dBm). Goals X <= 5, Y <= 0.10 (coupling within 1 dB).
 Usage:
     python benchmarks/calibrate.py [--frames N] [--iterations N] [--rays N] [-o OUT]
@@ -57,12 +58,13 @@ def recovery(frames: int = 1, iterations: int = 50, rays: int | None = None, out
     params = [p for p, _ in parse_params(f"{FACADES},{COUPLING}")]
     start_scene = scenario_with(base, START[FACADES], START[COUPLING])
     cal = Calibrator(start_scene, params, target, spec, base.frames.times_s()[:frames], rays=rays)
-    grad_check = gradient_check(cal, dict(START), FACADES, 0.01) if check else None
+    grad_check = gradient_check(cal, dict(START), FACADES, 0.002) if check else None
     res = fit(cal, dict(START), iterations=iterations, progress=progress)
     err = {k: abs(res.fitted[k] - v) / abs(v) for k, v in HIDDEN.items()}
     summary = {"hidden": HIDDEN, "start": START, "fitted": res.fitted, "relative_error": err,
                "coupling_error_db": abs(res.fitted[COUPLING] - HIDDEN[COUPLING]),
                "max_rel_err": max(err.values()), "iter_s": res.seconds_per_iteration,
+               "iter_cpu_s": res.cpu_seconds_per_iteration,
                "iterations": iterations, "frames": frames, "rays": cal.scene.rays, "gradient_check": grad_check}
     if out is not None:
         write_outputs(Path(out), res, start_scene, params, spec,
@@ -81,7 +83,7 @@ def main() -> None:
                                                   / "recovery"))
     a = ap.parse_args()
     s = recovery(a.frames, a.iterations, a.rays, Path(a.output))
-    print(json.dumps({k: s[k] for k in ("hidden", "fitted", "relative_error", "coupling_error_db",
+    print(json.dumps({k: s[k] for k in ("hidden", "fitted", "relative_error", "coupling_error_db", "iter_cpu_s",
                                         "gradient_check")}, indent=1))
     print(f"iter_s={s['iter_s']:.2f} max_rel_err={s['max_rel_err']:.4f}")
 

@@ -100,7 +100,8 @@ def write_outputs(out: Path, res, scenario, params, spec: StatSpec, meta: dict, 
                                    "central finite difference", "start": res.start[p.name],
                                    "fitted": res.fitted[p.name]} for p in params},
            "loss_start": res.history[0]["loss"], "loss_fitted": res.history[-1]["loss"],
-           "seconds_per_iteration": res.seconds_per_iteration, "history": res.history,
+           "seconds_per_iteration": res.seconds_per_iteration,
+           "cpu_seconds_per_iteration": res.cpu_seconds_per_iteration, "history": res.history,
            "stats_target": {k: np.asarray(v).tolist() for k, v in res.target.items()},
            "stats_start": res.stats_start, "stats_fitted": res.stats_fitted, **(extra or {})}
     (out / "calibration.json").write_text(json.dumps(doc, indent=1) + "\n")

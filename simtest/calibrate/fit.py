@@ -1,4 +1,4 @@
-"""The fit: Adam on the named parameters, one simulated step per iteration.
+"""The fit: L-BFGS-B on the named parameters, one simulated step per evaluation.
 
 A step simulates the chosen frames of the scene with the current parameters (rays traced
 again, so the diffuse samples follow S), computes the statistics of :mod:`simtest.calibrate.stats`
@@ -30,6 +30,7 @@ class Step:
     grad: dict[str, float]
     stats: dict
     seconds: float
+    cpu_seconds: float   # CPU time of this process, all threads (the wall time depends on the machine's load)
 
 
 @dataclass
@@ -44,7 +45,12 @@ class FitResult:
 
     @property
     def seconds_per_iteration(self) -> float:
+        """Mean wall time of a step (simulation, loss and gradient)."""
         return float(np.mean([h["seconds"] for h in self.history])) if self.history else math.nan
+
+    @property
+    def cpu_seconds_per_iteration(self) -> float:
+        return float(np.mean([h["cpu_seconds"] for h in self.history])) if self.history else math.nan
 
 
 def frame_rng(seed: int, i: int) -> np.random.Generator:
@@ -92,7 +98,7 @@ class Calibrator:
 
     def step(self, values: dict[str, float], gradient: bool = True) -> Step:
         """Loss, terms, gradient (name -> dL/dvalue) and statistics at ``values``."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         preset = self._preset(values)
         self.scene.set_values(values)
         tails, handles = [], []
@@ -114,7 +120,7 @@ class Calibrator:
                 if p.kind is Kind.HARDWARE:
                     grad[p.name] = self._hardware_fd(p, values, tails)
         return Step(loss=float(total.detach()), terms={k: float(v.detach()) for k, v in terms.items()}, grad=grad,
-                    stats=st.as_lists(s), seconds=time.perf_counter() - t0)
+                    stats=st.as_lists(s), seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
 
     def _hardware_fd(self, p: Param, values: dict[str, float], tails) -> float:
         """dL/dvalue by a central difference in the fitted coordinate, paths and draws fixed."""
@@ -137,41 +143,50 @@ class Calibrator:
 
 def fit(cal: Calibrator, start: dict[str, float], iterations: int = 50, lr: float = 1.0, progress: bool = True,
         on_step=None) -> FitResult:
-    """Adam in each parameter's fitted coordinate, step size ``lr x param.step`` decaying to a tenth."""
+    """L-BFGS-B (scipy) on the parameters, each in its fitted coordinate divided by its scale
+    (``lr x param.step``), within its bounds; at most ``iterations`` simulated steps.
+
+    The loss is a deterministic, smooth function of the parameters (fixed ray samples, fixed
+    draws: :mod:`simtest.calibrate.solve`), so a quasi-Newton method converges where a
+    stochastic-gradient method would crawl; each evaluation is one simulated step with its gradient.
+    """
+    from scipy.optimize import minimize
     from tqdm import tqdm
 
     params = cal.params
-    u = np.array([p.to_u(start[p.name]) for p in params])
-    m = np.zeros_like(u)
-    v = np.zeros_like(u)
-    b1, b2 = 0.9, 0.999
-    steps = np.array([p.step for p in params]) * lr
+    scale = np.array([p.step for p in params]) * lr
     res = FitResult(names=[p.name for p in params], start=dict(start), fitted=dict(start), target=cal.target)
-    bar = tqdm(range(iterations + 1), desc="calibrate", unit="step", disable=not progress)
-    values = dict(start)
-    for it in bar:
-        values = {p.name: p.clip(p.from_u(x)) for p, x in zip(params, u)}
-        last = it == iterations
-        s = cal.step(values, gradient=not last)
+    bar = tqdm(total=iterations, desc="calibrate", unit="step", disable=not progress)
+    best: dict = {"loss": math.inf}
+
+    def values_of(z: np.ndarray) -> dict[str, float]:
+        return {p.name: p.clip(p.from_u(x)) for p, x in zip(params, z * scale)}
+
+    def fun(z: np.ndarray):
+        values = values_of(z)
+        s = cal.step(values, gradient=True)
+        it = len(res.history)
         res.history.append({"iteration": it, "values": dict(values), "loss": s.loss, "terms": s.terms,
-                            "grad": s.grad, "seconds": s.seconds})
+                            "grad": s.grad, "seconds": s.seconds, "cpu_seconds": s.cpu_seconds})
         if it == 0:
             res.stats_start = s.stats
+        if s.loss < best["loss"]:
+            best.update(loss=s.loss, values=dict(values), stats=s.stats)
+        bar.update(1)
         bar.set_postfix(loss=f"{s.loss:.4g}", **{p.name.split(".")[-1][:10]: f"{values[p.name]:.4g}" for p in params})
         if on_step is not None:
             on_step(it, values, s)
-        if last:
-            res.stats_fitted = s.stats
-            break
-        # gradient in the fitted coordinate: dL/du = dL/dvalue dvalue/du
-        g = np.array([s.grad[p.name] * (values[p.name] * math.log(10.0) if p.log else 1.0) for p in params])
-        m = b1 * m + (1 - b1) * g
-        v = b2 * v + (1 - b2) * g * g
-        mh, vh = m / (1 - b1 ** (it + 1)), v / (1 - b2 ** (it + 1))
-        rate = steps * 0.1 ** (it / max(iterations - 1, 1))
-        u = u - rate * mh / np.maximum(np.sqrt(vh), 1e-300)
-        u = np.array([p.to_u(p.clip(p.from_u(x))) for p, x in zip(params, u)])
-    res.fitted = dict(values)
+        # chain rule to z: dL/dz = dL/dvalue dvalue/du du/dz
+        g = np.array([s.grad[p.name] * (values[p.name] * math.log(10.0) if p.log else 1.0) for p in params]) * scale
+        return s.loss, g
+
+    z0 = np.array([p.to_u(start[p.name]) for p in params]) / scale
+    bounds = [(p.to_u(max(p.lo, 1e-300) if p.log else p.lo) / k, p.to_u(p.hi) / k) for p, k in zip(params, scale)]
+    minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=bounds,
+             options={"maxfun": iterations, "maxiter": iterations, "ftol": 1e-9, "gtol": 1e-9})
+    bar.close()
+    res.fitted = best["values"]
+    res.stats_fitted = best["stats"]
     return res
 
 

@@ -37,7 +37,7 @@ class Kind(Enum):
 
 
 MATERIAL_PROPS = {
-    # prop: (lower, upper, Adam step at --lr 1, fitted in log10)
+    # prop: (lower, upper, scale at --lr 1, fitted in log10)
     "scattering_coefficient": (1e-3, 0.999, 0.03, False),   # S = 0 leaves no diffuse path to learn from
     "permittivity_scale": (0.2, 5.0, 0.03, True),
     "conductivity_scale": (0.01, 100.0, 0.05, True),
@@ -48,7 +48,7 @@ MATERIAL_PROPS = {
 class _Hw:
     lo: float
     hi: float
-    step: float          # Adam step at --lr 1, in the fitted unit (log10 for ``log``)
+    step: float          # scale of the fitted coordinate at --lr 1 (log10 units for ``log``)
     fd_step: float       # central-difference half step, same unit
     log: bool = False
 
