@@ -405,6 +405,8 @@ def run(recipe) -> dict[str, Any]:
 
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
+    build_file = recipe.data_dir / "build_times.json"  # the from-nothing run's times, kept for the page
+    fresh = not (recipe.data_dir / "stores").exists()
     split = load_split(recipe.split)
     names = {part: _names(recipe, f"data.{part}", []) for part in ("train", "validation", "test")}
     for part, seqs in names.items():
@@ -449,7 +451,11 @@ def run(recipe) -> dict[str, Any]:
     for n in names["test"]:
         tested[n] = _test_store(recipe, stores[n], models, cfar, timings)
     rows, tests = _aggregate(recipe, tested, sources, cfar)
-    log(recipe, f"done in {time.perf_counter() - t_start:.0f} s")
+    wall = round(time.perf_counter() - t_start, 1)
+    log(recipe, f"done in {wall:.0f} s")
+    if fresh:
+        build_file.write_text(json.dumps({"wall_s": wall, "timings_s": timings}, indent=1) + "\n")
+    build = json.loads(build_file.read_text()) if build_file.is_file() else None
     first = next(iter(tested.values()))
     any_rule = next(iter(first.values()))["rule"]
     return {"study": "ablation", "small": recipe.small, "split": split.name, "seeds": list(recipe.seeds),
@@ -458,7 +464,7 @@ def run(recipe) -> dict[str, Any]:
             "refine": any_rule, "cfar": cfar, "delta_m": recipe.get("evaluate.delta_m", 1.0, float),
             "runs": {s: {m: {k: v for k, v in e.items()} for m, e in r.items()} for s, r in tested.items()},
             "rows": rows, "tests": tests, "paper_table_i": PAPER_TABLE_I,
-            "timings_s": timings, "wall_s": round(time.perf_counter() - t_start, 1)}
+            "timings_s": timings, "wall_s": wall, "build": build}
 
 
 def _table_row(results: dict, store: str, method: str, refined: bool, truth: str) -> dict | None:
@@ -496,8 +502,7 @@ def write(results: dict[str, Any], recipe) -> None:
                ("Generator thresholds", f"chosen on validation (best cell F1 against the run's own labels): {thr}"),
                ("Refinement", f"rule `{rule['rule']}` at {_fmt(rule['threshold'], '.3g')} with `{rule['transforms']}` "
                 "alignment (the shipped classifier's validation operating point); CFAR at its default Pfa"),
-               ("Wall time", f"{results['wall_s']:.0f} s for this run (" + ", ".join(
-                   f"{k} {v:.0f} s" for k, v in results["timings_s"].items()) + "); a rerun reuses every step")])
+               ("Wall time", _wall(results))])
     L += ["Both truths score every cloud: **camera** = camera corner features lifted with the exact depth image "
           "(the paper's protocol, the kind of sparse points that supervise its generator), **radar** = the exact "
           "radar-visible single-bounce cloud (docs/truth.md). Learned rows: mean ± sample std over the seeds "
@@ -572,6 +577,15 @@ def write(results: dict[str, Any], recipe) -> None:
     fig.tight_layout()
     fig.savefig(out / "ablation.png", dpi=110)
     plt.close(fig)
+
+
+def _wall(results: dict[str, Any]) -> str:
+    def steps(t: dict[str, float]) -> str:
+        return ", ".join(f"{k} {v:.0f} s" for k, v in t.items())
+
+    b = results.get("build")
+    first = "" if not b else f"built from nothing in {b['wall_s']:.0f} s ({steps(b['timings_s'])}); "
+    return first + f"this run {results['wall_s']:.0f} s ({steps(results['timings_s'])}), reusing what existed"
 
 
 def _reading(results: dict[str, Any]) -> list[str]:
