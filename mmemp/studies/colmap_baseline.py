@@ -3,7 +3,10 @@
 Question: is the testbed's "conventional" reconstruction (every feature triangulated as static,
 :data:`mmemp.recon.pipeline.CONVENTIONAL`) a straw man? COLMAP (:mod:`mmemp.recon.colmap`: SIFT,
 verified matching, triangulation with the given poses fixed) is the conventional multi-view
-reconstruction a practitioner would run. All three sources get the same inputs: the store's images
+reconstruction a practitioner would run. Two controls say where a difference comes from: COLMAP at the
+testbed triangulation's parallax floor (0.5 deg instead of its 1.5 deg filter), and the testbed's
+triangulation of tracks without the 0.5 px measurement noise its tracker adds. All sources get the
+same inputs: the store's images
 and intrinsics and the same pose source (the VI stand-in with its drift, one draw per recipe seed;
 and the exact poses, which isolate each method's own error).
 
@@ -40,8 +43,8 @@ __all__ = ["RECIPE_KEYS", "run", "score_sources", "write"]
 RECIPE_KEYS = ("stores", "frames", "poses", "colmap.matcher", "colmap.max_num_features", "colmap.min_tri_angle_deg",
                "colmap.parity_angle_deg",
                "colmap.max_reproj_error_px")
-VERSION = 4
-SOURCES = ("colmap", "colmap_parity", "conventional", "dvir")
+VERSION = 5
+SOURCES = ("colmap", "colmap_parity", "conventional", "conventional_noiseless", "dvir")
 MOVING_MPS = 0.1
 
 
@@ -106,6 +109,7 @@ def _one(recipe: Recipe, store: Path, pose: str, seed: int, cfg, parity_deg: flo
 
     from mmemp.recon.colmap import COLMAP, colmap_points, colmap_reconstruction
     from mmemp.recon.dvir import BEST_VARIANT
+    from mmemp.recon.features import TrackerConfig
     from mmemp.recon.inputs import PoseConfig, ReconInputs
     from mmemp.recon.pipeline import CONVENTIONAL, ReconConfig, reconstruct
     from simtest.store import open_sequence
@@ -115,6 +119,8 @@ def _one(recipe: Recipe, store: Path, pose: str, seed: int, cfg, parity_deg: flo
     t0 = time.perf_counter()
     rec = reconstruct(inputs, ReconConfig(variants=(BEST_VARIANT,)))
     t_rec = time.perf_counter() - t0
+    # the testbed's tracks carry an added 0.5 px measurement noise; COLMAP's keypoints only their own error
+    noiseless = reconstruct(inputs, ReconConfig(variants=(), tracker=replace(TrackerConfig(), pixel_noise_px=0.0)))
     t0 = time.perf_counter()
     pts = colmap_points(inputs, cfg)
     crec = colmap_reconstruction(inputs, cfg, points=pts)
@@ -122,9 +128,9 @@ def _one(recipe: Recipe, store: Path, pose: str, seed: int, cfg, parity_deg: flo
     # COLMAP at the testbed's own parallax floor: how much of its accuracy is its stricter angle filter
     par = replace(cfg, min_tri_angle_deg=parity_deg)
     prec = colmap_reconstruction(inputs, par, points=colmap_points(inputs, par))
-    res = score_sources(reader, {"colmap": (crec, COLMAP), "colmap_parity": (prec, COLMAP),
-                                 "conventional": (rec, CONVENTIONAL), "dvir": (rec, BEST_VARIANT.value)},
-                        dvir_source=BEST_VARIANT.value)
+    sources = {"colmap": (crec, COLMAP), "colmap_parity": (prec, COLMAP), "conventional": (rec, CONVENTIONAL),
+               "conventional_noiseless": (noiseless, CONVENTIONAL), "dvir": (rec, BEST_VARIANT.value)}
+    res = score_sources(reader, sources, dvir_source=BEST_VARIANT.value)
     res["_timing_s"] = {"testbed_reconstruct": round(t_rec, 1), "colmap": round(t_col, 1)}
     res["colmap_run"] = pts.summary
     return res
@@ -191,7 +197,7 @@ def summarise(runs: dict, poses) -> dict:
                     per_seed.append(float(np.mean(v)) if v else None)
                 row[k] = mean_std(per_seed)
             block["sources"][s] = row
-        for other in ("conventional", "colmap_parity"):
+        for other in ("conventional", "conventional_noiseless", "colmap_parity"):
             for fig in ("frame_static_median_m", "frame_dyn_cam_median_m"):
                 a = [x for r in rs for x in r["colmap"][fig]]
                 b = [x for r in rs for x in r[other][fig]]
@@ -214,7 +220,7 @@ def _fig(results: dict, path: Path) -> None:
         data = [[100 * x for r in rs for x in r[s]["frame_static_median_m"] if x is not None] for s in SOURCES]
         ax.boxplot(data)
         ax.set_xticks(range(1, len(SOURCES) + 1), ["COLMAP", "COLMAP\n(parity angle)", "testbed\nconventional",
-                                                   "DVIR"])
+                                                   "testbed, no\npixel noise", "DVIR"], fontsize=7)
         ax.set_title(f"{pose} poses: static points")
         ax.set_yscale("log")
     axes[0][0].set_ylabel("per-frame median 3-D error [cm]")
@@ -250,6 +256,7 @@ def write(results: dict, recipe: Recipe) -> None:
     names = {"colmap": "COLMAP (SIFT + verified matches, poses fixed)",
              "colmap_parity": f"COLMAP at the testbed's parallax floor ({results['colmap']['parity_angle_deg']} deg)",
              "conventional": "testbed conventional",
+             "conventional_noiseless": "testbed conventional, tracks without the added 0.5 px noise",
              "dvir": "DVIR (" + next(iter(results["runs"].values()))["dvir"].get("variant", "dvir") + ")"}
     for pose in results["poses"]:
         B = S[pose]
@@ -298,13 +305,14 @@ def findings(results: dict) -> list[str]:
         def m(s, k, src=src):
             return src[s][k]["mean"]
 
-        c, cp, v, d = (m(s, "static_median_m") for s in SOURCES)
+        c, cp, v, v0, d = (m(s, "static_median_m") for s in SOURCES)
         if c is not None and v is not None:
             out.append(f"- {pose} poses: COLMAP's static points are {100 * c:.1f} cm off the truth (median), the "
                        f"testbed's triangulation {100 * v:.1f} cm, with {m('colmap', 'static_points_per_frame'):.0f} "
                        f"against {m('conventional', 'static_points_per_frame'):.0f} points per frame; at the testbed's "
                        f"parallax floor ({results['colmap']['parity_angle_deg']} deg) COLMAP gives {100 * cp:.1f} cm "
-                       f"with {m('colmap_parity', 'static_points_per_frame'):.0f}.")
+                       f"with {m('colmap_parity', 'static_points_per_frame'):.0f}; the testbed's triangulation without "
+                       f"its added pixel noise {100 * v0:.1f} cm.")
         mc = m("colmap", "moving_objects_covered")
         out.append(f"- {pose} poses: moving objects in view with at least one point: COLMAP "
                    f"{'-' if mc is None else f'{100 * mc:.0f} %'}, testbed conventional "
