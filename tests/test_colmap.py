@@ -100,6 +100,7 @@ def test_static_points_on_the_truth_with_exact_poses(exact):
     assert ev["n_static_points"] > 0 and ev["static_median_m"] < 0.03
 
 
+@pytest.mark.slow
 def test_drifting_poses_move_the_points(store, exact):
     """The given poses are used as they are: a drifting pose source shifts COLMAP's points with it."""
     reader, inputs_exact, pts_exact = exact
