@@ -109,6 +109,33 @@ def test_mesh_file_include_names_nodes_and_keeps_colours(tmp_path):
     assert by["house"].color_rgb == pytest.approx((200 / 255, 40 / 255, 40 / 255))
 
 
+def test_obj_include_with_its_own_texture_is_what_the_camera_shows(tmp_path):
+    """A wall textured red on its left half and blue on its right, 10 m ahead of the camera."""
+    import PIL.Image
+    from trimesh.visual import TextureVisuals
+
+    from simtest.camera.render_world import WorldCamera
+    from simtest.world.model import build_world
+
+    img = np.zeros((64, 64, 3), np.uint8)
+    img[:, :32], img[:, 32:] = (230, 20, 20), (20, 20, 230)
+    wall = trimesh.Trimesh([[10, 3, 0], [10, -3, 0], [10, -3, 4], [10, 3, 4]], [[0, 1, 2], [0, 2, 3]],
+                           visual=TextureVisuals(uv=[[0, 0], [1, 0], [1, 1], [0, 1]], image=PIL.Image.fromarray(img)),
+                           process=False)
+    wall.export(tmp_path / "wall.obj")
+    rig = ('[ego]\nposition_m = [0.0, 0.0, 0.0]\n\n[sensors.radar]\nposition_m = [0.0, 0.0, 1.0]\n\n'
+           '[sensors.camera]\nposition_m = [0.0, 0.0, 2.0]\nwidth = 64\nheight = 48\nspp = 1\n')
+    sc = load_scene(write(tmp_path, 'file = "wall.obj"\nmaterial = "concrete"', rig=rig))
+    world = build_world(sc)
+    assert world.objects[0].image is not None and world.objects[0].image.shape == (64, 64, 3)
+    f = WorldCamera(world, sc.camera).render(0.0)
+    row = f.rgb[24]
+    # u runs from y = +3 (image left) to y = -3 (image right): red left of the centre, blue right of it
+    left, right = row[20:28].astype(int), row[36:44].astype(int)
+    assert np.all(left[:, 0] > 2 * left[:, 2]) and np.all(right[:, 2] > 2 * right[:, 0]), (left, right)
+    assert np.all(f.instance_id[24, 20:44] == 0)
+
+
 def _error(path: Path) -> str:
     with pytest.raises(ScenarioError) as exc:
         load_scene(path)
