@@ -171,6 +171,22 @@ def test_xml_to_world_transforms_and_primitives(tmp_path):
     assert by["lawn"].texture == "road" and by["kiosk"].texture == "facade"
 
 
+def test_scene_digest_covers_the_included_files(tmp_path):
+    import hashlib
+    import os
+
+    _box_town(tmp_path)
+    path = write(tmp_path, 'file = "town.xml"')
+    first = load_scene(path).sha256
+    assert first != hashlib.sha256(path.read_bytes()).hexdigest() and load_scene(path).sha256 == first
+    b = trimesh.creation.box(extents=(20.0, 10.0, 16.0))  # the block one metre taller
+    b.apply_translation((30.0, 0.0, 8.0))
+    b.export(tmp_path / "block.ply")
+    st = os.stat(tmp_path / "block.ply")
+    os.utime(tmp_path / "block.ply", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert load_scene(path).sha256 != first
+
+
 def test_missing_xml_is_one_line(tmp_path):
     text = _error(write(tmp_path, 'file = "missing.xml"'))
     assert "[include[0].file] 'missing.xml' not found" in text
