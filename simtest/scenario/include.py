@@ -123,7 +123,7 @@ class _Part:
     image: np.ndarray | None      # uint8 [H, W, 3] texture (with mesh.visual.uv), or None
 
 
-@functools.lru_cache(maxsize=4096)
+@functools.lru_cache(maxsize=MAX_SHAPES)
 def _read_parts(path: str, mtime_ns: int, size: int) -> dict[str, _Part] | str:
     """Node name -> part of a mesh file, or the reason it cannot be read. Shared: copy before changing."""
     import trimesh
@@ -186,7 +186,7 @@ def _visual(mesh) -> tuple[str, tuple[float, float, float] | None, np.ndarray | 
     return "", None, None
 
 
-@functools.lru_cache(maxsize=4096)
+@functools.lru_cache(maxsize=MAX_SHAPES)
 def _digest(path: str, mtime_ns: int, size: int) -> str:
     import hashlib
 
