@@ -589,11 +589,30 @@ def _wall(results: dict[str, Any]) -> str:
 
 
 def _reading(results: dict[str, Any]) -> list[str]:
-    """One line per claim and truth, from the tests (RPCDL and Chamfer)."""
+    """Per store and claim: the verdicts under each truth (RPCDL and Chamfer), then whether the paper's ordering
+    appears under its protocol, under exact truth, both or neither, and the label coverage behind it."""
+    from mmemp.studies.common import mean_std
+
     out = []
-    for t in results["tests"]:
-        if t["metric"] not in ("rpcdl_pct", "chamfer_m"):
-            continue
-        out.append(f"- {t['store']}, truth = {t['truth']}, {t['metric']}: {t['claim']} -- {t['verdict']} "
-                   f"(p {_p(t['p'])}, {t['n']} frames).")
+    for store in results["runs"]:
+        claims = list(dict.fromkeys(t["claim"] for t in results["tests"] if t["store"] == store))
+        for claim in claims:
+            parts, holds = [], {}
+            for truth in TRUTHS:
+                ts = {t["metric"]: t for t in results["tests"]
+                      if (t["store"], t["claim"], t["truth"]) == (store, claim, truth)}
+                holds[truth] = ts.get("rpcdl_pct", {}).get("verdict") == "holds"
+                parts.append(f"{truth} truth: RPCDL {ts['rpcdl_pct']['verdict']} (p {_p(ts['rpcdl_pct']['p'])}), "
+                             f"Chamfer {ts['chamfer_m']['verdict']} (p {_p(ts['chamfer_m']['p'])})")
+            where = {(True, True): "under both truths", (True, False): "under the paper's protocol only (camera "
+                     "truth) and vanishes under exact truth", (False, True): "under exact truth only",
+                     (False, False): "under neither truth"}[(holds["camera"], holds["radar"])]
+            out.append(f"- {store}: *{claim}* -- {'; '.join(parts)}. In RPCDL the paper's ordering appears {where}.")
+    f1 = {}
+    for m in results["models"].values():
+        f1.setdefault(m["labels"], []).append((m.get("validation") or {}).get("f1"))
+    cov = ", ".join(f"{k} {mean_std(v)['mean']:.2f}" for k, v in f1.items() if mean_std(v)["mean"] is not None)
+    if cov:
+        out.append(f"- Validation cell F1 of the generators against their own labels (mean over seeds): {cov}; "
+                   "the truth-label row is the ceiling a perfect reconstruction's labels would approach.")
     return out
