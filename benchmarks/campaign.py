@@ -15,7 +15,9 @@ default, the cores shared among the workers (so on 2 cores the 1-worker run's Dr
 cores, and the ratio measures what the second process adds over the second thread). ``--threads 1``
 measures worker scaling at one core per worker. The stores of every run must have the same digests
 (checked). Last line: ``fps_1=X fps_2=Y scaling=Z`` (goal: Z >= 0.8 x the number of workers on an otherwise
-idle machine, here 1.6).
+idle machine, here 1.6). On a shared machine the wall clock mostly measures the other jobs; the CPU seconds
+per frame and the cores each run kept busy (from the tasks' own CPU time) say what the campaign itself
+costs.
 """
 
 from __future__ import annotations
@@ -58,8 +60,8 @@ def _warm() -> tuple[int, str]:
     return os.getpid(), str(Path(simtest.pipeline.__file__).resolve().parents[1])
 
 
-def run(workers: int, threads: int | None, campaign, out: Path) -> tuple[float, float, dict[str, str]]:
-    """(seconds of the campaign, seconds of Ray's start and warm-up, {sequence: store digest})."""
+def run(workers: int, threads: int | None, campaign, out: Path) -> tuple[float, float, float, dict[str, str]]:
+    """(seconds of the campaign, seconds of Ray's start and warm-up, CPU seconds of its tasks, {sequence: digest})."""
     import ray
 
     from simtest.campaign.runner import run_campaign
@@ -87,7 +89,8 @@ def run(workers: int, threads: int | None, campaign, out: Path) -> tuple[float, 
     bad = [r["name"] for r in rows.values() if r["status"] != "done"]
     if bad:
         raise SystemExit(f"error: sequences failed: {', '.join(bad)}")
-    return wall, start_s, {n: r["store_digest"] for n, r in rows.items()}
+    cpu = sum(r["cpu_seconds"] for r in rows.values())
+    return wall, start_s, cpu, {n: r["store_digest"] for n, r in rows.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     n = args.frames * args.sequences
     walls: dict[int, list[float]] = {1: [], 2: []}
     starts: dict[int, list[float]] = {1: [], 2: []}
+    cpus: dict[int, list[float]] = {1: [], 2: []}
     digests: list[dict[str, str]] = []
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory() as d:
@@ -113,12 +117,13 @@ def main(argv: list[str] | None = None) -> int:
         campaign = load_campaign(camp)
         for rep in range(args.repeats):
             for w in ((1, 2) if rep % 2 == 0 else (2, 1)):
-                wall, start_s, dig = run(w, args.threads, campaign, tmp / f"out{w}-{rep}")
+                wall, start_s, cpu, dig = run(w, args.threads, campaign, tmp / f"out{w}-{rep}")
                 walls[w].append(wall)
                 starts[w].append(start_s)
+                cpus[w].append(cpu)
                 digests.append(dig)
-                print(f"run {rep + 1}, {w} worker{'s' if w > 1 else ''}: {wall:.1f} s, {n / wall:.2f} fps "
-                      f"(ray_start {start_s:.1f} s, not counted)", flush=True)
+                print(f"run {rep + 1}, {w} worker{'s' if w > 1 else ''}: {wall:.1f} s, {n / wall:.2f} fps, tasks' CPU "
+                      f"{cpu:.1f} s ({cpu / wall:.2f} cores busy; ray_start {start_s:.1f} s, not counted)", flush=True)
     load1 = os.getloadavg()
     differ = [k for k, dg in enumerate(digests) if dg != digests[0]]
     if differ:
@@ -131,6 +136,10 @@ def main(argv: list[str] | None = None) -> int:
           f"({os.cpu_count()} cores); Ray started and workers warmed before the clock (median ray_start 1 worker "
           f"{statistics.median(starts[1]):.1f} s, 2 workers {statistics.median(starts[2]):.1f} s); load average "
           f"{load0[0]:.2f} before, {load1[0]:.2f} after; stores identical")
+    c1, c2 = statistics.median(cpus[1]) / n, statistics.median(cpus[2]) / n
+    print(f"CPU seconds per frame (tasks, all threads): 1 worker {c1:.3f}, 2 workers {c2:.3f}; cores busy: 1 worker "
+          f"{n * c1 / statistics.median(walls[1]):.2f}, 2 workers {n * c2 / statistics.median(walls[2]):.2f} "
+          "(below the cores when other jobs share them)")
     print(f"fps_1={fps1:.2f} fps_2={fps2:.2f} scaling={fps2 / fps1:.2f}")
     return 0
 

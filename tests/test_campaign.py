@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from simtest.campaign import load_campaign
-from simtest.campaign.runner import write_scenes
+from simtest.campaign.runner import default_threads, write_scenes
 from simtest.cli import main
 from simtest.errors import ScenarioError
 from simtest.scenario import load_scene
@@ -342,6 +342,7 @@ def test_local_ray_run_equals_generate_and_resume_redoes_only_the_deleted_store(
     index = json.loads((out / "index.json").read_text())
     rows = index["sequences"]
     assert [r["status"] for r in rows] == ["done", "done"] and all(r["frames"] == 2 for r in rows)
+    assert all(0 < r["cpu_seconds"] and r["threads"] == default_threads(2) for r in rows)
     # the seed draws thermal noise only: same truth (geometry, paths, cell energies), different radar cubes
     assert rows[0]["truth_digest"] == rows[1]["truth_digest"]
     assert rows[0]["store_digest"] != rows[1]["store_digest"]

@@ -5,7 +5,8 @@ and one row per sequence in campaign order: ``name``, ``store`` (the store direc
 the index's folder), ``spec`` (base, scene, frames, values, split), ``split`` (train /
 validation / test), ``scene_file``, ``scene_sha256``, ``status`` (pending / done / failed), and
 when done ``truth_digest``, ``store_digest`` (:mod:`simtest.store.digest`), ``frames``,
-``seconds``, ``pid``; a failed row has ``error``.
+``seconds`` (wall clock), ``cpu_seconds`` (CPU time of the worker process, all its threads),
+``pid``, ``threads``; a failed row has ``error``.
 
 ``index.parquet`` has the same rows as a flat table, one column per field (``spec`` becomes
 ``base``, ``spec_scene``, ``spec_frames`` and ``values_json``), plus one typed column
@@ -51,7 +52,7 @@ def index_table(doc: dict[str, Any]):
 
     rows = doc["sequences"]
     cols: dict[str, list] = {c: [] for c in _STRING_COLUMNS}
-    cols.update(spec_frames=[], frames=[], seconds=[], pid=[])
+    cols.update(spec_frames=[], frames=[], seconds=[], cpu_seconds=[], pid=[], threads=[])
     keys = sorted({k for r in rows for k in r["spec"]["values"]})
     values: dict[str, list] = {k: [] for k in keys}
     for r in rows:
@@ -64,7 +65,9 @@ def index_table(doc: dict[str, Any]):
             values[k].append(spec["values"].get(k))
     arrays = {c: pa.array(cols[c], pa.string()) for c in _STRING_COLUMNS}
     arrays.update(spec_frames=pa.array(cols["spec_frames"], pa.int64()), frames=pa.array(cols["frames"], pa.int64()),
-                  seconds=pa.array(cols["seconds"], pa.float64()), pid=pa.array(cols["pid"], pa.int64()))
+                  seconds=pa.array(cols["seconds"], pa.float64()),
+                  cpu_seconds=pa.array(cols["cpu_seconds"], pa.float64()), pid=pa.array(cols["pid"], pa.int64()),
+                  threads=pa.array(cols["threads"], pa.int64()))
     for k in keys:
         present = [v for v in values[k] if v is not None]
         if all(isinstance(v, str) for v in present):

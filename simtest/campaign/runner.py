@@ -46,7 +46,7 @@ def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
 
     from simtest.store.digest import digests
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         from simtest.llvm import configure_llvm
         from simtest.pipeline import generate
@@ -66,6 +66,7 @@ def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
         msg = str(exc).splitlines()[0] if str(exc) else ""
         row = {"status": "failed", "error": f"{type(exc).__name__}: {msg}"}
     row["seconds"] = round(time.perf_counter() - t0, 3)
+    row["cpu_seconds"] = round(time.process_time() - c0, 3)  # every thread of the worker process
     row["pid"] = os.getpid()
     row["threads"] = int(threads)
     return row
