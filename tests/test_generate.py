@@ -118,12 +118,19 @@ def test_clocks_truth_and_doppler(rig_store):
     T_ego_radar = np.asarray(r.manifest["T_ego_radar"])
     for i in range(3):
         assert np.allclose(r.T_world_radar(i), truth.T_world_ego[i] @ T_ego_radar, atol=1e-9)
-    # every single-bounce return from the oncoming car has the Doppler of its truth velocity on the line of sight
+    # every single-bounce return from the oncoming car's body (its wheels spin) has the Doppler of
+    # its truth velocity on the line of sight
+    from simtest.world.actors import vehicle_mesh, vehicle_wheels
+
     names = r.object_names
     car = names.index("oncoming")
+    centres, _, half = vehicle_wheels(vehicle_mesh(4.5, 1.8, 1.5).bounds)
     for i in range(3):
         pt = r.paths(i)
-        m = (pt.objects[:, 0] == car) & (pt.n_interactions == 1)
+        T = truth.T_world_object[i, car]
+        body = (pt.first_point_world_m.astype(np.float64) - T[:3, 3]) @ T[:3, :3]
+        wheel = np.any([np.all(np.abs(body - c) <= half + 1e-3, axis=1) for c in centres], axis=0)
+        m = (pt.objects[:, 0] == car) & (pt.n_interactions == 1) & ~wheel
         assert m.sum() >= 1
         radar_pos = r.T_world_radar(i)[:3, 3]
         los = pt.first_point_world_m[m] - radar_pos
