@@ -502,8 +502,11 @@ def run(recipe: Recipe) -> dict[str, Any]:
                 frames[name][p] = {m: {i: (float(np.mean([f[m][i] for f in pf]))
                                            if all(f[m].get(i) is not None for f in pf) else None)
                                        for i in pf[0][m]} for m in METRICS}
+        # each label set against the CFAR references; each VI level also against the truth labels
+        for name in order:
+            refs = CFAR_KINDS + (() if name == TRUTH else (TRUTH,))
             doc["tests"][name] = {ref: {p: {m: paired_test(frames[name][p][m], frames[ref][p][m], METRICS[m][1])
-                                            for m in METRICS} for p in PROTOCOLS} for ref in CFAR_KINDS}
+                                            for m in METRICS} for p in PROTOCOLS} for ref in refs}
         test[st.name] = doc
         log(f"scored {st.name} ({time.perf_counter() - t0:.0f} s)")
 
@@ -727,6 +730,25 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
                     cells.append(f"{_fmt(t['median_diff'], '+.2f')} ({t['frames_better']}/{t['frames_worse']}; "
                                  f"p {_fmt(t['p'], '.2g')}){mark}")
                 md.append(f"| {name} | {p} | " + " | ".join(cells) + " |")
+        md.append("")
+    md += ["## VI labels against truth labels, and the trend with density", "",
+           "Per test drive and protocol: each figure's seed mean at each density level (sparse to dense) and, "
+           "in brackets, the paired per-frame test of that level against the generator trained on truth "
+           "labels (median difference VI − truth; p).", ""]
+    for store, doc in results["test"].items():
+        md += [f"{store}:", "", "| truth | figure | " + " | ".join(f"{n} ({_fmt(_x_of(results, n), '.0f')})"
+                                                                for n in levels) + " | truth labels |",
+               "|---|---|" + "---|" * (len(levels) + 1)]
+        for p in PROTOCOLS:
+            for m, (label, _) in METRICS.items():
+                spec = ".1f" if m == "rpcdl_pct" else ".2f"
+                cells = []
+                for n in levels:
+                    t = doc["tests"][n][TRUTH][p][m]
+                    cells.append(f"{_fmt(doc['methods'][n][p][m]['mean'], spec)} ({_fmt(t['median_diff'], '+.2f')}; "
+                                 f"p {_fmt(t['p'], '.2g')})")
+                md.append(f"| {p} | {label} | " + " | ".join(cells) + f" | "
+                          f"{_pm(doc['methods'][TRUTH][p][m], spec)} |")
         md.append("")
     md += ["## The answer (generated from the paired tests)", "",
            "The lowest density whose generator beats the reference with p < 0.05 on the test frames. Read it "
