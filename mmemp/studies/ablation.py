@@ -607,7 +607,11 @@ def _reading(results: dict[str, Any]) -> list[str]:
             where = {(True, True): "under both truths", (True, False): "under the paper's protocol only (camera "
                      "truth) and vanishes under exact truth", (False, True): "under exact truth only",
                      (False, False): "under neither truth"}[(holds["camera"], holds["radar"])]
-            out.append(f"- {store}: *{claim}* -- {'; '.join(parts)}. In RPCDL the paper's ordering appears {where}.")
+            why = (" Refinement only removes points, so RPCDL (the share of truth points with a radar point within "
+                   "delta) cannot rise with it here, under either truth; what it can buy is distance (Chamfer, "
+                   "modified Hausdorff) and fewer ghosts." if claim.startswith("refinement") else "")
+            out.append(f"- {store}: *{claim}* -- {'; '.join(parts)}. In RPCDL the paper's ordering appears {where}."
+                       + why)
     f1 = {}
     for m in results["models"].values():
         f1.setdefault(m["labels"], []).append((m.get("validation") or {}).get("f1"))

@@ -381,7 +381,8 @@ def _fixed_lines(doc: dict[str, Any]) -> list[str]:
 # -- the study: scene variants, stores, training, comparison -------------------------------------------------
 
 #: recipe keys the study reads (docs/studies.md)
-RECIPE_KEYS = ("data.train", "data.validation", "data.test", "models.*", "compare.shipped", "compare.notes")
+RECIPE_KEYS = ("data.train", "data.validation", "data.test", "data.frames", "models.*", "compare.shipped",
+               "compare.notes")
 SCENES_DIR = PROJECT_ROOT / "reports" / "generator" / "scenes"
 N_VARIANTS = 4
 VARIANT_SEED = 20240601
@@ -515,7 +516,8 @@ def run(recipe) -> dict[str, Any]:
     split = load_split(recipe.split)
     parts = {p: recipe.get(f"data.{p}", [s.name for s in split.sequences(p, "generator")], list)
              for p in ("train", "validation", "test")}
-    stores = split_stores(recipe, [n for ns in parts.values() for n in ns], sensors=("radar", "imu"))
+    stores = split_stores(recipe, [n for ns in parts.values() for n in ns], sensors=("radar", "imu"),
+                          frames=recipe.get("data.frames", None, int))
     train, val = [stores[n] for n in parts["train"]], [stores[n] for n in parts["validation"]]
     models: dict[str, str] = {}
     groups: dict[str, list[str]] = {}
@@ -541,7 +543,7 @@ def run(recipe) -> dict[str, Any]:
     doc = compare(test, models, work, progress=False)
     runs = fixed_operating_point(test, models, work, progress=False)
     doc["frozen"] = {"split": split.name, "seeds": sorted(set(seeds_used)), "groups": groups,
-                     "unseen": [n for n in parts["test"] if split.get(n).unseen], "runs": runs,
+                     "unseen": [stores[n].name for n in parts["test"] if split.get(n).unseen], "runs": runs,
                      "fixed_operating_point": group_stats(runs, groups)}
     doc["models"] = {k: recipe.display(v) for k, v in models.items()}
     return doc
@@ -560,7 +562,8 @@ def write(results: dict[str, Any], recipe) -> None:
              for p in ("train", "validation", "test")}
     fz = results.get("frozen", {})
     L = protocol_header(recipe, "RDM → point cloud generator: what this testbed measures",
-                        sequences={**parts, "test, unseen geometry": fz.get("unseen", [])},
+                        sequences={**parts, "test, unseen geometry": [n for n in parts["test"]
+                                                                       if split.get(n).unseen]},
                         extra=[("Groups", "; ".join(f"`{g}` = {', '.join(m)}" for g, m in fz.get("groups", {}).items())
                                 or "none")])
     L += _fixed_lines(results)
