@@ -243,3 +243,15 @@ def test_translating_box_doppler_equals_sionnas():
     assert np.allclose(ours.doppler_hz, sionna.doppler_hz, rtol=1e-4, atol=1e-2)  # Sionna: float32
     assert np.allclose(ours.delay_rate, -sc.radar.preset.wavelength_m * ours.doppler_hz / speed_of_light)
     assert sionna.delay_rate is None
+
+
+def test_path_cell_kernel_from_path_truth_gives_the_cell_truth():
+    from simtest.truth.radar import path_cell_kernel, path_truth
+
+    p = load_preset("default")
+    paths = RadarPaths.concat([target(r, v, p) for r, v in ((12.3, 30.0), (30.7, -22.0), (21.0, 0.0))])
+    want = cell_energy(paths, p)
+    pt = path_truth(paths, p, np.eye(4))
+    r, d = np.nonzero(want > want.max() * 1e-6)
+    got = (pt.power_w[:, None] * path_cell_kernel(pt.range_m, pt.radial_velocity_mps, p, r, d)).sum(0) * p.n_virtual
+    assert np.allclose(got, want[r, d], rtol=1e-3, atol=want.max() * 1e-6)

@@ -99,19 +99,17 @@ def _path_bins(paths, preset) -> tuple[np.ndarray, np.ndarray]:
 
 
 def path_cell_energy(paths, preset, range_bin: np.ndarray, doppler_bin: np.ndarray) -> np.ndarray:
-    """[P, N] per-channel energy [W] of each path in each of N cells: ``power_w |W_r|^2 |W_d|^2``.
+    """[P, N] per-channel energy [W] of each path in each of N cells: ``power_w`` times its RD kernel there.
 
     Summed over single-bounce (multipath) paths and times the channel count, this is the cell
     truth's ``energy_real_w`` (``energy_multipath_w``) of :mod:`simtest.truth.radar`.
     """
-    from simtest.radar.processing import hann_power_response
+    from simtest.truth.radar import path_cell_kernel
 
-    beta_r, beta_d = _path_bins(paths, preset)
-    rb = np.asarray(range_bin, np.float64)
-    db = np.asarray(doppler_bin, np.float64)
-    return (np.asarray(paths.power_w, np.float64)[:, None]
-            * hann_power_response(rb[None, :] - beta_r[:, None], preset.samples_per_chirp)
-            * hann_power_response(db[None, :] - beta_d[:, None], preset.chirps_per_tx))
+    # the truth's own kernel: with motion inside the frame (the simulator's default) a path's
+    # range migrates across the chirps and its kernel is no longer separable
+    return np.asarray(paths.power_w, np.float64)[:, None] * path_cell_kernel(
+        paths.range_m, paths.radial_velocity_mps, preset, range_bin, doppler_bin)
 
 
 def _azimuth_resolution_rad(preset) -> float:

@@ -252,3 +252,42 @@ def radar_truth_cloud(pt: PathTruth) -> dict[str, np.ndarray]:
     real = pt.n_interactions == 1
     return {"xyz_world_m": pt.first_point_world_m[real], "object_id": pt.objects[real, 0],
             "snr_db": pt.snr_db[real], "radial_velocity_mps": pt.radial_velocity_mps[real]}
+
+
+def path_cell_kernel(range_m: np.ndarray, radial_velocity_mps: np.ndarray, preset: RadarPreset,
+                     range_bin: np.ndarray, doppler_bin: np.ndarray, migrate: bool = True) -> np.ndarray:
+    """[P, N] each path's RD power kernel at N cells, as :func:`cell_truth` weighs it.
+
+    For paths given by their :class:`PathTruth` figures, ``range_m`` and ``radial_velocity_mps``
+    [P] (frame-start range, monostatic: tau = 2 r / c, f_D = 2 v / lambda and, with ``migrate``
+    as the simulator's ``[solver] intra_frame_motion``, d tau / dt = -2 v / c), at the cells
+    (``range_bin``, ``doppler_bin``) [N] (Doppler bins zero-centred at D // 2). Times the
+    per-channel power and the channel count, summed over paths, it is the cell truth.
+    """
+    from scipy.constants import speed_of_light
+
+    r = np.asarray(range_m, np.float64)
+    v = np.asarray(radial_velocity_mps, np.float64)
+    P = len(r)
+    u = np.tile([1.0, 0.0, 0.0], (P, 1))
+    paths = RadarPaths(a=np.ones(P, complex), tau_s=2 * r / speed_of_light, doppler_hz=2 * v / preset.wavelength_m,
+                       u_tx_radar=u, u_rx_radar=u, interaction_types=np.ones((P, 1), np.uint8),
+                       objects=np.zeros((P, 1), np.int32), vertices_world_m=np.zeros((P, 1, 3)),
+                       delay_rate=-2 * v / speed_of_light if migrate else None)
+    rb = np.asarray(range_bin, np.int64)
+    db = np.asarray(doppler_bin, np.int64)
+    R, D = preset.samples_per_chirp, preset.chirps_per_tx
+    kr, kd = cell_kernels(paths, preset)
+    out = kr[:, rb] * kd[:, db]
+    mig = np.flatnonzero(migrating(paths, preset))
+    if len(mig):
+        W = 2 * MIGRATION_HALF_WINDOW + 1
+        for idx, cells, corr in migration_corrections(paths.select(mig), preset, kr[mig], kd[mig]):
+            r0, d0 = cells[:, 0, 0] // D, cells[:, 0, 0] % D      # the window's first cell per path
+            o_r = np.mod(rb[None, :] - r0[:, None], R)
+            o_d = np.mod(db[None, :] - d0[:, None], D)
+            inside = (o_r < W) & (o_d < W)
+            rows = np.arange(len(idx))[:, None]
+            add = np.where(inside, corr[rows, np.minimum(o_r, W - 1), np.minimum(o_d, W - 1)], 0.0)
+            out[mig[idx]] += add
+    return out
