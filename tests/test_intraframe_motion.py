@@ -255,3 +255,27 @@ def test_path_cell_kernel_from_path_truth_gives_the_cell_truth():
     r, d = np.nonzero(want > want.max() * 1e-6)
     got = (pt.power_w[:, None] * path_cell_kernel(pt.range_m, pt.radial_velocity_mps, p, r, d)).sum(0) * p.n_virtual
     assert np.allclose(got, want[r, d], rtol=1e-3, atol=want.max() * 1e-6)
+
+
+def _switched_scene(tmp_path, line: str):
+    from pathlib import Path
+
+    text = Path("scenes/corner_reflector.toml").read_text()
+    path = tmp_path / "switch.toml"
+    path.write_text(text.replace("[solver]\n", f"[solver]\n{line}\n", 1))
+    return path
+
+
+def test_loader_reads_the_motion_switches_and_refuses_a_bad_one_in_one_line(tmp_path):
+    import subprocess
+    from pathlib import Path
+
+    from simtest.scenario import load_scene
+
+    sc = load_scene(_switched_scene(tmp_path, "intra_frame_motion = false\nmicro_doppler = false"))
+    assert not sc.solver.intra_frame_motion and not sc.solver.micro_doppler
+    assert load_scene("scenes/corner_reflector.toml").solver.intra_frame_motion
+    bad = _switched_scene(tmp_path, 'intra_frame_motion = "yes"')
+    out = subprocess.run([str(Path(".venv/bin/simtest").resolve()), "check", str(bad)], capture_output=True, text=True)
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert "intra_frame_motion" in out.stderr and "Traceback" not in out.stderr
