@@ -2,7 +2,8 @@
 
 ``load_campaign(path)`` reads and expands a campaign file (:mod:`simtest.campaign.spec`);
 ``run_campaign(campaign, out)`` generates its stores and ``out/index.json``
-(:mod:`simtest.campaign.runner`, which imports Ray only when it runs).
+(:mod:`simtest.campaign.runner`, which imports Ray only when it runs);
+``simtest.campaign.index.stores(index, split)`` reads the index back as store directories.
 """
 
 from simtest.campaign.spec import Campaign, SequenceSpec, load_campaign
