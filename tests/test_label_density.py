@@ -169,6 +169,13 @@ def test_recipe_errors_name_the_key(tmp_path):
     bad.write_text(base + '[[density]]\nname = "a"\n[train]\nmoving_weight = 8\n')
     with pytest.raises(MmempError, match=r"\[train\.moving_weight\]"):
         ld._settings(load_recipe(bad, data_dir=tmp_path / "data", known_keys=ld.RECIPE_KEYS))
+    bad.write_text(base + '[[density]]\nname = "a"\n')
+    recipe = load_recipe(bad, data_dir=tmp_path / "data", known_keys=ld.RECIPE_KEYS)
+    with pytest.raises(MmempError, match=r"\[data\] sequence 'street_canyon_s7' has no camera"):
+        ld.check_sequences(recipe, ("urban_crossing_v0", "street_canyon_s7"))  # refused before any simulation
+    with pytest.raises(MmempError, match=r"\[data\].*no sequence named 'nowhere'"):
+        ld.check_sequences(recipe, ("nowhere",))
+    ld.check_sequences(recipe, ("urban_crossing_v0", "urban_crossing_s11"))
     shipped = load_recipe(Path(ld.__file__).resolve().parents[2] / "reports" / "label_density" / "study.toml",
                           data_dir=tmp_path / "d", small=True, known_keys=ld.RECIPE_KEYS)
     s = ld._settings(shipped)

@@ -170,11 +170,26 @@ def _seeds(level: DensityLevel | None, recipe: Recipe, s: Settings) -> tuple[int
 # -- data --------------------------------------------------------------------------------------
 
 
+def check_sequences(recipe: Recipe, names: tuple[str, ...]) -> None:
+    """Raise (before any simulation) when a name is not in the split or its scene has no camera."""
+    from mmemp.split import SplitError, load_split
+
+    split = load_split(recipe.split)
+    for name in names:
+        try:
+            doc = split.get(name).document
+        except SplitError as exc:
+            raise recipe.fail("data", f"{exc}; name a sequence of the split file") from None
+        if "camera" not in doc.get("sensors", {}):
+            raise recipe.fail("data", f"sequence '{name}' has no camera (its scene configures no "
+                                      "[sensors.camera]); VI labels need one: name sequences with a camera")
+
+
 def build_stores(recipe: Recipe, names: tuple[str, ...], frames: int | None) -> list[Path]:
     """The split's sequences ``names`` simulated (radar, camera, IMU) under ``DATA/stores`` (reused when complete).
 
     Raises:
-        MmempError: a sequence's scene has no camera (VI labels need camera frames).
+        MmempError: a store holds no camera frames (VI labels need them).
     """
     from mmemp.studies.common import split_stores
     from simtest.store import open_sequence
@@ -434,6 +449,7 @@ def run(recipe: Recipe) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     split = load_split(recipe.split)
+    check_sequences(recipe, s.train + s.validation + s.test)
     stores = {part: build_stores(recipe, names, s.test_frames if part == "test" else s.frames)
               for part, names in (("train", s.train), ("validation", s.validation), ("test", s.test))}
     sequence_of = {st: n for part, names in (("train", s.train), ("validation", s.validation), ("test", s.test))
