@@ -47,8 +47,10 @@ def scenario_with(base, s_facade: float, coupling_dbm: float):
 
 
 def recovery(frames: int = 1, iterations: int = 50, rays: int | None = None, out: Path | None = None,
-             check: bool = True, progress: bool = True) -> dict:
-    base = load_scene(Path(__file__).resolve().parents[1] / "scenes" / "street_canyon.toml")
+             check: bool = True, progress: bool = True, scene: Path | None = None) -> dict:
+    """Simulate the target with the hidden parameters, fit from the start ones; ``scene``: a scene with
+    objects named ``facade_*`` (default street_canyon)."""
+    base = load_scene(scene or Path(__file__).resolve().parents[1] / "scenes" / "street_canyon.toml")
     hidden = scenario_with(base, HIDDEN[FACADES], HIDDEN[COUPLING])
     with tempfile.TemporaryDirectory() as tmp:
         simulate_radar(hidden, Path(tmp) / "target", n_frames=frames, progress=progress)

@@ -124,12 +124,58 @@ def test_drjit_gradient_matches_a_finite_difference_of_the_loss():
     assert r["relative_error"] <= 0.05, r
 
 
+SMALL_CANYON = """
+[scene]
+name = "small_canyon"
+seed = 3
+[frames]
+count = 1
+period_s = 0.1
+[radar]
+preset = "default"
+position_m = [0.0, 0.0, 0.8]
+[solver]
+max_depth = 2
+samples_per_src = 100000
+[[objects]]
+name = "road"
+shape = "plane"
+size_m = [40.0, 12.0]
+position_m = [20.0, 0.0, 0.0]
+material = "concrete"
+scattering_coefficient = 0.2
+[[objects]]
+name = "facade_left"
+shape = "plane"
+size_m = [40.0, 8.0]
+position_m = [20.0, 6.0, 4.0]
+rpy_deg = [90.0, 0.0, 0.0]
+material = "concrete"
+[[objects]]
+name = "facade_right"
+shape = "plane"
+size_m = [40.0, 8.0]
+position_m = [20.0, -6.0, 4.0]
+rpy_deg = [-90.0, 0.0, 0.0]
+material = "glass"
+[[objects]]
+name = "car"
+shape = "box"
+size_m = [4.5, 1.8, 1.5]
+position_m = [12.0, 3.5, 0.75]
+material = "metal"
+"""
+
+
 def test_recovers_hidden_facade_scattering_and_coupling(tmp_path):
-    """Fast recovery: target simulated at (0.35, -20 dBm) by the simulator itself, fit from (0.1, -40 dBm)
-    with other noise and ray seeds, fewer rays (the full case is benchmarks/calibrate.py)."""
+    """Fast recovery on a small street (1e5 rays, depth 2): the target simulated by the simulator at
+    (0.35, -20 dBm), the fit from (0.1, -40 dBm) with its own noise and ray seeds. The full case on
+    street_canyon is benchmarks/calibrate.py (and the slow test below)."""
     from calibrate import recovery
 
-    s = recovery(frames=1, iterations=40, rays=300_000, out=None, check=False, progress=False)
+    scene = tmp_path / "small_canyon.toml"
+    scene.write_text(SMALL_CANYON)
+    s = recovery(frames=1, iterations=30, out=None, check=False, progress=False, scene=scene)
     assert s["relative_error"]["objects.facade_*.scattering_coefficient"] <= 0.10, s
     assert s["coupling_error_db"] <= 1.0, s
 

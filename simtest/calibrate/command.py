@@ -193,7 +193,7 @@ def plot(path: Path, res, spec: StatSpec) -> None:
     for name in res.names:
         v = np.array([h["values"][name] for h in res.history])
         ax[1].plot(it, v / max(abs(res.fitted[name]), 1e-30), label=f"{name} ({res.fitted[name]:.4g})")
-    ax[1].set(xlabel="iteration", ylabel="value / fitted value", title="parameters")
+    ax[1].set(xlabel="iteration", ylabel="value / |fitted value|", title="parameters")
     ax[1].legend(fontsize=6)
     for a, name in zip(ax[2:], panels):
         tgt, s0, s1 = (np.asarray(d[name]) for d in (res.target, res.stats_start, res.stats_fitted))

@@ -163,6 +163,8 @@ def fit(cal: Calibrator, start: dict[str, float], iterations: int = 50, lr: floa
         return {p.name: p.clip(p.from_u(x)) for p, x in zip(params, z * scale)}
 
     def fun(z: np.ndarray):
+        if len(res.history) >= iterations:   # L-BFGS-B checks maxfun between iterations only
+            raise _Budget
         values = values_of(z)
         s = cal.step(values, gradient=True)
         it = len(res.history)
@@ -173,7 +175,7 @@ def fit(cal: Calibrator, start: dict[str, float], iterations: int = 50, lr: floa
         if s.loss < best["loss"]:
             best.update(loss=s.loss, values=dict(values), stats=s.stats)
         bar.update(1)
-        bar.set_postfix(loss=f"{s.loss:.4g}", **{p.name.split(".")[-1][:10]: f"{values[p.name]:.4g}" for p in params})
+        bar.set_postfix(loss=f"{s.loss:.4g}", **{_label(p): f"{values[p.name]:.4g}" for p in params})
         if on_step is not None:
             on_step(it, values, s)
         # chain rule to z: dL/dz = dL/dvalue dvalue/du du/dz
@@ -182,12 +184,29 @@ def fit(cal: Calibrator, start: dict[str, float], iterations: int = 50, lr: floa
 
     z0 = np.array([p.to_u(start[p.name]) for p in params]) / scale
     bounds = [(p.to_u(max(p.lo, 1e-300) if p.log else p.lo) / k, p.to_u(p.hi) / k) for p, k in zip(params, scale)]
-    minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=bounds,
-             options={"maxfun": iterations, "maxiter": iterations, "ftol": 1e-9, "gtol": 1e-9})
+    try:
+        minimize(fun, z0, jac=True, method="L-BFGS-B", bounds=bounds,
+                 # stop once a step gains less than 1e-6 of the loss: the medians make it piecewise smooth,
+                 # and line searches at a kink would otherwise spend the remaining steps
+                 options={"maxfun": iterations, "maxiter": iterations, "ftol": 1e-6, "gtol": 1e-7, "maxls": 6})
+    except _Budget:
+        pass
     bar.close()
     res.fitted = best["values"]
     res.stats_fitted = best["stats"]
     return res
+
+
+class _Budget(Exception):
+    """The step budget is spent."""
+
+
+def _label(p: Param) -> str:
+    """A short progress-bar label: ``facade_*.S``, ``coupling.level_dbm``."""
+    short = {"scattering_coefficient": "S", "permittivity_scale": "eps", "conductivity_scale": "sigma"}
+    if p.kind is Kind.MATERIAL:
+        return f"{p.pattern}.{short[p.prop]}"
+    return ".".join(p.name.split(".")[-2:])
 
 
 def gradient_check(cal: Calibrator, values: dict[str, float], name: str, h: float) -> dict:
