@@ -143,8 +143,8 @@ class SolverConfig:
     rcs_samples: int = 100_000
     scatterer_cell_m: float = 0.2   # diffuse returns merge into fixed scatterers of this size
     diffuse_model: DiffuseModel = DiffuseModel.RAYS
-    intra_frame_motion: bool = True  # per-chirp delays and Doppler from the interaction points' motion
-    micro_doppler: bool = True       # people's limbs and cars' wheels move on their own (docs/motion.md)
+    intra_frame_motion: bool = False  # per-chirp delays: range migration within the frame (docs/motion.md)
+    micro_doppler: bool = True        # Doppler from the interaction points' motion: rotation, wheels, limbs
 
 
 @dataclass(frozen=True)
@@ -344,7 +344,7 @@ def load_scene(path: str | Path) -> Scenario:
                           scatterer_cell_m=so.float("scatterer_cell_m", 0.2, min=0.0, max=L.MAX_CELL_M, unit="m"),
                           diffuse_model=DiffuseModel(so.str("diffuse_model", "rays",
                                                             choices=tuple(m.value for m in DiffuseModel))),
-                          intra_frame_motion=so.bool("intra_frame_motion", True),
+                          intra_frame_motion=so.bool("intra_frame_motion", False),
                           micro_doppler=so.bool("micro_doppler", True))
     if not objects and not rig_kw["actors"] and "traffic" not in rig_kw:
         top.fail("the scene has no [[objects]], [[actors]] or [traffic]")
