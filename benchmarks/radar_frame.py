@@ -1,10 +1,11 @@
 """Seconds per radar frame on a scene, split by stage (median over frames).
 
-    python benchmarks/radar_frame.py [scene.toml] [frames] [rays|scatterers] [--preset NAME] [--frozen]
+    python benchmarks/radar_frame.py [scene.toml] [frames] [rays|scatterers] [--preset NAME] [--frozen] [--migration]
 
 The third argument overrides the scene's ``[solver] diffuse_model``; ``--preset`` the radar
-preset (e.g. ``cascade``, goal <= 3 s a frame); ``--frozen`` turns ``[solver]
-intra_frame_motion`` off (delays frozen in the frame, Doppler of object centres), for a
+preset (e.g. ``cascade``, goal <= 3 s a frame); ``--frozen`` turns ``[solver] micro_doppler``
+and ``intra_frame_motion`` off (Sionna's Doppler of object centres, delays frozen in the frame:
+the earlier model), ``--migration`` turns ``intra_frame_motion`` on (range migration), for a
 before/after on one machine.
 
 The first frame (Dr.Jit kernel compilation) is reported apart and left out of the medians.
@@ -33,7 +34,8 @@ def main() -> None:
         preset = args[i + 1]
         del args[i:i + 2]
     frozen = "--frozen" in args
-    args = [a for a in args if a != "--frozen"]
+    migration = "--migration" in args
+    args = [a for a in args if a not in ("--frozen", "--migration")]
     scene = args[0] if args else "scenes/street_canyon.toml"
     n = int(args[1]) if len(args) > 1 else 6
     sc = load_scene(scene)
@@ -41,14 +43,14 @@ def main() -> None:
         from simtest.scenario.loader import DiffuseModel
 
         sc = replace(sc, solver=replace(sc.solver, diffuse_model=DiffuseModel(args[2])))
-    if frozen:
-        sc = replace(sc, solver=replace(sc.solver, intra_frame_motion=False))
+    if frozen or migration:
+        sc = replace(sc, solver=replace(sc.solver, intra_frame_motion=migration, micro_doppler=not frozen))
     if preset is not None:
         from simtest.radar.presets import load_preset
 
         sc = replace(sc, radar=replace(sc.radar, preset=load_preset(preset)))
     print(f"diffuse_model={sc.solver.diffuse_model.value} preset={sc.radar.preset.name} "
-          f"intra_frame_motion={sc.solver.intra_frame_motion}")
+          f"micro_doppler={sc.solver.micro_doppler} intra_frame_motion={sc.solver.intra_frame_motion}")
     t0 = time.perf_counter()
     world = RadioScene(sc)
     print(f"scene build: {time.perf_counter() - t0:.2f} s ({len(sc.objects)} objects)")

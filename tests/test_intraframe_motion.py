@@ -179,8 +179,8 @@ def test_yawing_car_doppler_spread_is_omega_times_extent():
     lit = np.flatnonzero(profile > profile.max() * 1e-2)
     spread = (lit.max() - lit.min()) * p.velocity_resolution_mps
     assert spread == pytest.approx(omega * L, abs=3 * p.velocity_resolution_mps)
-    # without intra-frame motion the object's centre velocity (zero) gives no spread at all
-    sc0 = replace(sc, solver=replace(sc.solver, intra_frame_motion=False))
+    # Sionna's Doppler (micro_doppler off) is the object centre's velocity (zero): no spread at all
+    sc0 = replace(sc, solver=replace(sc.solver, micro_doppler=False))
     from simtest.world.radio_scene import RadioScene
 
     frozen = RadioScene(sc0, World([obj], Motion(np.eye(4)))).paths_at(0.0)
@@ -234,9 +234,10 @@ def test_translating_box_doppler_equals_sionnas():
     obj = WorldObject(0, "car", "static", RadioModel(Shape.BOX, box, material="metal", scattering_coefficient=0.5,
                                                      thickness_m=0.01), box,
                       ConstantVelocityMotion(T0, [-8.0, 1.5, 0.0]))
-    sc, world = one_object_scene(obj, samples=50_000)
-    ours = world.paths_at(0.0)
-    sc0 = replace(sc, solver=replace(sc.solver, intra_frame_motion=False))
+    sc, _ = one_object_scene(obj, samples=50_000)
+    sc = replace(sc, solver=replace(sc.solver, intra_frame_motion=True))
+    ours = RadioScene(sc, World([obj], Motion(np.eye(4)))).paths_at(0.0)
+    sc0 = replace(sc, solver=replace(sc.solver, intra_frame_motion=False, micro_doppler=False))
     sionna = RadioScene(sc0, World([obj], Motion(np.eye(4)))).paths_at(0.0)
     assert len(ours) == len(sionna) > 10
     # without rotation, every point of the box moves at its centre's velocity: the same Doppler
@@ -253,7 +254,8 @@ def test_path_cell_kernel_from_path_truth_gives_the_cell_truth():
     want = cell_energy(paths, p)
     pt = path_truth(paths, p, np.eye(4))
     r, d = np.nonzero(want > want.max() * 1e-6)
-    got = (pt.power_w[:, None] * path_cell_kernel(pt.range_m, pt.radial_velocity_mps, p, r, d)).sum(0) * p.n_virtual
+    got = (pt.power_w[:, None] * path_cell_kernel(pt.range_m, pt.radial_velocity_mps, p, r, d, migrate=True)
+           ).sum(0) * p.n_virtual
     assert np.allclose(got, want[r, d], rtol=1e-3, atol=want.max() * 1e-6)
 
 
@@ -272,9 +274,10 @@ def test_loader_reads_the_motion_switches_and_refuses_a_bad_one_in_one_line(tmp_
 
     from simtest.scenario import load_scene
 
-    sc = load_scene(_switched_scene(tmp_path, "intra_frame_motion = false\nmicro_doppler = false"))
-    assert not sc.solver.intra_frame_motion and not sc.solver.micro_doppler
-    assert load_scene("scenes/corner_reflector.toml").solver.intra_frame_motion
+    sc = load_scene(_switched_scene(tmp_path, "intra_frame_motion = true\nmicro_doppler = false"))
+    assert sc.solver.intra_frame_motion and not sc.solver.micro_doppler
+    default = load_scene("scenes/corner_reflector.toml").solver
+    assert default.micro_doppler and not default.intra_frame_motion  # migration costs frame time: opt-in
     bad = _switched_scene(tmp_path, 'intra_frame_motion = "yes"')
     out = subprocess.run([str(Path(".venv/bin/simtest").resolve()), "check", str(bad)], capture_output=True, text=True)
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr

@@ -106,8 +106,8 @@ def path_cell_energy(paths, preset, range_bin: np.ndarray, doppler_bin: np.ndarr
     """
     from simtest.truth.radar import path_cell_kernel
 
-    # the truth's own kernel: with motion inside the frame (the simulator's default) a path's
-    # range migrates across the chirps and its kernel is no longer separable
+    # the truth's own kernel (with [solver] intra_frame_motion a path's range migrates across the
+    # chirps and its kernel is not separable; stores made with it need migrate=True)
     return np.asarray(paths.power_w, np.float64)[:, None] * path_cell_kernel(
         paths.range_m, paths.radial_velocity_mps, preset, range_bin, doppler_bin)
 

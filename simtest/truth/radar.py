@@ -255,12 +255,12 @@ def radar_truth_cloud(pt: PathTruth) -> dict[str, np.ndarray]:
 
 
 def path_cell_kernel(range_m: np.ndarray, radial_velocity_mps: np.ndarray, preset: RadarPreset,
-                     range_bin: np.ndarray, doppler_bin: np.ndarray, migrate: bool = True) -> np.ndarray:
+                     range_bin: np.ndarray, doppler_bin: np.ndarray, migrate: bool = False) -> np.ndarray:
     """[P, N] each path's RD power kernel at N cells, as :func:`cell_truth` weighs it.
 
     For paths given by their :class:`PathTruth` figures, ``range_m`` and ``radial_velocity_mps``
     [P] (frame-start range, monostatic: tau = 2 r / c, f_D = 2 v / lambda and, with ``migrate``
-    as the simulator's ``[solver] intra_frame_motion``, d tau / dt = -2 v / c), at the cells
+    as the simulator's ``[solver] intra_frame_motion``, off by default, d tau / dt = -2 v / c), at the cells
     (``range_bin``, ``doppler_bin``) [N] (Doppler bins zero-centred at D // 2). Times the
     per-channel power and the channel count, summed over paths, it is the cell truth.
     """

@@ -204,16 +204,19 @@ class RadioScene:
         if self._rcs_solver is not None:
             parts.extend(self._point_target_paths(seed))
         paths = RadarPaths.concat(parts)
-        if cfg.intra_frame_motion:
-            paths = self._kinematics(paths, t_s, cfg.micro_doppler)
+        if cfg.micro_doppler:
+            paths = self._kinematics(paths, t_s)
+        if cfg.intra_frame_motion:  # each chirp's own delay, first order: d tau / dt = -lambda f_D / c
+            lam = self.scenario.radar.preset.wavelength_m
+            paths = replace(paths, delay_rate=-lam * paths.doppler_hz / speed_of_light)
         return paths
 
-    def _kinematics(self, paths: RadarPaths, t_s: float, micro_doppler: bool) -> RadarPaths:
-        """Doppler and delay rate of every path from the motion of its interaction points (docs/motion.md).
+    def _kinematics(self, paths: RadarPaths, t_s: float) -> RadarPaths:
+        """Doppler of every path from the motion of its interaction points (docs/motion.md).
 
         Each vertex moves with its object's rigid motion, v_o + omega_o x (x - p_o) (the ego's
-        radar with its own velocity); with ``micro_doppler`` a vehicle's wheels spin and a
-        walking person's return splits into the scatterers of :class:`WalkingModel`'s segments.
+        radar with its own velocity), a vehicle's wheels spin, and a walking person's return
+        splits into the scatterers of :class:`WalkingModel`'s segments.
         """
         if not len(paths):
             return paths
@@ -225,18 +228,16 @@ class RadioScene:
             T = obj.motion.pose(t_s)
             x = paths.vertices_world_m[m]
             v = obj.motion.velocity(t_s) + np.cross(obj.motion.angular_velocity(t_s), x - T[:3, 3])
-            if micro_doppler and obj.kind in VEHICLE_KINDS:
+            if obj.kind in VEHICLE_KINDS:
                 body = (x - T[:3, 3]) @ T[:3, :3]
                 v_fwd = float(obj.motion.velocity(t_s) @ T[:3, 0])
                 v = v + wheel_velocity(body, v_fwd, vehicle_wheels(obj.radio.mesh_local.bounds)) @ T[:3, :3].T
             vel[m] = v
         T_r = self.world.T_world_radar(t_s)
-        if micro_doppler:
-            paths, vel = self._walkers(paths, vel, t_s, T_r)
+        paths, vel = self._walkers(paths, vel, t_s, T_r)
         rate = vertex_path_rate(paths.vertices_world_m, paths.n_interactions, T_r[:3, 3],
                                 np.asarray(self.world.radar_velocity(t_s), dtype=np.float64), vel)
-        return replace(paths, doppler_hz=-rate / self.scenario.radar.preset.wavelength_m,
-                       delay_rate=rate / speed_of_light)
+        return replace(paths, doppler_hz=-rate / self.scenario.radar.preset.wavelength_m)
 
     def _walkers(self, paths: RadarPaths, vel: np.ndarray, t_s: float, T_world_radar: np.ndarray):
         """Paths through a moving person's point target, each split into its segments' scatterers."""
