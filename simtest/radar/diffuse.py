@@ -48,7 +48,7 @@ Scatterers weaker than ``min_energy`` (the simulator sets 20 dB below one cell's
 boresight, ``simtest.world.radio_scene.MIN_SCATTERER_SNR``) are not made, nor are the
 scatterers of calibration nodes whose energy per scatterer is below that floor / 8
 (their energy is dropped with them). The Doppler set here is the object's translation only;
-with ``[solver] intra_frame_motion`` (the default) the radio scene replaces every path's
+with ``[solver] micro_doppler`` (the default) the radio scene replaces every path's
 Doppler, these included, by the one of its interaction points' motion, rotation and wheels
 included (docs/motion.md). Shadow edges of a longer chain, and the energy of every chain, are
 blurred over CALIBRATION_M.
