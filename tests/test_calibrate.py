@@ -18,7 +18,7 @@ from simtest.errors import UsageError
 from simtest.radar.hardware import Coupling, Hardware, IFFilter, IQImbalance, PhaseNoise, hardware_stages
 from simtest.radar.presets import load_preset
 from simtest.radar.processing import range_doppler
-from simtest.radar.synthesis import synthesize_adc
+from simtest.radar.synthesis import synthesize_adc, synthesize_adc_direct
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -42,8 +42,13 @@ def test_synthesis_adjoint_passes_the_dot_product_test(migrating):
     if migrating:   # range migration: the Taylor orders of the cross term have their adjoints too
         paths = dataclasses.replace(paths, delay_rate=rng.normal(0, 3e-8, len(paths)))
     x, y = cplx(rng, len(paths)), cplx(rng, SHAPE)
-    lhs = dot(y, synthesize_adc(dataclasses.replace(paths, a=x), P, dtype=np.complex128, eps=1e-12))
-    assert dot(synthesis_adjoint(paths, P, y), x) == pytest.approx(lhs, rel=1e-7)
+    # the exact sum (the dense twin evaluates the migration cross term without a series) ...
+    lhs = dot(y, synthesize_adc_direct(dataclasses.replace(paths, a=x), P, dtype=np.complex128))
+    rhs = dot(synthesis_adjoint(paths, P, y, eps=1e-12), x)
+    assert rhs == pytest.approx(lhs, rel=1e-8)
+    # ... and the simulator's NUFFT synthesis, whose migration series stops at 1e-6
+    fast = dot(y, synthesize_adc(dataclasses.replace(paths, a=x), P, dtype=np.complex128))
+    assert rhs == pytest.approx(fast, rel=1e-5)
 
 
 def test_range_doppler_and_hardware_adjoints_pass_the_dot_product_test():
@@ -106,7 +111,8 @@ def _facade_calibrator(rays: int):
     base = load_scene(ROOT / "scenes" / "street_canyon.toml")
     params = [p for p, _ in parse_params(f"{FACADES},{COUPLING}")]
     spec = StatSpec()
-    cal = Calibrator(scenario_with(base, 0.1, -40.0), params, {}, spec, base.frames.times_s()[:1], rays=rays,
+    placeholder = {k: np.zeros(1) for k in spec.names}   # replaced by the target's statistics below
+    cal = Calibrator(scenario_with(base, 0.1, -40.0), params, placeholder, spec, base.frames.times_s()[:1], rays=rays,
                      noise_seed=5)
     return cal, spec, target_statistics, FACADES, COUPLING
 
@@ -116,7 +122,7 @@ def test_drjit_gradient_matches_a_finite_difference_of_the_loss():
     central difference of the whole loss, the rays traced again at S +- h."""
     from simtest.calibrate.fit import gradient_check
 
-    cal, spec, _, facades, coupling = _facade_calibrator(rays=1_000_000)
+    cal, spec, _, facades, coupling = _facade_calibrator(rays=300_000)
     cal.target = {k: np.asarray(v) for k, v in cal.step({facades: 0.35, coupling: -20.0}, gradient=False).stats.items()}
     cal.noise_seed = 1007
     r = gradient_check(cal, {facades: 0.2, coupling: -30.0}, facades, 0.01)

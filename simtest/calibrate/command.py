@@ -135,10 +135,10 @@ def write_toml(out: Path, fitted: dict, scenario, params) -> None:
     preset_doc = None
     if hw_names:
         pre = with_hardware(scenario.radar.preset, hw_names)
-        src = Path(scenario.radar.preset.name)
         from simtest.radar.presets import PRESET_DIR
 
-        base = tomllib.loads((PRESET_DIR / f"{src}.toml").read_text()) if (PRESET_DIR / f"{src}.toml").is_file() else None
+        shipped = PRESET_DIR / f"{scenario.radar.preset.name}.toml"
+        base = tomllib.loads(shipped.read_text()) if shipped.is_file() else None
         tables: dict = {}
         if "preset.noise_figure_db" in hw_names:
             tables.setdefault("power", {})["noise_figure_db"] = round(pre.noise_figure_db, 4)

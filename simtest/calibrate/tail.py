@@ -78,7 +78,7 @@ def range_doppler_adjoint(g_rd: np.ndarray) -> np.ndarray:
     return g * window(S)[None, None, :]
 
 
-def synthesis_adjoint(paths: RadarPaths, preset: RadarPreset, g_adc: np.ndarray) -> np.ndarray:
+def synthesis_adjoint(paths: RadarPaths, preset: RadarPreset, g_adc: np.ndarray, eps: float = NUFFT_EPS) -> np.ndarray:
     """Adjoint of :func:`~simtest.radar.synthesis.synthesize_adc` in ``paths.a``: g [C, K, S] -> g_a [P].
 
     Mirrors the synthesis term by term: the type-1 sum of the centred modes becomes a type-2
@@ -108,12 +108,12 @@ def synthesis_adjoint(paths: RadarPaths, preset: RadarPreset, g_adc: np.ndarray)
     if len(moving):
         kappa_max = float(np.abs(np.arange(K)[None, :] + mu[:, None] - kc).max())
         Z = kappa_max * float(np.abs(np.arange(S) - sc).max())
-        n_ord = migration_orders(float(np.abs(g[moving]).max() * Z), NUFFT_EPS)
+        n_ord = migration_orders(float(np.abs(g[moving]).max() * Z), eps)
     acc = np.zeros(len(a), complex)
     for c0 in range(0, C, CHANNEL_CHUNK):
         f = np.ascontiguousarray(g_adc[c0:c0 + CHANNEL_CHUNK], dtype=np.complex128)
         n = len(f)
-        gw = finufft.nufft2d2(a, b, f, eps=NUFFT_EPS, isign=-1, nthreads=1).reshape(n, -1).T   # [L, n]
+        gw = finufft.nufft2d2(a, b, f, eps=eps, isign=-1, nthreads=1).reshape(n, -1).T   # [L, n]
         if n_ord:
             kappa = np.arange(K)[None, :] + mu[c0:c0 + n, None] - kc
             z = kappa[:, :, None] * ((np.arange(S) - sc)[None, None, :] / Z)
@@ -122,7 +122,7 @@ def synthesis_adjoint(paths: RadarPaths, preset: RadarPreset, g_adc: np.ndarray)
             for k in range(1, n_ord + 1):
                 coef = coef * (1j * g[moving] * Z) / k
                 zn = zn * z
-                vals = finufft.nufft2d2(a[moving].copy(), b[moving].copy(), np.ascontiguousarray(zn * f), eps=NUFFT_EPS,
+                vals = finufft.nufft2d2(a[moving].copy(), b[moving].copy(), np.ascontiguousarray(zn * f), eps=eps,
                                         isign=-1, nthreads=1).reshape(n, -1).T
                 gw[moving] += np.conj(coef)[:, None] * vals
         acc += np.einsum("lc,lc->l", gw, np.conj(w1[:, c0:c0 + n]))
