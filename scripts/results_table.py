@@ -115,7 +115,22 @@ def generator_rows() -> list[tuple[str, str, str]]:
     return [("Does the generator beat CFAR?", ans, "[`reports/generator/`](reports/generator/README.md)")]
 
 
-def ablation_study_row(a: dict) -> str:
+def _verdicts(a: dict, store: str, claim_prefix: str, metric: str) -> str:
+    """The paired tests' verdicts on ``metric`` for the claims starting with ``claim_prefix``: one phrase when they
+    all agree, else one per claim and truth."""
+    ts = [t for t in a["tests"] if t["store"] == store and t["claim"].startswith(claim_prefix)
+          and t["metric"] == metric]
+    if not ts:
+        return "-"
+    kinds = {t["verdict"] for t in ts}
+    if len(kinds) == 1:
+        ps = [t["p"] for t in ts if t["p"] is not None]
+        return f"{kinds.pop()} in all {len(ts)} tests" + (f" (p <= {max(ps):.2g})" if ps else "")
+    return "; ".join(f"{t['claim'].removeprefix(claim_prefix).strip(' ,') or 'unrefined'}, {t['truth']}: "
+                     f"{t['verdict']}" + ("" if t["p"] is None else f" (p {t['p']:.2g})") for t in ts)
+
+
+def ablation_study_row(a: dict, recipe: dict | None = None) -> str:
     """The answer from a Table I made by ``mmemp study reports/ablation/study.toml`` (both truths, seeds, tests)."""
     store = next(iter(a["runs"]))
 
@@ -124,42 +139,177 @@ def ablation_study_row(a: dict) -> str:
                  == (store, method, refined, truth))["stats"]["rpcdl_pct"]
         return "-" if r["mean"] is None else f"{r['mean']:.1f}" + ("" if r["std"] is None else f" ± {r['std']:.1f}")
 
-    def verdict(claim, truth):
-        t = next((t for t in a["tests"] if t["store"] == store and t["claim"] == claim and t["truth"] == truth
-                  and t["metric"] == "rpcdl_pct"), None)
-        return "-" if t is None else t["verdict"] + ("" if t["p"] is None else f", p {t['p']:.2g}")
-
-    claim = "DVIR labels beat conventional labels"
     parts = []
     for truth, label in (("camera", "camera-feature truth (the paper's protocol)"), ("radar", "exact radar truth")):
         parts.append(f"{label}: RPCDL with DVIR labels {rp('dvir', False, truth)} % (refined "
                      f"{rp('dvir', True, truth)}), conventional {rp('conventional', False, truth)} % "
                      f"({rp('conventional', True, truth)}), truth labels {rp('truth', False, truth)} % "
-                     f"({rp('truth', True, truth)}); DVIR > conventional per frame: {verdict(claim, truth)}")
-    return (f"test split ({store}), {len(a['seeds'])} seeds per label source, thresholds fixed on validation: "
-            + "; ".join(parts) + "; the paper reports 74.39 / 78.64 (DVIR) against 59.07 / 68.68 (conventional)")
+                     f"({rp('truth', True, truth)}), OS-CFAR {rp('os-cfar', False, truth)} %")
+    if a.get("small"):
+        epochs = ((recipe or {}).get("small", {}).get("train", {}) or {}).get("epochs")
+        head = (f"**small recipe** (the first {a['frames']} frames of each drive, {len(a['sequences']['train'])} "
+                f"training drives" + ("" if epochs is None else f", {epochs} epochs") + "; the full recipe has not "
+                "been run), ")
+    else:
+        head = ""
+    return (head + f"test split ({store}), {len(a['seeds'])} seeds per label source, thresholds fixed on "
+            "validation: " + "; ".join(parts) + ". DVIR > conventional, paired per frame on RPCDL (unrefined and "
+            f"refined, both truths): {_verdicts(a, store, 'DVIR labels beat conventional labels', 'rpcdl_pct')}, "
+            "so the paper's ordering appears under neither truth; refinement raising RPCDL: "
+            f"{_verdicts(a, store, 'refinement improves', 'rpcdl_pct')} (it only removes points), lowering Chamfer: "
+            f"{_verdicts(a, store, 'refinement improves', 'chamfer_m')}. The paper reports 74.39 / 78.64 (DVIR) "
+            "against 59.07 / 68.68 (conventional)")
 
 
 def ablation_rows() -> list[tuple[str, str, str]]:
-    study = _load("reports/ablation/ablation.json")
-    if study is not None and study.get("study") == "ablation":
-        return [("Do VI labels (DVIR) help the generator, and does refinement help (Table I)?",
-                 ablation_study_row(study), "[`reports/ablation/`](reports/ablation/README.md)")]
-    a = _load("reports/ablation/learned/ablation.json")
-    if a is None:
+    import tomllib
+
+    q = "Do VI labels (DVIR) help the generator, and does refinement help (Table I)?"
+    rows = []
+    full = _load("reports/ablation/ablation.json")
+    if full is not None and full.get("study") == "ablation" and not full.get("small"):
+        rows.append((q, ablation_study_row(full), "[`reports/ablation/`](reports/ablation/README.md)"))
+    small = _load("reports/ablation/small/ablation.json")
+    if small is not None and small.get("study") == "ablation":
+        recipe_path = ROOT / "reports/ablation/study.toml"
+        recipe = tomllib.loads(recipe_path.read_text()) if recipe_path.exists() else None
+        rows.append((q, ablation_study_row(small, recipe),
+                     "[`reports/ablation/small/`](reports/ablation/small/README.md)"))
+    return rows
+
+
+def label_density_rows() -> list[tuple[str, str, str]]:
+    d = _load("reports/label_density/results.json")
+    if d is None or d.get("study") != "label_density":
         return []
-    rows = {(r["model"], r["refinement"]): r for r in a["rows"]}
+    levels = [lv["name"] for lv in d["levels"]]
+    dens = {n: d["labels"][n]["fit"]["labelled_per_frame"] for n in levels}
 
-    def rp(m, ref):
-        r = rows.get((m, ref))
-        return "-" if r is None else f"{r['rpcdl_pct']:.1f} %"
+    def lowest(tests, ref, truth):
+        """The sparsest level whose RPCDL beats ``ref`` (p < 0.05) per frame, or None."""
+        for n in levels:
+            t = tests.get(n, {}).get(ref, {}).get(truth, {}).get("rpcdl_pct")
+            if t and t.get("better"):
+                return n
+        return None
 
-    ans = ("**earlier protocol, not yet rerun on the frozen split**, one test sequence, one seed, exact truth: "
-           f"RPCDL with DVIR labels {rp('dvir', False)} (refined {rp('dvir', True)}), conventional labels "
-           f"{rp('conventional', False)} ({rp('conventional', True)}), truth labels {rp('truth', False)} "
-           f"({rp('truth', True)}); the paper reports 74.39 / 78.64 (DVIR) against 59.07 / 68.68 (conventional)")
-    return [("Do VI labels (DVIR) help the generator, and does refinement help (Table I)?", ans,
-             "[`reports/ablation/`](reports/ablation/README.md)")]
+    cells = []
+    for store, t in d["test"].items():
+        m = t["methods"]
+
+        def v(method, truth, m=m):
+            x = m[method][truth]["rpcdl_pct"]
+            return f"{x['mean']:.1f}" if isinstance(x, dict) else f"{x:.1f}"
+
+        per_truth = []
+        for truth in ("camera", "radar"):
+            beats = []
+            for ref, name in (("ca-cfar", "CA-CFAR"), ("os-cfar", "OS-CFAR")):
+                lv = lowest(t["tests"], ref, truth)
+                beats.append(f"{name} from {dens[lv]:.0f}" if lv else f"{name} at no density")
+            per_truth.append(f"{truth} truth: RPCDL {' / '.join(v(n, truth) for n in levels)} % "
+                             f"(truth labels {v('truth', truth)}, CA-CFAR {v('ca-cfar', truth)}, OS-CFAR "
+                             f"{v('os-cfar', truth)}); beats {', '.join(beats)} labelled points/frame")
+        tag = " (unseen geometry)" if t.get("unseen") else ""
+        cells.append(f"{store.rsplit('-f', 1)[0]}{tag}: " + "; ".join(per_truth))
+    n_frames = {s["frames"] for s in d["stores"]["test"]}
+    ans = (f"test split, {len(d['stores']['test'])} drives ({'/'.join(str(n) for n in sorted(n_frames))} frames each), "
+           f"VI labels at {len(levels)} tracker densities ({' / '.join(f'{dens[n]:.0f}' for n in levels)} labelled "
+           f"points/frame; the paper's clouds hold 100-230), {len(d['levels'][0]['seeds'])} seeds each, every "
+           "generator at its validation threshold against its own labels, CFAR at Pfa 1e-4, 'beats' = paired per-frame "
+           "Wilcoxon p < 0.05: " + ". ".join(cells))
+    return [("From what density of VI labels does camera supervision beat CFAR?", ans,
+             "[`reports/label_density/`](reports/label_density/README.md)")]
+
+
+def localisation_rows() -> list[tuple[str, str, str]]:
+    s = _load("reports/localisation/summary.json")
+    if s is None or "summary" not in s:
+        return []
+    tab, pr = s["summary"]["table"], s["protocol"]
+
+    def ate(variant, est="flow"):
+        x = tab.get(variant, {}).get(est)
+        return "-" if x is None else f"{x['ate_median_m']:.2f}"
+
+    def worse(variant, est="flow"):
+        x = tab.get(variant, {}).get(est, {}).get("vs_raw_drives")
+        return "" if x is None else f" (worse on {x['worse_in']} of {x['n']} drives, p {x['p']:.2g})"
+
+    ans = (f"test split, {len(pr['test'])} drives, {pr['points']} points, ATE median over drives, flow network / "
+           f"Doppler-only chain: raw {ate('raw')} / {ate('raw', 'doppler')} m, refined {ate('refined')}"
+           f"{worse('refined')} / {ate('refined', 'doppler')} m; removing only the true ghosts {ate('oracle_ghosts')}"
+           f"{worse('oracle_ghosts')}, as many random points {ate('random_matched')}, as many real points "
+           f"{ate('real_removed_matched')}; the truth cloud {ate('truth')} / {ate('truth', 'doppler')} m (outside "
+           "the flow network's training distribution). Removing points, even ghosts, costs the network more than "
+           "the ghosts cost it; ICP on these sparse clouds "
+           f"{ate('raw', 'icp')} m")
+    return [("Do refined clouds localise better (odometry controls)?", ans,
+             "[`reports/localisation/`](reports/localisation/README.md)")]
+
+
+def colmap_rows() -> list[tuple[str, str, str]]:
+    c = _load("reports/colmap/summary.json")
+    if c is None or "summary" not in c:
+        return []
+
+    def cm(pose, src, key="static_median_m"):
+        x = c["summary"][pose]["sources"][src][key]["mean"]
+        return "-" if x is None else f"{100 * x:.1f}"
+
+    def moving(pose, src):
+        return c["summary"][pose]["sources"][src]["moving_points_per_frame"]["mean"]
+
+    t = c["summary"]["truth"]["tests"]["colmap_vs_conventional:frame_static_median_m"]
+    ans = (f"{len(c['stores'])} camera test drives ({', '.join(c['stores'])}), {c['frames']} frames, poses given and "
+           "fixed, nothing tuned: static points' median error with exact poses COLMAP (pycolmap) "
+           f"{cm('truth', 'colmap')} cm against {cm('truth', 'conventional')} cm for the testbed's own conventional "
+           f"triangulation ({cm('truth', 'conventional_noiseless')} cm without its added track noise; COLMAP better on "
+           f"{t['b_better_frames']} of {t['n']} frames, p {t['p']:.2g}); with the drifting VIO stand-in "
+           f"{cm('drift', 'colmap')} against {cm('drift', 'conventional')} cm ({len(c['seeds'])} drift seeds). "
+           f"Moving objects: COLMAP places {moving('truth', 'colmap'):.0f} points per frame on them, the testbed's "
+           f"triangulation is {c['summary']['truth']['sources']['conventional']['dyn_median_m']['mean']:.1f} m off (it "
+           f"takes them as static), DVIR (ground plane) "
+           f"{cm('drift', 'dvir', 'dyn_median_m')} cm with drift")
+    return [("Is the testbed's conventional reconstruction a fair baseline (COLMAP)?", ans,
+             "[`reports/colmap/`](reports/colmap/README.md)")]
+
+
+def calibration_rows() -> list[tuple[str, str, str]]:
+    rows = []
+    r = _load("reports/calibrate/recovery/calibration.json")
+    if r is not None and "recovery" in r:
+        rec = r["recovery"]
+        sc = next(k for k in rec["hidden"] if k.endswith("scattering_coefficient"))
+        cp = next(k for k in rec["hidden"] if k.endswith("coupling.level_dbm"))
+        g = rec.get("gradient_check")
+        ans = (f"street_canyon, a simulated target ({r['frames']} frame, {r['rays'] / 1e6:g}e6 rays) with hidden "
+               f"facade S = {rec['hidden'][sc]} and coupling {rec['hidden'][cp]:g} dBm, fit from ({rec['start'][sc]}, "
+               f"{rec['start'][cp]:g} dBm): {rec['fitted'][sc]:.3f} ({100 * rec['relative_error'][sc]:.0f} % off, the "
+               f"Monte-Carlo noise of the target's statistics) and {rec['fitted'][cp]:.2f} dBm in "
+               f"{len(r['history'])} simulated steps, loss {r['loss_start']:.1f} -> {r['loss_fitted']:.2f} dB²; "
+               f"{r['seconds_per_iteration']:.1f} s per step (goal 5 s, not met)")
+        if g:
+            ans += (f"; Dr.Jit gradient against a central difference at the start point "
+                    f"{100 * g['relative_error']:.1f} % apart (goal 5 %, not met there: with the facade returns near "
+                    "the noise floor the loss is piecewise linear on a scale finer than the difference step)")
+        rows.append(("Does the differentiable calibration recover hidden material and hardware parameters?", ans,
+                     "[`reports/calibrate/`](reports/calibrate/README.md)"))
+    fits = [(n, _load(f"reports/calibrate/{n}/calibration.json")) for n in ("lab", "lab_with_energy")]
+    fits = [(n, f) for n, f in fits if f is not None]
+    if fits:
+        cells = []
+        for _n, f in fits:
+            cells.append(f"statistics {', '.join(f['statistics'])}: loss {f['loss_start']:.2f} -> "
+                         f"{f['loss_fitted']:.2f} dB² over {len(f['parameters'])} parameters in {len(f['history'])} "
+                         f"steps")
+        f0 = fits[0][1]
+        ans = (f"the {f0['target_frames']} real mmEMP frames against scenes/lab_cascade.toml from the hand-fitted "
+               f"awr2243_cascade preset ({f0['frames']} simulated frame of {f0['rays'] / 1e3:.0f} k rays a step): "
+               + "; ".join(cells) + ". A fit of summary statistics of a lab scene of our own, not of the paper's room")
+        rows.append(("Can the simulator be fitted to the paper's real frames?", ans,
+                     "[`reports/calibrate/`](reports/calibrate/README.md)"))
+    return rows
 
 
 def dvir_rows() -> list[tuple[str, str, str]]:
@@ -215,7 +365,8 @@ def table() -> str:
              "cell truth equals the RDM of each path alone; the coherent per-cell RDM still depends on the ray "
              "count (speckle), the per-cell energy converges",
              "[`reports/example/`](reports/example/README.md)")]
-    rows += refine_rows() + generator_rows() + ablation_rows() + dvir_rows() + real_rows()
+    rows += (refine_rows() + localisation_rows() + generator_rows() + label_density_rows() + ablation_rows()
+             + dvir_rows() + colmap_rows() + real_rows() + calibration_rows())
     lines = [BEGIN, "", "| question | answer, with its split and operating point | report |", "|---|---|---|"]
     lines += [f"| {q} | {a} | {r} |" for q, a, r in rows]
     return "\n".join(lines + ["", END])
