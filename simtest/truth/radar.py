@@ -198,13 +198,15 @@ def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTr
     kr, kd = cell_kernels(paths, preset)
     weighted = e_p[:, None] * kd        # [P, D]
 
-    # one product for all groups: column block 0 real, 1 multipath, 2 + o object o
-    n_obj = max(n_objects, 1)
+    # one product for all groups: column block 0 real, 1 multipath, 2 + k the k-th object that any
+    # path of this frame touches (a city scene has hundreds of objects, a frame sees a few dozen)
+    present = np.unique(paths.objects[paths.objects >= 0])
+    n_obj = len(present)
     groups = np.zeros((len(paths), 2 + n_obj))
     mp = paths.is_multipath
     groups[:, 0], groups[:, 1] = ~mp, mp
-    for oid in np.unique(paths.objects[paths.objects >= 0]):
-        groups[:, 2 + oid] = (paths.objects == oid).any(axis=1)
+    for k, oid in enumerate(present):
+        groups[:, 2 + k] = (paths.objects == oid).any(axis=1)
     R, D = preset.samples_per_chirp, preset.chirps_per_tx
     # explicit shapes: a frame with no path (noise only) is a valid frame with zero energy
     e = (kr.T @ (groups[:, :, None] * weighted[:, None, :]).reshape(len(paths), (2 + n_obj) * D)).reshape(
@@ -222,7 +224,10 @@ def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTr
     total = e_real + e_mp
     # "no energy": below 1e-12 of the strongest cell, i.e. numerically zero side-lobe tails
     has = total > total.max(initial=0.0) * 1e-12
-    dominant = np.where(has, per_obj.argmax(axis=0), -1).astype(np.int16)
+    if n_obj:
+        dominant = np.where(has, present[per_obj.argmax(axis=0)], -1).astype(np.int16)
+    else:
+        dominant = np.full(has.shape, -1, np.int16)
     with np.errstate(invalid="ignore", divide="ignore"):
         frac = np.where(has, e_mp / total, np.nan)
     return CellTruth(e_real.astype(np.float32), e_mp.astype(np.float32), frac.astype(np.float32), dominant)
