@@ -358,7 +358,7 @@ def run(recipe: Recipe) -> dict:
     missing = [s.name for s in test if not (stores / s.name / "manifest.json").exists()]
     if missing:
         raise MmempError(f"{recipe.report_dir / 'study.toml'}: [stores] no store for {', '.join(missing)} under the "
-                         f"stores folder; make them with `python reports/refine/make_data.py DIR` and point `stores` "
+                         f"stores folder; make them with `mmemp study reports/refine/study.toml --data DIR` (its data step) and point `stores` "
                          f"(or --data) at DIR")
     flow = FlowModel.load(flow_path)
     clf = GhostClassifier.load(clf_path)
@@ -448,7 +448,7 @@ def _protocol_lines(results: dict, recipe: Recipe) -> list[str]:
                            "report); per-frame error: translation of `inv(T_true) T_est` of each consecutive pair; "
                            "paired Wilcoxon signed-rank tests against `raw` under the same estimator, over drives "
                            "(ATE) and over frames"),
-               ("Data", "DATA is the folder of the refinement stores (`python reports/refine/make_data.py DATA`); "
+               ("Data", "DATA is the folder of the refinement stores (the data step of `mmemp study reports/refine/study.toml --data DATA`); "
                         "per-drive results are cached under DATA/localisation/")])
 
 
