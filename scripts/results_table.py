@@ -362,8 +362,12 @@ def table() -> str:
     rows = [("Does the radar simulator get range, Doppler, power and multipath right?",
              "checked by the test suite on every run: point targets come back within a range and Doppler bin and "
              "at the radar equation's power (`tests/test_radar_physics.py`, `tests/test_sim_edge_cases.py`), the "
-             "cell truth equals the RDM of each path alone; the coherent per-cell RDM still depends on the ray "
-             "count (speckle), the per-cell energy converges",
+             "cell truth equals the RDM of each path alone; a 30 m/s target migrates by the predicted range bins "
+             "within a frame, a yawing car's Doppler spread is omega x extent / lambda and a walker's micro-Doppler "
+             "reaches its feet's speed (`tests/test_intraframe_motion.py`). With the default ray-sampled diffuse "
+             "model the coherent per-cell RDM depends on the ray count (speckle) while the per-cell energy "
+             "converges; the opt-in fixed-scatterer model (`[solver] diffuse_model = \"scatterers\"`) makes the "
+             "coherent RDM converge too (`benchmarks/solver_convergence.py`, `docs/truth.md`; motion: `docs/motion.md`)",
              "[`reports/example/`](reports/example/README.md)")]
     rows += (refine_rows() + localisation_rows() + generator_rows() + label_density_rows() + ablation_rows()
              + dvir_rows() + colmap_rows() + real_rows() + calibration_rows())
