@@ -182,7 +182,7 @@ def _cmd_campaign(args) -> int:
     if args.threads is not None and args.threads < 1:
         raise UsageError(f"--threads must be >= 1, got {args.threads}")
     rows = run_campaign(c, args.output, address=args.address, workers=args.workers, threads=args.threads,
-                        resume=args.resume, progress=not args.quiet)
+                        resume=args.resume, progress=not args.quiet, gpu=args.gpu)
     failed = [r for r in rows.values() if r["status"] != "done"]
     for r in failed:
         print(f"error: {args.campaign}: sequence {r['name']}: {r.get('error', r['status'])}", file=sys.stderr)
@@ -248,6 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local Ray workers (default: cores)")
     p.add_argument("--threads", type=int, help="Dr.Jit threads per task (default: cores // workers; 1 with --address)")
     p.add_argument("--resume", action="store_true", help="finish an interrupted or partly failed campaign")
+    p.add_argument("--gpu", action="store_true",
+                   help="one GPU per task, Mitsuba's CUDA variants (needs a CUDA device; stores differ from CPU ones)")
     p.add_argument("--dry-run", action="store_true", help="write the scene files and list the sequences only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_campaign)

@@ -13,7 +13,7 @@ import re
 from collections.abc import MutableMapping
 from pathlib import Path
 
-from simtest.errors import LLVMNotFoundError
+from simtest.errors import LLVMNotFoundError, UsageError
 
 MIN_LLVM = 16
 _FIX = ("install LLVM >= 16 (Debian/Ubuntu: `apt-get install -y libllvm19`) "
@@ -66,10 +66,35 @@ def configure_llvm(environ: MutableMapping[str, str] = os.environ) -> str:
 
 
 _VARIANT = "llvm_ad_mono_polarized"
+BACKEND_ENV = "SIMTEST_BACKEND"   # "llvm" (CPU, the default) or "cuda" (an NVIDIA GPU)
+BACKENDS = ("llvm", "cuda")
+
+
+def backend() -> str:
+    """The Dr.Jit backend this process runs Mitsuba on: ``$SIMTEST_BACKEND``, default ``llvm``."""
+    name = os.environ.get(BACKEND_ENV, "llvm")
+    if name not in BACKENDS:
+        raise UsageError(f"{BACKEND_ENV}={name}: not a backend; use one of {', '.join(BACKENDS)}")
+    return name
+
+
+def variant_name(variant: str) -> str:
+    """``variant`` (named for the CPU, ``llvm_...``) on this process's backend (:func:`backend`)."""
+    b = backend()
+    return f"{b}_{variant[len('llvm_'):]}" if variant.startswith("llvm_") and b != "llvm" else variant
+
+
+def cuda_available() -> bool:
+    """True when Dr.Jit finds a CUDA device (the driver and a GPU), without selecting a variant."""
+    configure_llvm()
+    import drjit as dr
+
+    return bool(dr.has_backend(dr.JitBackend.CUDA))
 
 
 def import_mitsuba(variant: str = _VARIANT):
-    """Configure LLVM, import Mitsuba with the given variant and return the module."""
+    """Configure LLVM, import Mitsuba with the given variant (on this process's backend) and return the module."""
+    variant = variant_name(variant)
     configure_llvm()
     import mitsuba as mi
 

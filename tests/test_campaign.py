@@ -32,8 +32,7 @@ def _campaign(tmp_path: Path, body: str, name: str = "c.toml", scene: Path = COR
 
 
 def _generate(scene: str, out: Path) -> None:
-    """``simtest generate`` in a process of its own, as a campaign's workers run (a torch op earlier in this
-    process changes the truth digest of a later in-process simulation)."""
+    """``simtest generate`` in a process of its own, as a campaign's workers run."""
     import subprocess
     import sys
 
@@ -331,6 +330,33 @@ def test_bad_campaigns_are_one_line_and_exit_2(tmp_path, capsys, body, needle):
     assert main(["campaign", str(p), "-o", str(tmp_path / "out"), "--dry-run"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and needle in err, err
+
+
+def test_gpu_without_a_cuda_device_is_one_line_before_anything_runs(tmp_path, capsys):
+    from simtest.llvm import cuda_available
+
+    if cuda_available():
+        pytest.skip("this machine has a CUDA device")
+    p = _campaign(tmp_path, "[grid]\nseed = [1]")
+    assert main(["campaign", str(p), "-o", str(tmp_path / "out"), "--gpu", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "no CUDA device" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_backend_maps_cpu_variant_names_and_refuses_unknown_backends(monkeypatch):
+    from simtest.errors import UsageError
+    from simtest.llvm import BACKEND_ENV, variant_name
+
+    monkeypatch.delenv(BACKEND_ENV, raising=False)
+    assert variant_name("llvm_ad_mono_polarized") == "llvm_ad_mono_polarized"
+    monkeypatch.setenv(BACKEND_ENV, "cuda")
+    assert variant_name("llvm_ad_mono_polarized") == "cuda_ad_mono_polarized"
+    assert variant_name("llvm_ad_rgb") == "cuda_ad_rgb"
+    assert variant_name("scalar_rgb") == "scalar_rgb"
+    monkeypatch.setenv(BACKEND_ENV, "metal")
+    with pytest.raises(UsageError, match="SIMTEST_BACKEND=metal"):
+        variant_name("llvm_ad_rgb")
 
 
 def test_local_ray_run_equals_generate_and_resume_redoes_only_the_deleted_store(tmp_path):

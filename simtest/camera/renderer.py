@@ -63,7 +63,7 @@ def mitsuba_variant(variant: str = VARIANT) -> Iterator[object]:
     try:
         yield mi
     finally:
-        if previous is not None and previous != variant:
+        if previous is not None and previous != mi.variant():
             mi.set_variant(previous)
 
 

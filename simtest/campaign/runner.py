@@ -33,14 +33,15 @@ def default_threads(workers: int, cores: int | None = None) -> int:
     return max(1, (cores or os.cpu_count() or 1) // max(1, workers))
 
 
-def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
+def run_sequence(scene_file: str, out: str, threads: int = 1, backend: str = "llvm") -> dict[str, Any]:
     """Generate one store (resuming whatever is there); the Ray task body. Errors become a row, not a raise.
 
     ``threads``: Dr.Jit (LLVM backend) threads of this process, so that N tasks on C cores use
     about C threads in all instead of N x C. BLAS and OpenMP pools are held at one thread whatever
     ``threads`` is: their reductions round differently with another thread count, and a store
     must not depend on how many workers made it (FINUFFT runs on one thread already,
-    ``simtest/radar/synthesis.py``).
+    ``simtest/radar/synthesis.py``). ``backend``: Dr.Jit's ``llvm`` (CPU) or ``cuda`` (the task's GPU);
+    stores made on another backend round differently, so their digests are not comparable.
     """
     from threadpoolctl import threadpool_limits
 
@@ -48,8 +49,10 @@ def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
 
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        from simtest.llvm import configure_llvm
+        from simtest.llvm import BACKEND_ENV, configure_llvm
         from simtest.pipeline import generate
+
+        os.environ[BACKEND_ENV] = backend
         from simtest.scenario import load_scene
 
         configure_llvm()
@@ -69,6 +72,7 @@ def run_sequence(scene_file: str, out: str, threads: int = 1) -> dict[str, Any]:
     row["cpu_seconds"] = round(time.process_time() - c0, 3)  # every thread of the worker process
     row["pid"] = os.getpid()
     row["threads"] = int(threads)
+    row["backend"] = backend
     return row
 
 
@@ -120,20 +124,27 @@ def _finished(out: Path, row: dict | None) -> bool:
     return d["truth_digest"] == row.get("truth_digest") and d["store_digest"] == row.get("store_digest")
 def run_campaign(campaign: Campaign, out: str | Path, *, address: str | None = None, workers: int = 1,
                  threads: int | None = None, resume: bool = False, progress: bool = True,
-                 max_retries: int = 2) -> dict[str, dict]:
+                 max_retries: int = 2, gpu: bool = False) -> dict[str, dict]:
     """Generate every sequence of ``campaign`` under ``out``; returns the index rows by name.
 
     Every sequence's scene is written and loaded before Ray starts, so a variant the scene loader
     refuses is one :class:`ScenarioError` before anything runs. ``threads``: threads of each task
     (default: the cores shared among ``workers`` locally, one on a cluster, where a task holds one
     CPU). With Ray already initialised (a caller's cluster or benchmark), that Ray is used and left
-    running.
+    running. ``gpu``: each task asks Ray for one GPU and runs Mitsuba's CUDA variants there; locally
+    this needs a CUDA device (checked first), on a cluster only the GPU workers take tasks.
     """
     import ray
     from tqdm import tqdm
 
     from simtest.llvm import configure_llvm
 
+    if gpu and not address:
+        from simtest.llvm import cuda_available
+
+        if not cuda_available():
+            raise UsageError("--gpu: Dr.Jit finds no CUDA device on this machine; run without --gpu, or join a "
+                             "cluster whose workers have GPUs with --address")
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise UsageError(f"-o {out}: exists and is not a directory")
@@ -170,10 +181,12 @@ def run_campaign(campaign: Campaign, out: str | Path, *, address: str | None = N
             ray.init(num_cpus=workers, include_dashboard=False, **kw)
         started = True
     try:
-        task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=False)(run_sequence)
+        task = ray.remote(num_cpus=1, num_gpus=1 if gpu else 0, max_retries=max_retries,
+                          retry_exceptions=False)(run_sequence)
         if threads is None:
             threads = default_threads(workers) if not address else 1
-        pending = {task.remote(rows[n]["scene_file"], str(out / n), threads): n for n in todo}
+        backend = "cuda" if gpu else "llvm"
+        pending = {task.remote(rows[n]["scene_file"], str(out / n), threads, backend): n for n in todo}
         failures = 0
         with tqdm(total=len(rows), initial=len(rows) - len(todo), desc=f"campaign {campaign.name}",
                   unit="seq", disable=not progress) as bar:
