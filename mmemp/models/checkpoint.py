@@ -23,6 +23,7 @@ from typing import Any
 import torch
 
 from mmemp.errors import MmempError
+from mmemp.safeload import first_line, torch_load
 from mmemp.models.networks import UNetGenerator
 
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "GeneratorCheckpoint", "checkpoint_meta", "first_line",
@@ -30,34 +31,6 @@ __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "GeneratorCheckpoint", "check
 
 CHECKPOINT_FORMAT = "mmemp-generator"
 FORMAT_VERSION = 1
-
-
-def first_line(exc: BaseException) -> str:
-    """``Type: first line of the message`` (torch's messages run over many lines).
-
-    A file that ``weights_only`` loading refuses gets a plain reason instead of torch's advice to
-    load it unsafely.
-    """
-    import pickle
-
-    if isinstance(exc, pickle.UnpicklingError):
-        return ("UnpicklingError: it holds Python objects besides tensors and plain data; refused, since "
-                "loading them could run code")
-    text = str(exc).strip()
-    return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"
-
-
-def torch_load(path: Path, map_location="cpu"):
-    """``torch.load(weights_only=True)``: tensors and plain data only, no code runs from the file.
-
-    torch's warning about a crafted file's pickle protocol is silenced: the refusal that follows
-    says it in one line.
-    """
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
-        return torch.load(path, map_location=map_location, weights_only=True)
 
 
 class CheckpointError(MmempError):

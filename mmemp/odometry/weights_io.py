@@ -24,7 +24,7 @@ def save_model(path: str | Path, config, net, info: dict) -> Path:
 def load_model(cls, config_cls, path: str | Path, missing: str):
     """Build ``cls(config_cls(**config))`` from ``path`` and load its weights; ``missing`` is the error text."""
     from mmemp.errors import MmempError
-    from mmemp.models.checkpoint import first_line, torch_load
+    from mmemp.safeload import first_line, torch_load
 
     path = Path(path)
     if not path.is_file():
