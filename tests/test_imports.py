@@ -32,8 +32,6 @@ PACKAGES = tuple(f"mmemp.{p}" for p in ("baselines", "datasets", "labels", "metr
 #: moving the shared piece down a floor.
 KNOWN_BACK_EDGES = {
     ("mmemp.odometry", "mmemp.refine"): "odometry.sceneflow's flow training reads drives with refine.sequence",
-    ("mmemp.baselines", "mmemp.odometry"): "baselines.angle's static fold prior uses odometry.sceneflow's "
-                                           "Doppler ego velocity",
     ("mmemp.datasets", "mmemp.models"): "datasets.mmemp_layout's export reads label matrices with models.labels",
 }
 

@@ -366,7 +366,7 @@ def static_scene_folds(bf: FftBeamformer, snapshots: np.ndarray, velocity_mps: n
     returning along different directions) are not one plane wave under any fold, and the test
     then picks a fold close to at random (``mmemp.baselines.dealias`` notes). Most of them are
     static. So the radar velocity is fitted to the frame's tested velocities (RANSAC, then
-    least squares: ``mmemp.odometry.sceneflow.doppler_ego_velocity``); every point whose cell
+    least squares: ``mmemp.baselines.ego_velocity.doppler_ego_velocity``); every point whose cell
     velocity matches the static prediction ``u . v_radar`` at some fold within ``margin_mps +
     angle_sigma_rad |u x v_radar|`` (what an angle error of ``angle_sigma_rad`` moves it by) gets
     that fold as its velocity fold. If the test had left it at fold 0 (ambiguous) it is also
@@ -394,7 +394,7 @@ def static_scene_folds(bf: FftBeamformer, snapshots: np.ndarray, velocity_mps: n
     Returns:
         AngleEstimates with the folds (and their angles) of the static points replaced.
     """
-    from mmemp.odometry.sceneflow import doppler_ego_velocity
+    from mmemp.baselines.ego_velocity import doppler_ego_velocity
 
     if len(est.fold) < min_points:
         return est

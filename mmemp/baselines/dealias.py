@@ -57,7 +57,7 @@ Measured, ray-traced (``simtest radar scenes/highway.toml -o runs/hw --frames 3`
 scored against the strongest truth path within a bin of its cell. Single-bounce cells: fold
 right 0.994 of 355 unaliased and 0.748 of 318 aliased ones (the rest kept at 0); at margin
 1.5 dB 0.977 and 0.805, at 2.5 dB 0.997 and 0.629. Multipath-dominated cells: 0.67 and 0.31.
-The Doppler ego velocity (RANSAC, ``mmemp.odometry.sceneflow.doppler_ego_velocity``) of the
+The Doppler ego velocity (RANSAC, ``mmemp.baselines.ego_velocity.doppler_ego_velocity``) of the
 three frames is off by 0.35-0.70 m/s with the folds and 23-31 m/s without them. On the CI store
 (``mmemp.regress``: urban, ego 5 m/s, nothing aliased) the test keeps fold 0 for 0.993 of the
 single-bounce cells and 0.917 of the multipath ones; the frame-level static prior
