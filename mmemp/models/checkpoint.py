@@ -23,8 +23,8 @@ from typing import Any
 import torch
 
 from mmemp.errors import MmempError
-from mmemp.safeload import first_line, torch_load
 from mmemp.models.networks import UNetGenerator
+from mmemp.safeload import first_line, torch_load
 
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "GeneratorCheckpoint", "checkpoint_meta", "first_line",
            "load_generator", "save_generator", "torch_load"]
