@@ -282,3 +282,19 @@ def test_loader_reads_the_motion_switches_and_refuses_a_bad_one_in_one_line(tmp_
     out = subprocess.run([str(Path(".venv/bin/simtest").resolve()), "check", str(bad)], capture_output=True, text=True)
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
     assert "intra_frame_motion" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_ghost_labels_energy_follows_the_stores_migration_switch():
+    """The Radar-Ghost labeller's per-path energy is the cell truth's, with migration when the store had it."""
+    from mmemp.datasets.ghost_dataset import path_cell_energy
+    from simtest.truth.radar import path_truth
+
+    p = load_preset("default")
+    paths = RadarPaths.concat([target(r, v, p) for r, v in ((12.3, 30.0), (30.7, -22.0))])
+    want = cell_energy(paths, p)
+    pt = path_truth(paths, p, np.eye(4))
+    r, d = np.nonzero(want > want.max() * 1e-3)
+    got = path_cell_energy(pt, p, r, d, migrate=True).sum(0) * p.n_virtual
+    assert np.allclose(got, want[r, d], rtol=1e-3, atol=want.max() * 1e-6)
+    frozen = path_cell_energy(pt, p, r, d).sum(0) * p.n_virtual
+    assert np.abs(frozen - want[r, d]).max() > want.max() * 1e-2  # half a bin of migration is not negligible

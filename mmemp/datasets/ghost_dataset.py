@@ -87,29 +87,19 @@ class GhostLabels:
         self.surface_id = np.full(n, -1, np.int16)
 
 
-def _path_bins(paths, preset) -> tuple[np.ndarray, np.ndarray]:
-    """Fractional (range bin, centred Doppler bin) [P] of PathTruth paths (as simtest.truth.radar.path_bins)."""
-    from scipy.constants import speed_of_light
-
-    tau = 2.0 * np.asarray(paths.range_m, np.float64) / speed_of_light
-    f_d = 2.0 * np.asarray(paths.radial_velocity_mps, np.float64) / preset.wavelength_m
-    beta_r = (preset.slope_hz_per_s * tau - f_d) * preset.samples_per_chirp / preset.sample_rate_hz
-    beta_d = f_d * preset.chirps_per_tx * preset.chirp_repetition_s + preset.chirps_per_tx // 2
-    return beta_r, beta_d
-
-
-def path_cell_energy(paths, preset, range_bin: np.ndarray, doppler_bin: np.ndarray) -> np.ndarray:
+def path_cell_energy(paths, preset, range_bin: np.ndarray, doppler_bin: np.ndarray,
+                     migrate: bool = False) -> np.ndarray:
     """[P, N] per-channel energy [W] of each path in each of N cells: ``power_w`` times its RD kernel there.
 
     Summed over single-bounce (multipath) paths and times the channel count, this is the cell
-    truth's ``energy_real_w`` (``energy_multipath_w``) of :mod:`simtest.truth.radar`.
+    truth's ``energy_real_w`` (``energy_multipath_w``) of :mod:`simtest.truth.radar`. ``migrate``:
+    the store was made with ``[solver] intra_frame_motion`` (its manifest says so), so a path's
+    range migrates across the chirps and its kernel is the truth's non-separable one.
     """
     from simtest.truth.radar import path_cell_kernel
 
-    # the truth's own kernel (with [solver] intra_frame_motion a path's range migrates across the
-    # chirps and its kernel is not separable; stores made with it need migrate=True)
     return np.asarray(paths.power_w, np.float64)[:, None] * path_cell_kernel(
-        paths.range_m, paths.radial_velocity_mps, preset, range_bin, doppler_bin)
+        paths.range_m, paths.radial_velocity_mps, preset, range_bin, doppler_bin, migrate=migrate)
 
 
 def _azimuth_resolution_rad(preset) -> float:
@@ -118,7 +108,8 @@ def _azimuth_resolution_rad(preset) -> float:
     return preset.wavelength_m / aperture
 
 
-def ghost_labels(cloud, paths, preset, T_world_radar: np.ndarray, kinds: list[str], main_id: int | None) -> GhostLabels:
+def ghost_labels(cloud, paths, preset, T_world_radar: np.ndarray, kinds: list[str], main_id: int | None,
+                 migrate: bool = False) -> GhostLabels:
     """Exact Radar-Ghost-Dataset labels of one frame's detections (module notes, steps 1-4).
 
     Args:
@@ -128,13 +119,14 @@ def ghost_labels(cloud, paths, preset, T_world_radar: np.ndarray, kinds: list[st
         T_world_radar: [4, 4] radar pose (for the paths' apparent positions).
         kinds: object kind per object id (``static``, ``car``, ``pedestrian``, ...).
         main_id: the main object's id (None: no main object).
+        migrate: the store was made with ``[solver] intra_frame_motion`` (:func:`path_cell_energy`).
     """
     n = len(cloud)
     out = GhostLabels(n)
     if n == 0:
         return out
     static = np.array([k not in CLASS_CODES for k in kinds] + [True])  # index -1 -> True
-    e = path_cell_energy(paths, preset, cloud.range_bin, cloud.doppler_bin)
+    e = path_cell_energy(paths, preset, cloud.range_bin, cloud.doppler_bin, migrate=migrate)
     T = np.asarray(T_world_radar, np.float64)
     app = (np.asarray(paths.apparent_position_world_m, np.float64) - T[:3, 3]) @ T[:3, :3]
     u_path = app / np.maximum(np.linalg.norm(app, axis=1, keepdims=True), 1e-9)
@@ -237,11 +229,12 @@ def export_ghost(data: str | Path, points: str | Path, out: str | Path, main_obj
     preset = reader.preset
     T_ego_radar = np.asarray(reader.manifest["T_ego_radar"], np.float64)
     noise_w = truth_noise_power_w(preset)
+    migrate = bool(reader.manifest.get("solver", {}).get("intra_frame_motion", False))
     rows = []
     for i in progress_bar(pdir.frames, len(pdir.frames), "export ghost", progress):
         cloud, _ = pdir.load(i)
         cloud = label_points(cloud, reader.cells(i), noise_w)
-        lab = ghost_labels(cloud, reader.paths(i), preset, reader.T_world_radar(i), kinds, main_id)
+        lab = ghost_labels(cloud, reader.paths(i), preset, reader.T_world_radar(i), kinds, main_id, migrate)
         xyz = np.asarray(cloud.xyz_m, np.float64)
         xyz_cc = xyz @ T_ego_radar[:3, :3].T + T_ego_radar[:3, 3]
         t = reader.time_s(i)
