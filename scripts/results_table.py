@@ -139,6 +139,12 @@ def ablation_study_row(a: dict, recipe: dict | None = None) -> str:
                  == (store, method, refined, truth))["stats"]["rpcdl_pct"]
         return "-" if r["mean"] is None else f"{r['mean']:.1f}" + ("" if r["std"] is None else f" ± {r['std']:.1f}")
 
+    def mean(method, truth):
+        return next(r for r in a["rows"] if (r["store"], r["method"], r["refinement"], r["truth"])
+                    == (store, method, False, truth))["stats"]["rpcdl_pct"]["mean"]
+
+    below = [t for t in ("camera", "radar")
+             if max(mean("dvir", t), mean("conventional", t)) < mean("os-cfar", t)]
     parts = []
     for truth, label in (("camera", "camera-feature truth (the paper's protocol)"), ("radar", "exact radar truth")):
         parts.append(f"{label}: RPCDL with DVIR labels {rp('dvir', False, truth)} % (refined "
@@ -147,15 +153,27 @@ def ablation_study_row(a: dict, recipe: dict | None = None) -> str:
                      f"({rp('truth', True, truth)}), OS-CFAR {rp('os-cfar', False, truth)} %")
     if a.get("small"):
         epochs = ((recipe or {}).get("small", {}).get("train", {}) or {}).get("epochs")
+        full = _load("reports/ablation/ablation.json")
+        ran = full is not None and full.get("study") == "ablation" and not full.get("small")
         head = (f"**small recipe** (the first {a['frames']} frames of each drive, {len(a['sequences']['train'])} "
-                f"training drives" + ("" if epochs is None else f", {epochs} epochs") + "; the full recipe has not "
-                "been run), ")
+                f"training drives" + ("" if epochs is None else f", {epochs} epochs") + "; "
+                + ("a check that the pipeline runs, not a result: its verdicts differ from the full recipe's "
+                   "above" if ran else "the full recipe has not been run") + "), ")
     else:
         head = ""
+    # where the paper's DVIR > conventional ordering (RPCDL) holds, by truth
+    holds = {t["truth"] for t in a["tests"] if t["store"] == store and t["metric"] == "rpcdl_pct"
+             and t["claim"].startswith("DVIR labels beat conventional labels") and t["verdict"] == "holds"}
+    every = {t["truth"] for t in a["tests"] if t["store"] == store and t["metric"] == "rpcdl_pct"
+             and t["claim"].startswith("DVIR labels beat conventional labels")}
+    where = ("under neither truth" if not holds else "under both truths" if holds == every
+             else f"under {' and '.join(sorted(holds))} truth only")
     return (head + f"test split ({store}), {len(a['seeds'])} seeds per label source, thresholds fixed on "
             "validation: " + "; ".join(parts) + ". DVIR > conventional, paired per frame on RPCDL (unrefined and "
             f"refined, both truths): {_verdicts(a, store, 'DVIR labels beat conventional labels', 'rpcdl_pct')}, "
-            "so the paper's ordering appears under neither truth; refinement raising RPCDL: "
+            f"so the paper's ordering appears {where}"
+            + (f", while both VI-label generators stay below OS-CFAR under {' and '.join(below)} truth"
+               if below else "") + "; refinement raising RPCDL: "
             f"{_verdicts(a, store, 'refinement improves', 'rpcdl_pct')} (it only removes points), lowering Chamfer: "
             f"{_verdicts(a, store, 'refinement improves', 'chamfer_m')}. The paper reports 74.39 / 78.64 (DVIR) "
             "against 59.07 / 68.68 (conventional)")
