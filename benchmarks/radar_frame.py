@@ -28,6 +28,9 @@ def main() -> None:
     from dataclasses import replace
 
     args = sys.argv[1:]
+    if {"-h", "--help"} & set(args):
+        print(__doc__)
+        return
     preset = None
     if "--preset" in args:
         i = args.index("--preset")
