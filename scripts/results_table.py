@@ -306,7 +306,8 @@ def calibration_rows() -> list[tuple[str, str, str]]:
                f"{rec['start'][cp]:g} dBm): {rec['fitted'][sc]:.3f} ({100 * rec['relative_error'][sc]:.0f} % off, the "
                f"Monte-Carlo noise of the target's statistics) and {rec['fitted'][cp]:.2f} dBm in "
                f"{len(r['history'])} simulated steps, loss {r['loss_start']:.1f} -> {r['loss_fitted']:.2f} dB²; "
-               f"{r['seconds_per_iteration']:.1f} s per step (goal 5 s, not met)")
+               f"{r['seconds_per_iteration']:.1f} s per step (goal 5 s, "
+               + ("met" if r["seconds_per_iteration"] <= 5 else "not met") + ")")
         if g:
             ans += (f"; Dr.Jit gradient against a central difference at the start point "
                     f"{100 * g['relative_error']:.1f} % apart (goal 5 %, not met there: with the facade returns near "

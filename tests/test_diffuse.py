@@ -171,3 +171,19 @@ def test_street_canyon_coherent_rdm_converges():
     assert float(last["coherent_median_db"]) <= 0.5
     assert float(last["coherent_p90_db"]) <= 1.5
     assert float(last["energy_median_db"]) <= 0.5
+
+
+def test_unique_rows_equals_numpy_unique_and_survives_hash_collisions(monkeypatch):
+    import simtest.radar.scatterers as sc
+
+    rng = np.random.default_rng(3)
+    for n, k in ((1, 1), (7, 3), (2000, 11), (5000, 5)):
+        keys = rng.integers(-4, 4, size=(n, k)).astype(np.int64)
+        keys = np.concatenate([keys, keys[: n // 2]])
+        want_u, want_i = np.unique(keys, axis=0, return_inverse=True)
+        got_u, got_i = sc.unique_rows(keys)
+        assert np.array_equal(got_u, want_u) and np.array_equal(got_i, want_i.reshape(-1))
+    # every row hashing alike: the check finds the clash and falls back to np.unique
+    monkeypatch.setattr(sc, "hash_rows", lambda keys, seed: np.zeros(len(keys), np.uint64))
+    got_u, got_i = sc.unique_rows(keys)
+    assert np.array_equal(got_u, want_u) and np.array_equal(got_i, want_i.reshape(-1))

@@ -29,7 +29,7 @@ import numpy as np
 from simtest.calibrate.params import Kind, Param, material_objects
 from simtest.errors import UsageError
 from simtest.radar.paths import RadarPaths
-from simtest.radar.scatterers import DIFFUSE, merge_diffuse
+from simtest.radar.scatterers import DIFFUSE, merge_diffuse, unique_rows
 from simtest.scenario import Shape
 from simtest.scenario.loader import DiffuseModel
 
@@ -229,7 +229,7 @@ def _merge_with_map(paths: RadarPaths, poses: dict, cell_m: float, seed: int):
     q = np.floor(local / cell_m).astype(np.int64)
     q[d.interaction_types != DIFFUSE] = 0
     keys = np.concatenate([d.objects.astype(np.int64), d.interaction_types.astype(np.int64), q.reshape(P, -1)], axis=1)
-    _, inv = np.unique(keys, axis=0, return_inverse=True)
+    _, inv = unique_rows(keys)
     cell_of[np.flatnonzero(diffuse)] = inv.reshape(-1)
     E = np.bincount(inv.reshape(-1), weights=np.abs(d.a) ** 2)
     if len(merged) != n_direct + len(E) or not np.allclose(np.sqrt(E), merged.a[n_direct:].real, rtol=1e-12):

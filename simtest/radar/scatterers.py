@@ -45,6 +45,30 @@ def hash_rows(keys: np.ndarray, seed: int) -> np.ndarray:
     return h
 
 
+def unique_rows(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(keys, axis=0, return_inverse=True)`` for [N, K] int64 keys, the same result, faster.
+
+    ``np.unique`` with ``axis=0`` sorts the N rows as structured records (about 1 s for the 1e6
+    diffuse rays of a frame). Here the rows are grouped by a 64-bit hash (a 1-D sort), every row is
+    checked against its group's first row (a collision falls back to ``np.unique``), and only the
+    unique rows are put in lexicographic order, the order ``np.unique`` gives, so the merged paths
+    and every store stay bit-identical.
+    """
+    keys = np.ascontiguousarray(keys, dtype=np.int64)
+    if len(keys) == 0:
+        return np.unique(keys, axis=0, return_inverse=True)
+    _, first, group = np.unique(hash_rows(keys, 0), return_index=True, return_inverse=True)
+    group = group.reshape(-1)
+    if not np.array_equal(keys, keys[first][group]):
+        uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+        return uniq, inv.reshape(-1)
+    reps = keys[first]
+    order = np.lexsort(reps.T[::-1])          # lexicographic, first column most significant
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    return reps[order], rank[group]
+
+
 def merge_diffuse(paths: RadarPaths, object_poses: dict[int, np.ndarray], cell_m: float, seed: int) -> RadarPaths:
     """Merge the diffuse paths of ``paths`` into fixed scatterer cells (see module doc).
 
@@ -64,8 +88,7 @@ def merge_diffuse(paths: RadarPaths, object_poses: dict[int, np.ndarray], cell_m
     q[d.interaction_types != DIFFUSE] = 0  # specular points follow from the diffuse ones
     keys = np.concatenate([d.objects.astype(np.int64), d.interaction_types.astype(np.int64),
                            q.reshape(P, -1)], axis=1)
-    uniq, inv = np.unique(keys, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uniq, inv = unique_rows(keys)
     n = len(uniq)
     e = np.abs(d.a) ** 2
     E = np.bincount(inv, weights=e, minlength=n)
