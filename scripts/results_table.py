@@ -386,7 +386,8 @@ def table() -> str:
              "reaches its feet's speed (`tests/test_intraframe_motion.py`). With the default ray-sampled diffuse "
              "model the coherent per-cell RDM depends on the ray count (speckle) while the per-cell energy "
              "converges; the opt-in fixed-scatterer model (`[solver] diffuse_model = \"scatterers\"`) makes the "
-             "coherent RDM converge too (`benchmarks/solver_convergence.py`, `docs/truth.md`; motion: `docs/motion.md`)",
+             "coherent RDM converge too (`benchmarks/solver_convergence.py`, `docs/truth.md`; motion: "
+             "`docs/motion.md`)",
              "[`reports/example/`](reports/example/README.md)")]
     rows += (refine_rows() + localisation_rows() + generator_rows() + label_density_rows() + ablation_rows()
              + dvir_rows() + colmap_rows() + real_rows() + calibration_rows())

@@ -263,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="`mmemp reconstruct` output (OUT or OUT/recon) to add: dynamic features vs truth (repeatable)")
     p.add_argument("--save", metavar="FILE.rrd", help="write the recording to this file instead of spawning a viewer")
     p.set_defaults(func=_cmd_view)
-    p = sub.add_parser("calibrate", help="fit material and hardware parameters of a scene to a target store or real frames")
+    p = sub.add_parser("calibrate",
+                       help="fit material and hardware parameters of a scene to a target store or real frames")
     p.add_argument("scene", help="scene file")
     p.add_argument("--target", required=True, help="target: a sequence store or a directory of real frames")
     p.add_argument("-o", "--output", required=True, help="output directory (fitted TOML fragment, figures, JSON)")
@@ -273,7 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=1.0, help="multiplier of every parameter's step size (default 1)")
     p.add_argument("--frames", type=int, help="frames simulated per step (default: the target's, at most the scene's)")
     p.add_argument("--rays", type=int, help="rays per frame (default: the scene's samples_per_src)")
-    p.add_argument("--stats", help="comma-separated loss statistics (default: range_median,range_energy,floor_quantiles)")
+    p.add_argument("--stats",
+                   help="comma-separated loss statistics (default: range_median,range_energy,floor_quantiles)")
     p.add_argument("--reflector", action="append", default=[], metavar="R0:R1",
                    help="range window [m] whose power is a statistic (repeatable)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -358,8 +358,8 @@ def run(recipe: Recipe) -> dict:
     missing = [s.name for s in test if not (stores / s.name / "manifest.json").exists()]
     if missing:
         raise MmempError(f"{recipe.report_dir / 'study.toml'}: [stores] no store for {', '.join(missing)} under the "
-                         f"stores folder; make them with `mmemp study reports/refine/study.toml --data DIR` (its data step) and point `stores` "
-                         f"(or --data) at DIR")
+                         "stores folder; make them with `mmemp study reports/refine/study.toml --data DIR` (its data "
+                         "step) and point `stores` (or --data) at DIR")
     flow = FlowModel.load(flow_path)
     clf = GhostClassifier.load(clf_path)
     key = {"version": VERSION, "points": points, "seeds": list(seeds), "flow": _digest(Path(flow_path)),
@@ -448,8 +448,9 @@ def _protocol_lines(results: dict, recipe: Recipe) -> list[str]:
                            "report); per-frame error: translation of `inv(T_true) T_est` of each consecutive pair; "
                            "paired Wilcoxon signed-rank tests against `raw` under the same estimator, over drives "
                            "(ATE) and over frames"),
-               ("Data", "DATA is the folder of the refinement stores (the data step of `mmemp study reports/refine/study.toml --data DATA`); "
-                        "per-drive results are cached under DATA/localisation/")])
+               ("Data", "DATA is the folder of the refinement stores (the data step of `mmemp study "
+                        "reports/refine/study.toml --data DATA`); per-drive results are cached under "
+                        "DATA/localisation/")])
 
 
 def write(results: dict, recipe: Recipe) -> None:

@@ -1,8 +1,8 @@
 """The fit: L-BFGS-B on the named parameters, one simulated step per evaluation.
 
 A step simulates the chosen frames of the scene with the current parameters (rays traced
-again, with the same samples: the fitted materials' proposal is fixed), computes the statistics of :mod:`simtest.calibrate.stats`
-and the loss against the target's, and its gradient: material parameters from Dr.Jit
+again, with the same samples: the fitted materials' proposal is fixed), computes the statistics
+of :mod:`simtest.calibrate.stats` and the loss against the target's, and its gradient: material parameters from Dr.Jit
 (:mod:`simtest.calibrate.solve`), hardware parameters by central differences of the loss with
 the step's paths and random draws held fixed. The noise of the fit is drawn from its own seed
 (``noise_seed``), not the target's: a simulated target's noise is as unknown to the fit as a
