@@ -29,7 +29,7 @@ import numpy as np
 from simtest.calibrate.params import Kind, Param, material_objects
 from simtest.errors import UsageError
 from simtest.radar.paths import RadarPaths
-from simtest.radar.scatterers import DIFFUSE, merge_diffuse, unique_rows
+from simtest.radar.scatterers import merge_diffuse_cells
 from simtest.scenario import Shape
 from simtest.scenario.loader import DiffuseModel
 
@@ -211,30 +211,9 @@ def _convert_index(sp, traced: RadarPaths) -> np.ndarray:
 
 
 def _merge_with_map(paths: RadarPaths, poses: dict, cell_m: float, seed: int):
-    """merge_diffuse(paths) and, per row of ``paths``, its merged cell (-1: kept as is); rows kept first."""
-    merged = merge_diffuse(paths, poses, cell_m, seed)
-    diffuse = (paths.interaction_types == DIFFUSE).any(axis=1)
-    cell_of = np.full(len(paths), -1, dtype=np.int64)
-    n_direct = int((~diffuse).sum()) if (diffuse.any() and cell_m > 0) else len(paths)
-    if n_direct == len(paths):
-        return merged, cell_of, n_direct
-    # the cell keys of merge_diffuse, so each ray knows the merged path it feeds
-    d = paths.select(diffuse)
-    P, D = d.interaction_types.shape
-    local = np.zeros((P, D, 3))
-    for oid, T in poses.items():
-        m = d.objects == oid
-        if m.any():
-            local[m] = (d.vertices_world_m[m] - T[:3, 3]) @ T[:3, :3]
-    q = np.floor(local / cell_m).astype(np.int64)
-    q[d.interaction_types != DIFFUSE] = 0
-    keys = np.concatenate([d.objects.astype(np.int64), d.interaction_types.astype(np.int64), q.reshape(P, -1)], axis=1)
-    _, inv = unique_rows(keys)
-    cell_of[np.flatnonzero(diffuse)] = inv.reshape(-1)
-    E = np.bincount(inv.reshape(-1), weights=np.abs(d.a) ** 2)
-    if len(merged) != n_direct + len(E) or not np.allclose(np.sqrt(E), merged.a[n_direct:].real, rtol=1e-12):
-        raise RuntimeError("diffuse cells differ from merge_diffuse; update _merge_with_map")
-    return merged, cell_of, n_direct
+    """merge_diffuse(paths), per row of ``paths`` its merged cell (-1: kept as is), and the kept rows' count."""
+    merged, cell_of = merge_diffuse_cells(paths, poses, cell_m, seed)
+    return merged, cell_of, int((cell_of < 0).sum())
 
 
 def _merge_adjoint(paths: RadarPaths, g_merged: np.ndarray, cell_of: np.ndarray, n_direct: int) -> np.ndarray:

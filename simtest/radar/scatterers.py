@@ -74,9 +74,20 @@ def merge_diffuse(paths: RadarPaths, object_poses: dict[int, np.ndarray], cell_m
 
     ``object_poses``: scenario object id -> T_world_object [4, 4] at this frame's time.
     """
+    return merge_diffuse_cells(paths, object_poses, cell_m, seed)[0]
+
+
+def merge_diffuse_cells(paths: RadarPaths, object_poses: dict[int, np.ndarray], cell_m: float,
+                        seed: int) -> tuple[RadarPaths, np.ndarray]:
+    """:func:`merge_diffuse`, and per row of ``paths`` the merged cell it feeds ([P] int64, -1: kept as is).
+
+    The merged paths hold the kept (non-diffuse) rows first, in their order, then one path per cell,
+    so cell c is merged path ``n_kept + c`` (what an adjoint through the merge needs).
+    """
+    cell_of = np.full(len(paths), -1, dtype=np.int64)
     diffuse = (paths.interaction_types == DIFFUSE).any(axis=1)
     if not diffuse.any() or cell_m <= 0:
-        return paths
+        return paths, cell_of
     d = paths.select(diffuse)
     P, D = d.interaction_types.shape
     local = np.zeros((P, D, 3))
@@ -112,4 +123,5 @@ def merge_diffuse(paths: RadarPaths, object_poses: dict[int, np.ndarray], cell_m
         interaction_types=d.interaction_types[strongest], objects=d.objects[strongest],
         vertices_world_m=np.stack([wmean(d.vertices_world_m[:, k]) for k in range(D)], axis=1),
         carrier_phase_rad=phase)
-    return RadarPaths.concat([paths.select(~diffuse), merged])
+    cell_of[np.flatnonzero(diffuse)] = inv
+    return RadarPaths.concat([paths.select(~diffuse), merged]), cell_of
