@@ -57,3 +57,13 @@ def tiny_radar_store(tmp_path_factory) -> Path:
     scene = root / "scene.toml"
     scene.write_text(scene_toml(TINY_OBJECTS, frames={"count": 2, "period_s": 0.1}))
     return simulate_radar(load_scene(scene), root / "store", progress=False)
+
+
+def generated_store(tmp_path_factory, name: str, scene: str) -> Path:
+    """A store that ``simtest generate`` makes from the scene text ``scene``, in a fresh folder ``name``."""
+    from simtest.pipeline import generate
+    from simtest.scenario import load_scene
+
+    d = tmp_path_factory.mktemp(name)
+    (d / "scene.toml").write_text(scene)
+    return generate(load_scene(d / "scene.toml"), d / "store", progress=False)

@@ -70,12 +70,9 @@ material = "wood"
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
-    from simtest.pipeline import generate
-    from simtest.scenario import load_scene
+    from conftest import generated_store
 
-    d = tmp_path_factory.mktemp("colmap")
-    (d / "scene.toml").write_text(SCENE)
-    return generate(load_scene(d / "scene.toml"), d / "store", progress=False)
+    return generated_store(tmp_path_factory, "colmap", SCENE)
 
 
 @pytest.fixture(scope="module")

@@ -88,12 +88,9 @@ def _settings() -> ld.Settings:
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> Path:
-    from simtest.pipeline import generate
-    from simtest.scenario import load_scene
+    from conftest import generated_store
 
-    d = tmp_path_factory.mktemp("label_density")
-    (d / "scene.toml").write_text(SCENE)
-    return generate(load_scene(d / "scene.toml"), d / "store", progress=False)
+    return generated_store(tmp_path_factory, "label_density", SCENE)
 
 
 @pytest.fixture(scope="module")

@@ -70,12 +70,9 @@ speeds_mps = 8.0
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
-    from simtest.pipeline import generate
-    from simtest.scenario import load_scene
+    from conftest import generated_store
 
-    d = tmp_path_factory.mktemp("dvir")
-    (d / "scene.toml").write_text(SCENE)
-    return generate(load_scene(d / "scene.toml"), d / "store", progress=False)
+    return generated_store(tmp_path_factory, "dvir", SCENE)
 
 
 def test_cli_writes_points_labels_and_summary(store, tmp_path, capsys):
