@@ -134,14 +134,16 @@ def ablation_study_row(a: dict, recipe: dict | None = None) -> str:
     """The answer from a Table I made by ``mmemp study reports/ablation/study.toml`` (both truths, seeds, tests)."""
     store = next(iter(a["runs"]))
 
+    def rpcdl(method, refined, truth) -> dict:
+        return next(r for r in a["rows"] if (r["store"], r["method"], r["refinement"], r["truth"])
+                    == (store, method, refined, truth))["stats"]["rpcdl_pct"]
+
     def rp(method, refined, truth):
-        r = next(r for r in a["rows"] if (r["store"], r["method"], r["refinement"], r["truth"])
-                 == (store, method, refined, truth))["stats"]["rpcdl_pct"]
+        r = rpcdl(method, refined, truth)
         return "-" if r["mean"] is None else f"{r['mean']:.1f}" + ("" if r["std"] is None else f" ± {r['std']:.1f}")
 
     def mean(method, truth):
-        return next(r for r in a["rows"] if (r["store"], r["method"], r["refinement"], r["truth"])
-                    == (store, method, False, truth))["stats"]["rpcdl_pct"]["mean"]
+        return rpcdl(method, False, truth)["mean"]
 
     below = [t for t in ("camera", "radar")
              if max(mean("dvir", t), mean("conventional", t)) < mean("os-cfar", t)]
