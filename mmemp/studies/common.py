@@ -27,7 +27,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from mmemp.studies.recipe import PROJECT_ROOT, Recipe, RecipeError
+from mmemp.studies.recipe import Recipe, RecipeError
 
 __all__ = ["PAPER_TABLE_I", "campaign_stores", "fmt_mean_std", "generator_run", "index_stores", "log", "mean_std",
            "moving_coverage", "paired_test", "protocol_header", "split_stores", "store_complete", "timed"]
@@ -314,9 +314,3 @@ def protocol_header(recipe: Recipe, title: str, *, sequences: dict[str, Sequence
           f"under DATA, default `~/.cache/mmemp-studies/{recipe.name}{'-small' if recipe.small else ''}`; a second "
           "run reuses them).", ""]
     return L
-
-
-def project_path(path: str | Path) -> Path:
-    """A path relative to the project root (as recipes write them) made absolute."""
-    p = Path(path)
-    return p if p.is_absolute() else PROJECT_ROOT / p

@@ -72,11 +72,6 @@ def slow_time_s(preset: RadarPreset) -> np.ndarray:
     return (k[None, :] * preset.n_tx + m[:, None]) * preset.chirp_period_s
 
 
-def fast_time_s(preset: RadarPreset) -> np.ndarray:
-    """[samples_per_chirp] sample times within a chirp."""
-    return np.arange(preset.samples_per_chirp) / preset.sample_rate_hz
-
-
 ORDER_EPS = 1e-6  # accuracy of the migration orders, relative to the moving paths' amplitudes (module doc)
 
 
