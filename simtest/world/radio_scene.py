@@ -123,6 +123,10 @@ class RadioScene:
             add.append(so)
         self.scene.edit(add=add)
         self._by_sionna_id = {so.object_id: oid for oid, so in self._sionna.items()}
+        # Sionna object id -> our id, as a table: a path's shapes are looked up in one gather
+        self._lut = np.full(max(self._by_sionna_id, default=-1) + 1, -1, dtype=np.int32)
+        for sid, oid in self._by_sionna_id.items():
+            self._lut[sid] = oid
         arr = rt.PlanarArray(num_rows=1, num_cols=1, pattern="iso", polarization="V")
         self.scene.tx_array = arr
         self.scene.rx_array = arr
@@ -371,11 +375,12 @@ class RadioScene:
         shapes = np.asarray(paths.objects).reshape(depth, -1).T.astype(np.int64)
         verts = np.asarray(paths.vertices, dtype=np.float64).reshape(depth, -1, 3).transpose(1, 0, 2)
         objects = np.full(shapes.shape, -1, dtype=np.int32)
-        for sid, oid in self._by_sionna_id.items():
-            objects[(shapes == sid) & (inter != _SENSING) & (inter > 0)] = oid
         sensing = inter == _SENSING
-        for k, oid in enumerate(self._targets if targets is None else targets):
-            objects[(shapes == k) & sensing] = oid
+        mesh = (inter > 0) & ~sensing & (shapes >= 0) & (shapes < len(self._lut))
+        objects[mesh] = self._lut[shapes[mesh]]
+        ours = np.asarray(self._targets if targets is None else targets, dtype=np.int32)
+        hit = sensing & (shapes >= 0) & (shapes < len(ours))   # a sensing shape is the k-th target solved
+        objects[hit] = ours[shapes[hit]]
         # every target is solved with a unit RCS; the field scales with sqrt(sigma)
         rows, cols = np.nonzero(sensing)
         if len(rows):
