@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from simtest.config import NAME_RE, Table, read_toml_bytes
+from simtest.errors import ScenarioError
 from simtest.scenario import limits as L
 from simtest.scenario.rig import ACTOR_KINDS
 
@@ -216,6 +217,10 @@ def _assign_splits(top: Table, seqs: list[SequenceSpec], bases: tuple[Base, ...]
     for split in ("validation", "test") + (("train",) if rule is SplitRule.EXPLICIT else ()):
         if rule is SplitRule.SEED:
             groups[split] = set(s.raw(split, []) and _values_list(s, split, lambda tt, k: tt.int(k, min=0)))
+            seeds = {q.values["seed"] for q in seqs if "seed" in q.values}
+            for n in sorted(groups[split] - seeds if seeds else ()):  # no varied seed: refused below
+                s.fail(f"seed {n} is the seed of no sequence (seeds: {', '.join(map(str, sorted(seeds)[:8]))}"
+                       f"{', ...' if len(seeds) > 8 else ''}; see simtest campaign --dry-run)", split)
         else:
             groups[split] = set(s.raw(split, []) and _values_list(s, split, lambda tt, k: tt.name(k)))
             for n in sorted(groups[split] - names):
@@ -242,6 +247,22 @@ def _assign_splits(top: Table, seqs: list[SequenceSpec], bases: tuple[Base, ...]
     return out
 
 
+def _check_base_scene(bt: Table, scene: Path, rel: str) -> None:
+    """Refuse a ``[[base]] scene`` that is not a TOML scene file (the scene loader checks the rest of each variant)."""
+    try:
+        doc, _ = read_toml_bytes(scene)
+    except ScenarioError as exc:
+        bt.fail(f"{exc}; give a scene file (scenes/*.toml)", "scene")
+    missing = [t for t in ("scene", "frames") if not isinstance(doc.get(t), dict)]
+    if not isinstance(doc.get("radar"), dict) and not isinstance(doc.get("sensors"), dict):
+        missing.append("radar")  # the loader wants [radar] or [ego] with [sensors.radar]
+    if missing:
+        tables = [f"[{t}]" for t in missing]
+        listed = ", ".join(tables[:-1]) + " or " + tables[-1] if len(tables) > 1 else tables[0]
+        bt.fail(f"{rel!r} is not a scene file: it has no {listed} table; "
+                "give a scene file (scenes/*.toml)", "scene")
+
+
 def load_campaign(path: str | Path) -> Campaign:
     """Read, validate and expand a campaign file; every mistake is one :class:`ScenarioError` line."""
     path = Path(path)
@@ -258,8 +279,9 @@ def load_campaign(path: str | Path) -> Campaign:
         scene = (path.parent / rel).resolve()
         if not scene.is_file():
             bt.fail(f"scene file {rel!r} not found (paths are relative to the campaign file)", "scene")
+        _check_base_scene(bt, scene, rel)
         bname = bt.name("name", scene.stem)
-        if any(b.name == bname for b in bases):
+        if any(b.name == bname for b, _ in bases):
             bt.fail(f"base name {bname!r} is used twice; give each [[base]] its own name", "name")
         bt.done()
         bases.append((Base(bname, scene), rel))
