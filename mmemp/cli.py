@@ -139,7 +139,7 @@ def _cmd_report(args) -> int:
 # Stages that register their own subcommands (each module: ``add_commands(subparsers)``, light imports only).
 COMMAND_MODULES: tuple[str, ...] = ("mmemp.recon.cli", "mmemp.models.cli", "mmemp.refine.cli",
                                    "mmemp.studies.ablation", "mmemp.regress", "mmemp.datasets.cli",
-                                   "mmemp.studies.cli")
+                                   "mmemp.studies.cli", "mmemp.compare")
 
 
 def build_parser() -> argparse.ArgumentParser:
