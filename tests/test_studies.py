@@ -126,41 +126,54 @@ def test_every_shipped_recipe_loads_with_its_study_keys(tmp_path):
     assert s.get("data.frames", None, int) == 12 and s.seeds == (0, 1, 2)
 
 
-def test_table_i_aggregates_seeds_and_tests_the_papers_claims_per_frame(tmp_path):
-    """Fabricated per-frame figures with a known ordering: DVIR better than conventional on every frame under the
-    camera truth, identical under the radar truth; refinement changes nothing. The verdicts must say exactly that."""
-    from mmemp.studies.ablation import TRUTHS, _aggregate
+def test_table_i_aggregates_seeds_and_judges_the_papers_claims_per_drive(tmp_path):
+    """Fabricated per-frame figures with a known ordering: DVIR better than conventional by 5 points on every drive
+    under the camera truth, identical under the radar truth; refinement changes nothing. The drive-level verdicts
+    must say exactly that with 12 drives, and ``underpowered (1 drives)`` with one (however many frames agree)."""
+    from mmemp.studies.ablation import TRUTHS, _aggregate, metric_table, rejudge
 
     path = _recipe(tmp_path, 'study = "ablation"\nseeds = [0, 1, 2]\n')
     r = load_recipe(path, data_dir=tmp_path / "d")
     rng = np.random.default_rng(0)
-    base = rng.uniform(20, 40, 12)
 
-    def run(shift_camera: float, seed: int) -> dict:
+    def run(base, shift_camera: float, seed: int) -> dict:
         out = {}
         for refined in ("raw", "refined"):
             out[refined] = {}
             for truth in TRUTHS:
                 shift = shift_camera if truth == "camera" else 0.0
-                frames = {i: {"rpcdl_pct": base[i] + shift + 0.01 * seed, "chamfer_m": 1.0 - shift / 100,
-                              "modified_hausdorff_m": 2.0} for i in range(12)}
+                frames = {str(i): {"rpcdl_pct": base[i] + shift + 0.01 * seed, "chamfer_m": 1.0 - shift / 100,
+                                   "modified_hausdorff_m": 2.0 + 0.1 * base[i]} for i in range(len(base))}
                 out[refined][truth] = {"rpcdl_pct": float(np.mean([f["rpcdl_pct"] for f in frames.values()])),
                                        "frames": frames}
         return out
 
-    runs = {f"dvir_s{s}": run(5.0, s) for s in range(3)} | {f"conventional_s{s}": run(0.0, s) for s in range(3)}
-    rows, tests = _aggregate(r, {"store": runs}, ["conventional", "dvir"], [])
+    def study(n_drives: int) -> dict:
+        runs = {}
+        for d in range(n_drives):
+            base = rng.uniform(20, 40, 12)
+            runs[f"drive{d}"] = ({f"dvir_s{s}": run(base, 5.0, s) for s in range(3)}
+                                 | {f"conventional_s{s}": run(base, 0.0, s) for s in range(3)})
+        models = {f"{m}_s{s}": {"labels": m, "seed": s} for m in ("dvir", "conventional") for s in range(3)}
+        res = {"runs": runs, "models": models, "labels": {"sources": ["conventional", "dvir"]}}
+        return rejudge(res, metric_table(res))
+
+    res = study(12)
+    rows = _aggregate(r, {"store": res["runs"]["drive0"]}, ["conventional", "dvir"], [])
     dvir_cam = next(x for x in rows if (x["method"], x["refinement"], x["truth"]) == ("dvir", False, "camera"))
     assert dvir_cam["stats"]["rpcdl_pct"]["n"] == 3
-    assert dvir_cam["stats"]["rpcdl_pct"]["mean"] == pytest.approx(np.mean(base) + 5.01)
     assert dvir_cam["stats"]["rpcdl_pct"]["std"] == pytest.approx(0.01)
 
-    def verdict(claim, truth, metric):
-        return next(t for t in tests if (t["claim"], t["truth"], t["metric"]) == (claim, truth, metric))
+    def verdict(res, claim, truth, metric):
+        return next(t for t in res["tests"] if (t["claim"], t["truth"], t["metric"]) == (claim, truth, metric))
 
-    t = verdict("DVIR labels beat conventional labels", "camera", "rpcdl_pct")
-    assert t["verdict"] == "holds" and t["a_better_frames"] == 12 and t["median_diff"] == pytest.approx(5.0)
-    assert verdict("DVIR labels beat conventional labels", "camera", "chamfer_m")["verdict"] == "holds"
-    assert verdict("DVIR labels beat conventional labels", "radar", "rpcdl_pct")["verdict"] == \
-        "too few frames to test"  # no frame differs
-    assert verdict("refinement improves the dvir-label generator", "camera", "rpcdl_pct")["median_diff"] == 0
+    t = verdict(res, "DVIR labels beat conventional labels", "camera", "rpcdl_pct")
+    assert t["verdict"] == "holds" and t["a_better_drives"] == 12 and t["delta"] == pytest.approx(5.0)
+    assert (t["n_drives"], t["n_seeds"], t["n_frames"], t["family"]) == (12, {"dvir": 3, "conventional": 3}, 864, 24)
+    assert t["p_holm"] < 0.05 and t["ci"][0] > 0
+    assert verdict(res, "DVIR labels beat conventional labels", "camera", "chamfer_m")["verdict"] == "holds"
+    assert verdict(res, "DVIR labels beat conventional labels", "radar", "rpcdl_pct")["verdict"].startswith(
+        "no difference shown (MDE ")
+    assert verdict(res, "refinement improves the dvir-label generator", "camera", "rpcdl_pct")["delta"] == 0
+    one = study(1)
+    assert {t["verdict"] for t in one["tests"]} == {"underpowered (1 drives)"}

@@ -336,61 +336,87 @@ def _test_store(recipe, store: Path, models: dict[str, dict[str, Any]], cfar: li
     return runs
 
 
-def _per_frame_mean(runs: list[dict[int, dict[str, Any]]], key: str) -> dict[int, float | None]:
-    """Frame index -> the mean over runs of a per-frame figure (None where no run defines it)."""
-    out: dict[int, float | None] = {}
-    for i in sorted(set().union(*[set(r) for r in runs])):
-        v = [r[i][key] for r in runs if i in r and r[i].get(key) is not None]
-        out[i] = sum(v) / len(v) if v else None
-    return out
+def _aggregate(recipe, tested: dict[str, dict], sources: list[str], cfar: list[str]) -> list[dict]:
+    """Rows (store x method x refinement x truth, mean ± std over seeds)."""
+    from mmemp.studies.common import mean_std
 
-
-def _aggregate(recipe, tested: dict[str, dict], sources: list[str], cfar: list[str]) -> tuple[list, list]:
-    """Rows (method x refinement x truth, mean ± std over seeds) and the paired tests of the paper's claims."""
-    from mmemp.studies.common import mean_std, paired_test
-
-    rows, frames = [], {}
+    rows = []
     methods = [(s, [f"{s}_s{seed}" for seed in recipe.seeds], True) for s in sources] + [(c, [c], False) for c in cfar]
     for store, runs in tested.items():
         for method, members, learned in methods:
             for refined in (False, True):
                 for truth in TRUTHS:
                     figs = [runs[m]["refined" if refined else "raw"][truth] for m in members]
-                    row = {"store": store, "method": method, "learned": learned, "refinement": refined,
-                           "truth": truth, "runs": members,
-                           "stats": {k: mean_std([f.get(k) for f in figs]) for k in SUMMARY}}
-                    rows.append(row)
-                    frames[(store, method, refined, truth)] = {k: _per_frame_mean([f["frames"] for f in figs], k)
-                                                               for k, *_ in TESTED}
+                    rows.append({"store": store, "method": method, "learned": learned, "refinement": refined,
+                                 "truth": truth, "runs": members,
+                                 "stats": {k: mean_std([f.get(k) for f in figs]) for k in SUMMARY}})
+    return rows
+
+
+RESULTS_FILE = "ablation.json"
+
+
+def _method(name: str, refined: bool) -> str:
+    return f"{name} refined" if refined else name
+
+
+def metric_table(results: dict[str, Any]):
+    """The long table (drive = test store, frame, seed, method = label source or CFAR, `` refined`` appended)
+    of the per-frame figures in ``results["runs"]``; columns ``TRUTH:metric`` for both truths."""
+    from mmemp.stats import long_table
+
+    seeds = {f"{m['labels']}_s{m['seed']}": (m["labels"], int(m["seed"])) for m in results["models"].values()}
+    cols: dict[str, list] = {"drive": [], "frame": [], "seed": [], "method": [],
+                             **{f"{t}:{k}": [] for t in TRUTHS for k, *_ in TESTED}}
+    for store, runs in results["runs"].items():
+        for member, entry in runs.items():
+            name, seed = seeds.get(member, (member, -1))
+            for refined in (False, True):
+                per = entry["refined" if refined else "raw"]
+                frames = sorted({int(i) for t in TRUTHS for i in per[t]["frames"]})
+                for i in frames:
+                    cols["drive"].append(store)
+                    cols["frame"].append(i)
+                    cols["seed"].append(seed)
+                    cols["method"].append(_method(name, refined))
+                    for t in TRUTHS:
+                        f = per[t]["frames"].get(str(i), per[t]["frames"].get(i)) or {}
+                        for k, *_ in TESTED:
+                            cols[f"{t}:{k}"].append(f.get(k))
+    return long_table(**cols)
+
+
+def _claims(sources: list[str]) -> list[tuple[str, tuple[str, bool], tuple[str, bool]]]:
     claims = []
     if "dvir" in sources and "conventional" in sources:
         claims += [("DVIR labels beat conventional labels", ("dvir", False), ("conventional", False)),
                    ("DVIR labels beat conventional labels, both refined", ("dvir", True), ("conventional", True))]
-    claims += [(f"refinement improves the {s}-label generator", (s, True), (s, False)) for s in sources]
+    return claims + [(f"refinement improves the {s}-label generator", (s, True), (s, False)) for s in sources]
+
+
+def rejudge(results: dict[str, Any], table) -> dict[str, Any]:
+    """The paper's claims judged from the metric table (:func:`mmemp.studies.common.judge_claims`: drives the unit,
+    seeds replicates, Holm over the whole table); sets ``results["tests"]`` and returns ``results``.
+
+    A superseded frame-level p already in ``results["tests"]`` is kept beside each claim as ``frame_level_p``."""
+    from mmemp.stats import Claim
+    from mmemp.studies.common import code_version, judge_claims
+
+    old = {(t["claim"], t["truth"], t["metric"]): t.get("frame_level_p", t.get("p"))
+           for t in results.get("tests", [])}
+    plan, claims = [], []
+    for claim, (ma, ra), (mb, rb) in _claims(results["labels"]["sources"]):
+        for truth in TRUTHS:
+            for key, _, spec, higher in TESTED:
+                plan.append((claim, truth, key, ma, ra, mb, rb))
+                claims.append(Claim(_method(ma, ra), _method(mb, rb), f"{truth}:{key}", higher, name=claim, spec=spec))
     tests = []
-    for store in tested:
-        for claim, (ma, ra), (mb, rb) in claims:
-            for truth in TRUTHS:
-                for key, _, _, higher in TESTED:
-                    a, b = frames[(store, ma, ra, truth)][key], frames[(store, mb, rb, truth)][key]
-                    idx = sorted(set(a) & set(b))
-                    t = paired_test([a[i] for i in idx], [b[i] for i in idx])
-                    better = None if t["median_diff"] is None else (t["median_diff"] > 0) == higher
-                    if t["median_diff"] == 0:
-                        better = None
-                    tests.append({"store": store, "claim": claim, "truth": truth, "metric": key,
-                                  "a": {"method": ma, "refinement": ra}, "b": {"method": mb, "refinement": rb},
-                                  "higher_is_better": higher, "a_better": better, **t,
-                                  "verdict": _verdict(better, t["p"])})
-    return rows, tests
-
-
-def _verdict(a_better: bool | None, p: float | None) -> str:
-    if p is None:
-        return "too few frames to test"
-    if p >= 0.05:
-        return "no significant difference"
-    return "holds" if a_better else "reversed"
+    for (claim, truth, key, ma, ra, mb, rb), r in zip(plan, judge_claims(table, claims)):
+        tests.append({**r, "claim": claim, "truth": truth, "metric": key, "a": {"method": ma, "refinement": ra},
+                      "b": {"method": mb, "refinement": rb}, "frame_level_p": old.get((claim, truth, key))})
+    results["tests"] = tests
+    results["stats"] = {"unit": "drive", "seeds": "replicates (mmemp.stats)", "code_version": code_version()}
+    return results
 
 
 def run(recipe) -> dict[str, Any]:
@@ -401,7 +427,7 @@ def run(recipe) -> dict[str, Any]:
     from mmemp.models.labels import LabelSource
     from mmemp.recon.dvir import BEST_VARIANT, Variant
     from mmemp.split import load_split
-    from mmemp.studies.common import generator_run, log, split_stores, timed
+    from mmemp.studies.common import code_version, generator_run, log, split_stores, timed
 
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -450,7 +476,7 @@ def run(recipe) -> dict[str, Any]:
     tested = {}
     for n in names["test"]:
         tested[n] = _test_store(recipe, stores[n], models, cfar, timings)
-    rows, tests = _aggregate(recipe, tested, sources, cfar)
+    rows = _aggregate(recipe, tested, sources, cfar)
     wall = round(time.perf_counter() - t_start, 1)
     log(recipe, f"done in {wall:.0f} s")
     if fresh:
@@ -458,13 +484,14 @@ def run(recipe) -> dict[str, Any]:
     build = json.loads(build_file.read_text()) if build_file.is_file() else None
     first = next(iter(tested.values()))
     any_rule = next(iter(first.values()))["rule"]
-    return {"study": "ablation", "small": recipe.small, "split": split.name, "seeds": list(recipe.seeds),
-            "sequences": names, "frames": frames, "labels": {"sources": sources, "dvir_variant": variant},
-            "models": {k: {**m, "checkpoint": recipe.display(m["checkpoint"])} for k, m in models.items()},
-            "refine": any_rule, "cfar": cfar, "delta_m": recipe.get("evaluate.delta_m", 1.0, float),
-            "runs": {s: {m: {k: v for k, v in e.items()} for m, e in r.items()} for s, r in tested.items()},
-            "rows": rows, "tests": tests, "paper_table_i": PAPER_TABLE_I,
-            "timings_s": timings, "wall_s": wall, "build": build}
+    results = {"study": "ablation", "small": recipe.small, "split": split.name, "seeds": list(recipe.seeds),
+               "sequences": names, "frames": frames, "labels": {"sources": sources, "dvir_variant": variant},
+               "models": {k: {**m, "checkpoint": recipe.display(m["checkpoint"])} for k, m in models.items()},
+               "refine": any_rule, "cfar": cfar, "delta_m": recipe.get("evaluate.delta_m", 1.0, float),
+               "runs": {s: {m: {k: v for k, v in e.items()} for m, e in r.items()} for s, r in tested.items()},
+               "rows": rows, "paper_table_i": PAPER_TABLE_I, "code_version": code_version(),
+               "timings_s": timings, "wall_s": wall, "build": build}
+    return rejudge(results, metric_table(results))
 
 
 def _table_row(results: dict, store: str, method: str, refined: bool, truth: str) -> dict | None:
@@ -483,10 +510,11 @@ def write(results: dict[str, Any], recipe) -> None:
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from mmemp.studies.common import fmt_mean_std, protocol_header
+    from mmemp.studies.common import fmt_ci, fmt_mean_std, fmt_p, protocol_header, write_report_files
 
     out = recipe.report_dir
-    out.mkdir(parents=True, exist_ok=True)
+    timings = {k: results.pop(k) for k in ("timings_s", "wall_s", "build") if k in results}
+    write_report_files(out, metric_table(results), timings)
     (out / "ablation.json").write_text(json.dumps(results, indent=1, allow_nan=False) + "\n")
     seq = results["sequences"]
     frames = results["frames"]
@@ -502,7 +530,8 @@ def write(results: dict[str, Any], recipe) -> None:
                ("Generator thresholds", f"chosen on validation (best cell F1 against the run's own labels): {thr}"),
                ("Refinement", f"rule `{rule['rule']}` at {_fmt(rule['threshold'], '.3g')} with `{rule['transforms']}` "
                 "alignment (the shipped classifier's validation operating point); CFAR at its default Pfa"),
-               ("Wall time", _wall(results))])
+               ("Wall time", "in `timings.json` beside this page (no check compares it)"),
+               ("Code version", _version(results))])
     L += ["Both truths score every cloud: **camera** = camera corner features lifted with the exact depth image "
           "(the paper's protocol, the kind of sparse points that supervise its generator), **radar** = the exact "
           "radar-visible single-bounce cloud (docs/truth.md). Learned rows: mean ± sample std over the seeds "
@@ -533,19 +562,22 @@ def write(results: dict[str, Any], recipe) -> None:
     for r in results["paper_table_i"]:
         L.append(f"| {r['labels']} | {'yes' if r['refinement'] else 'no'} | {r['rpcdl_pct']:.2f} | "
                  f"{r['chamfer_m']:.3f} | {r['modified_hausdorff_m']:.3f} |")
-    L += ["", "## The paper's claims, tested per frame", "",
-          "Per frame, the figure averaged over the seeds; the two methods' frames paired; two-sided Wilcoxon "
-          "signed-rank test (p; '-' with fewer than 6 frames that differ). 'a better': frames where the claimed "
-          "winner is better / worse. A claim *holds* at p < 0.05 in the paper's direction.", "",
-          "| store | claim | truth | figure | median a - b | a better / worse frames | p | verdict |",
-          "|---|---|---|---|---:|---:|---:|---|"]
+    L += ["", "## The paper's claims, tested at the drive level", "",
+          "The unit is the drive (a test sequence); frames are averaged per drive and seeds are replicates whose "
+          "spread enters the test (`mmemp.stats`, docs/metrics.md): a sign-flip test over drive means and a t test "
+          "over the drive and seed variance, both must reject; CI: two-level (drive, seed) bootstrap, 95 %; Holm "
+          f"over the {len(results['tests'])} claims of this table. A claim *holds* when the Holm-adjusted p < 0.05 "
+          "and the CI excludes zero on the paper's side; one drive can never show that (*underpowered*). "
+          "'frame-level p': the superseded Wilcoxon over the frames of one drive, kept for comparison only.", "",
+          "| claim | truth | figure | a - b [95 % CI] | drives | seeds a / b | frames | p (Holm) | MDE | verdict "
+          "| frame-level p |", "|---|---|---|---:|---:|---:|---:|---:|---:|---|---:|"]
     spec = {k: s for k, _, s, _ in TESTED}
     for t in results["tests"]:
-        md = "-" if t["median_diff"] is None else format(t["median_diff"], "+" + spec[t["metric"]])
-        better, worse = ((t["a_better_frames"], t["b_better_frames"]) if t["higher_is_better"]
-                         else (t["b_better_frames"], t["a_better_frames"]))
-        L.append(f"| {t['store']} | {t['claim']} | {t['truth']} | {t['metric']} | {md} | {better} / {worse} | "
-                 f"{_p(t['p'])} | {t['verdict']} |")
+        sp = spec[t["metric"]]
+        seeds = " / ".join(str(v) for v in t["n_seeds"].values())
+        L.append(f"| {t['claim']} | {t['truth']} | {t['metric']} | {format(t['delta'], '+' + sp)} "
+                 f"{fmt_ci(t['ci'], sp)} | {t['n_drives']} | {seeds} | {t['n_frames']} | {fmt_p(t['p_holm'])} | "
+                 f"{_fmt(t['mde'], sp)} | {t['verdict']} | {fmt_p(t.get('frame_level_p'))} |")
     L += ["", "## Reading", ""] + _reading(results) + ["", "![Table I under both truths](ablation.png)", "",
           "## Models", "", "| model | labels | seed | threshold | validation F1 | validation AP |",
           "|---|---|---:|---:|---:|---:|"]
@@ -579,39 +611,37 @@ def write(results: dict[str, Any], recipe) -> None:
     plt.close(fig)
 
 
-def _wall(results: dict[str, Any]) -> str:
-    def steps(t: dict[str, float]) -> str:
-        return ", ".join(f"{k} {v:.0f} s" for k, v in t.items())
-
-    b = results.get("build")
-    first = "" if not b else f"built from nothing in {b['wall_s']:.0f} s ({steps(b['timings_s'])}); "
-    return first + f"this run {results['wall_s']:.0f} s ({steps(results['timings_s'])}), reusing what existed"
+def _version(results: dict[str, Any]) -> str:
+    run = (results.get("code_version") or {}).get("commit")
+    judged = ((results.get("stats") or {}).get("code_version") or {}).get("commit")
+    return (f"run at `{run[:12]}`" if run else "run before the code version was recorded") + (
+        f"; verdicts computed at `{judged[:12]}` from `metrics.parquet`" if judged else "")
 
 
 def _reading(results: dict[str, Any]) -> list[str]:
     """Per store and claim: the verdicts under each truth (RPCDL and Chamfer), then whether the paper's ordering
     appears under its protocol, under exact truth, both or neither, and the label coverage behind it."""
+    from mmemp.stats import HOLDS, verdict_kind
     from mmemp.studies.common import mean_std
 
     out = []
-    for store in results["runs"]:
-        claims = list(dict.fromkeys(t["claim"] for t in results["tests"] if t["store"] == store))
-        for claim in claims:
-            parts, holds = [], {}
-            for truth in TRUTHS:
-                ts = {t["metric"]: t for t in results["tests"]
-                      if (t["store"], t["claim"], t["truth"]) == (store, claim, truth)}
-                holds[truth] = ts.get("rpcdl_pct", {}).get("verdict") == "holds"
-                parts.append(f"{truth} truth: RPCDL {ts['rpcdl_pct']['verdict']} (p {_p(ts['rpcdl_pct']['p'])}), "
-                             f"Chamfer {ts['chamfer_m']['verdict']} (p {_p(ts['chamfer_m']['p'])})")
-            where = {(True, True): "under both truths", (True, False): "under the paper's protocol only (camera "
-                     "truth) and vanishes under exact truth", (False, True): "under exact truth only",
-                     (False, False): "under neither truth"}[(holds["camera"], holds["radar"])]
-            why = (" Refinement only removes points, so RPCDL (the share of truth points with a radar point within "
-                   "delta) cannot rise with it here, under either truth; what it can buy is distance (Chamfer, "
-                   "modified Hausdorff) and fewer ghosts." if claim.startswith("refinement") else "")
-            out.append(f"- {store}: *{claim}* -- {'; '.join(parts)}. In RPCDL the paper's ordering appears {where}."
-                       + why)
+    drives = ", ".join(results["runs"])
+    for claim in dict.fromkeys(t["claim"] for t in results["tests"]):
+        parts, holds = [], {}
+        for truth in TRUTHS:
+            ts = {t["metric"]: t for t in results["tests"] if (t["claim"], t["truth"]) == (claim, truth)}
+            v = ts.get("rpcdl_pct", {}).get("verdict")
+            holds[truth] = v is not None and verdict_kind(v) == HOLDS
+            parts.append(f"{truth} truth: RPCDL {ts['rpcdl_pct']['verdict']} (Holm p {_p(ts['rpcdl_pct']['p_holm'])}), "
+                         f"Chamfer {ts['chamfer_m']['verdict']} (Holm p {_p(ts['chamfer_m']['p_holm'])})")
+        where = {(True, True): "under both truths", (True, False): "under the paper's protocol only (camera "
+                 "truth) and vanishes under exact truth", (False, True): "under exact truth only",
+                 (False, False): "under neither truth"}[(holds["camera"], holds["radar"])]
+        why = (" Refinement only removes points, so RPCDL (the share of truth points with a radar point within "
+               "delta) cannot rise with it here, under either truth; what it can buy is distance (Chamfer, "
+               "modified Hausdorff) and fewer ghosts." if claim.startswith("refinement") else "")
+        out.append(f"- {drives}: *{claim}* -- {'; '.join(parts)}. In RPCDL the paper's ordering is shown {where}."
+                   + why)
     f1 = {}
     for m in results["models"].values():
         f1.setdefault(m["labels"], []).append((m.get("validation") or {}).get("f1"))

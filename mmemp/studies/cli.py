@@ -8,9 +8,18 @@ __all__ = ["add_commands"]
 
 
 def _cmd_study(args) -> int:
-    from mmemp.studies import run_study
+    from mmemp.studies import rejudge_study, run_study
 
     t0 = time.perf_counter()
+    if args.stats_only:
+        if args.data:
+            from mmemp.errors import MmempError
+
+            raise MmempError("--stats-only reads the report's metrics.parquet only; it takes no --data")
+        recipe, _ = rejudge_study(args.recipe, small=args.small)
+        print(f"rejudged {recipe.display(recipe.report_dir)} from metrics.parquet "
+              f"({time.perf_counter() - t0:.1f} s)")
+        return 0
     recipe, _ = run_study(args.recipe, data_dir=args.data, small=args.small)
     print(f"wrote {recipe.display(recipe.report_dir)}/README.md ({time.perf_counter() - t0:.0f} s; "
           f"data in {recipe.data_dir})")
@@ -31,4 +40,7 @@ def add_commands(subparsers) -> None:
                         "never inside reports/)")
     p.add_argument("--small", action="store_true",
                    help="the recipe's [small] variant (few frames and epochs), report in REPORT/small/")
+    p.add_argument("--stats-only", action="store_true",
+                   help="recompute the verdicts from the report's metrics.parquet alone (seconds; no data, no "
+                        "training) and rewrite its JSON and README")
     p.set_defaults(func=_cmd_study)

@@ -8,9 +8,12 @@ Data (each step reuses what exists, so a second run is fast):
   ``index.json`` rows are the stores; a second run resumes);
 * :func:`index_stores` reads the stores of one split of a campaign index.
 
-Statistics: :func:`mean_std` (learned rows: mean ± sample std over seeds) and :func:`paired_test`
-(a claimed difference between two methods: two-sided Wilcoxon signed-rank test over the per-frame
-values both have, :func:`scipy.stats.wilcoxon`).
+Statistics: :func:`mean_std` (learned rows: mean ± sample std over seeds) and :func:`judge_claims`
+(the claimed differences of one table, judged by :mod:`mmemp.stats` at the drive level with the seeds as
+replicates: n_drives, n_seeds, n_frames, the two-level CI, the test, the Holm-adjusted p and the verdict).
+A study keeps its per-(drive, frame, seed, method) metric table beside its JSON
+(:func:`write_report_files`: ``metrics.parquet``, ``timings.json``), so ``mmemp study RECIPE --stats-only``
+recomputes the verdicts from that table alone.
 
 Pages: :func:`protocol_header` opens every README a study writes (split, operating points and how
 they were chosen, seeds, the command that rebuilds it), from the recipe alone.
@@ -29,8 +32,9 @@ from typing import Any
 
 from mmemp.studies.recipe import Recipe, RecipeError
 
-__all__ = ["PAPER_TABLE_I", "campaign_stores", "fmt_mean_std", "generator_run", "index_stores", "log", "mean_std",
-           "moving_coverage", "paired_test", "protocol_header", "split_stores", "store_complete", "timed"]
+__all__ = ["PAPER_TABLE_I", "STATS_SEED", "campaign_stores", "code_version", "fmt_ci", "fmt_mean_std", "fmt_p",
+           "generator_run", "index_stores", "judge_claims", "log", "mean_std", "moving_coverage", "paired_test",
+           "protocol_header", "split_stores", "store_complete", "timed", "write_report_files"]
 
 
 #: Table I of the paper: (DVIR, point refinement) -> RPCDL %, Chamfer m, modified Hausdorff m
@@ -248,11 +252,12 @@ def fmt_mean_std(ms: dict[str, Any] | None, spec: str = ".1f") -> str:
 
 
 def paired_test(a: Sequence[float | None], b: Sequence[float | None]) -> dict[str, Any]:
-    """Two-sided Wilcoxon signed-rank test of per-frame values ``a`` against ``b`` (same frames, same order).
+    """The superseded frame-level test, kept only to state what a report said before drive-level statistics.
 
-    Frames where either value is undefined are left out. Returns ``n`` (frames used), ``median_diff``
-    (median of a - b), ``a_better_frames`` / ``b_better_frames`` (counts of a > b and a < b) and ``p``
-    (None with fewer than 6 differing frames, where the test cannot reach 5 %).
+    Two-sided Wilcoxon signed-rank over per-frame values ``a`` against ``b`` (same frames, same order); frames of
+    one drive are not independent, so its p is no evidence (benchmarks/stats_calibration.py: on null data shaped
+    like the studies it rejects 85 % of the time). Returns ``n``, ``median_diff``, ``a_better_frames``,
+    ``b_better_frames`` and ``p`` (None below 6 differing frames). Verdicts come from :func:`judge_claims`.
     """
     import numpy as np
     from scipy.stats import wilcoxon
@@ -269,6 +274,60 @@ def paired_test(a: Sequence[float | None], b: Sequence[float | None]) -> dict[st
     if int((d != 0).sum()) >= 6:
         out["p"] = float(wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue)
     return out
+
+
+#: the bootstrap seed of every study's verdicts (numpy Generator; claim k uses [STATS_SEED, k])
+STATS_SEED = 0
+#: keys of a mmemp.stats.judge result a report keeps beside each claim
+_CLAIM_KEYS = ("claim", "metric", "a", "b", "higher_is_better", "n_drives", "n_seeds", "n_frames", "drives", "delta",
+               "ci", "test", "p", "p_signflip", "p_t", "df", "p_holm", "family", "mde", "a_better_drives",
+               "b_better_drives", "drive_diffs", "seed_means", "verdict")
+
+
+def judge_claims(table, claims, *, n_boot: int = 2000) -> list[dict[str, Any]]:
+    """The claims (``mmemp.stats.Claim``) of one table judged together (:func:`mmemp.stats.judge`, Holm over
+    them); per claim the figures a report keeps: ``n_drives``, ``n_seeds``, ``n_frames``, ``delta`` and its
+    two-level ``ci``, ``test``, ``p``, ``p_holm``, ``mde`` and ``verdict``."""
+    from mmemp.stats import judge
+
+    if not claims:
+        return []
+    return [{k: r.get(k) for k in _CLAIM_KEYS} for r in judge(table, claims, n_boot=n_boot, seed=STATS_SEED)]
+
+
+def code_version() -> dict[str, Any]:
+    """``{"commit", "dirty"}`` of the project's git checkout (None where git or the repository is absent)."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "mmemp", "simtest"],
+                               cwd=root, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    if commit.returncode != 0:
+        return {"commit": None, "dirty": None}
+    return {"commit": commit.stdout.strip(), "dirty": bool(dirty.stdout.strip()) if dirty.returncode == 0 else None}
+
+
+def write_report_files(report_dir: Path, table, timings: dict[str, Any] | None = None) -> None:
+    """``metrics.parquet`` (the per-(drive, frame, seed, method) table) and, when given, ``timings.json`` (wall
+    times: no check compares them) into ``report_dir``."""
+    from mmemp.stats import write_table
+
+    report_dir.mkdir(parents=True, exist_ok=True)
+    write_table(table, report_dir / "metrics.parquet")
+    if timings:
+        (report_dir / "timings.json").write_text(json.dumps(timings, indent=1) + "\n")
+
+
+def fmt_p(p: float | None) -> str:
+    """A p value as a report prints it."""
+    return "-" if p is None else (f"{p:.1e}" if p < 1e-3 else f"{p:.3f}")
+
+
+def fmt_ci(ci: Sequence[float] | None, spec: str = ".2f") -> str:
+    """``[lo, hi]`` of a CI."""
+    return "-" if not ci else f"[{format(ci[0], spec)}, {format(ci[1], spec)}]"
 
 
 # -- pages ----------------------------------------------------------------------------------------------
