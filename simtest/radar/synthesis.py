@@ -27,6 +27,8 @@ its test twins (``tests/test_synthesis.py``); the dense twin evaluates the cross
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from simtest.radar.paths import RadarPaths
@@ -80,23 +82,45 @@ def slow_time_s(preset: RadarPreset) -> np.ndarray:
 ORDER_EPS = 1e-6  # accuracy of the migration orders, relative to the moving paths' amplitudes (module doc)
 
 
+def _channel_factors(paths: RadarPaths, preset: RadarPreset):
+    """Live paths' weights as factors: amp [P] (live only), e_tx [n_tx, P] (array and TDM-slot phases of each
+    TX), e_rx [n_rx, P], f_D, f_fast, g [P]; w[p, tx n_rx + rx] = amp e_tx[tx, p] e_rx[rx, p]. None when no
+    path is in band."""
+    amp = path_amplitudes(paths, preset) if len(paths) else np.zeros(0, complex)
+    live = amp != 0
+    if not live.any():
+        return None
+    k = 2 * np.pi / preset.wavelength_m
+    f_d = paths.doppler_hz[live]
+    f_fast = preset.slope_hz_per_s * paths.tau_s[live] - f_d
+    # TX slot m of each repetition starts m T_chirp late: a per-path, per-TX phase
+    slot = -2 * np.pi * np.mod(np.outer(np.arange(preset.n_tx) * preset.chirp_period_s, f_d), 1.0)
+    e_tx = np.exp(1j * (slot - k * (preset.tx_positions_m @ paths.u_tx_radar[live].T)))   # [n_tx, P]
+    e_rx = np.exp(-1j * k * (preset.rx_positions_m @ paths.u_rx_radar[live].T))           # [n_rx, P]
+    g = migration_rate(paths, preset)[live]
+    return amp[live], e_tx, e_rx, f_d, f_fast, g
+
+
 def _channel_weights(paths: RadarPaths, preset: RadarPreset):
     """Live paths' per-channel weights w [P, C] (amplitude, array and TDM-slot phases), f_D, f_fast and g [P].
 
     g is the migration cross-term rate [rad per chirp and sample]: the phase of path p at chirp
     k, sample s of TX m gains g (k + m / n_tx) s (module doc). None when no path is in band.
+    (w is the transpose of a channel-major [C, P] array.)
     """
-    amp = path_amplitudes(paths, preset) if len(paths) else np.zeros(0, complex)
-    live = amp != 0
-    if not live.any():
+    parts = _channel_factors(paths, preset)
+    if parts is None:
         return None
-    sp = spatial_phases(paths.select(live), preset)
-    f_d = paths.doppler_hz[live]
-    f_fast = preset.slope_hz_per_s * paths.tau_s[live] - f_d
-    # TX slot m of each repetition starts m T_chirp late: a per-path, per-TX phase
-    slot = np.exp(-2j * np.pi * np.mod(np.outer(f_d, np.arange(preset.n_tx) * preset.chirp_period_s), 1.0))
-    g = migration_rate(paths, preset)[live]
-    return amp[live][:, None] * sp * np.repeat(slot, preset.n_rx, axis=1), f_d, f_fast, g
+    amp, e_tx, e_rx, f_d, f_fast, g = parts
+    return _outer_channels(amp[None, :] * e_tx, e_rx).T, f_d, f_fast, g
+
+
+def _outer_channels(left: np.ndarray, e_rx: np.ndarray, dtype=np.complex128) -> np.ndarray:
+    """[C, P] channel-major weights left[tx, p] e_rx[rx, p], channel c = tx n_rx + rx."""
+    n_tx, P = left.shape
+    out = np.empty((n_tx, len(e_rx), P), dtype)
+    np.multiply(left[:, None, :], e_rx[None, :, :], out=out)
+    return out.reshape(n_tx * len(e_rx), P)
 
 
 def migration_rate(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
@@ -143,7 +167,58 @@ def migration_orders(x_max: float, eps: float) -> int:
     return n
 
 
-def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, eps: float = 1e-9) -> np.ndarray:
+THREADS_ENV = "SIMTEST_THREADS"  # threads of the synthesis NUFFTs (:func:`synthesis_threads`)
+
+# NUFFT accuracy (relative l2) by output precision. A complex64 cube is a frame's ADC: 1e-6 puts the
+# transform's error 126 dB under the strongest return and 68 dB under the thermal noise of one RD cell
+# in the worst cell of a street_canyon cascade frame (strongest cell 58 dB over that noise), so a return
+# up to ~100 dB over the noise still leaves it 20 dB under, and the complex64 rounding of the stored cube
+# (6e-8) is of the same order; a complex128 cube (references, adjoint checks) keeps 1e-9.
+NUFFT_EPS = {np.dtype(np.complex64): 1e-6, np.dtype(np.complex128): 1e-9}
+
+
+def synthesis_threads() -> int:
+    """Threads of the synthesis NUFFTs: ``$SIMTEST_THREADS``, else ``$OMP_NUM_THREADS`` (which Ray sets to a
+    task's CPUs, 1 in a campaign worker), else the cores this process may run on.
+
+    The cube does not depend on it: FINUFFT spreads every transform of a batch on one thread and the
+    threads share out the C channels, so 1, 2 or more threads give the same bits
+    (``tests/test_synthesis.py``).
+    """
+    for name in (THREADS_ENV, "OMP_NUM_THREADS"):
+        v = os.environ.get(name, "").strip()
+        if v.isdigit() and int(v) >= 1:
+            return int(v)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _finufft():
+    """The finufft module, its OpenMP threads told to sleep, not spin, while they wait.
+
+    FINUFFT ships its own libgomp, which reads ``OMP_WAIT_POLICY`` once, when it loads: with the
+    default (spinning) policy two threads on a machine whose cores are busy with other work run
+    3-6x slower than one; passive waiting costs nothing on an idle machine. Only that library's
+    copy sees the setting: the variable is restored once it has loaded.
+    """
+    import sys
+
+    if "finufft" in sys.modules:
+        return sys.modules["finufft"]
+    old = os.environ.get("OMP_WAIT_POLICY")
+    os.environ["OMP_WAIT_POLICY"] = old or "PASSIVE"
+    try:
+        import finufft
+    finally:
+        if old is None:
+            del os.environ["OMP_WAIT_POLICY"]
+    return finufft
+
+
+def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, eps: float | None = None,
+                   threads: int | None = None) -> np.ndarray:
     """Noise-free ADC cube [C, chirps_per_tx, samples_per_chirp] in sqrt(W).
 
     Per channel c the cube is a sum of 2-D complex tones over (chirp k, sample s),
@@ -164,53 +239,61 @@ def synthesize_adc(paths: RadarPaths, preset: RadarPreset, dtype=np.complex64, e
     (the cube is complex64: 6e-8), with FINUFFT's smaller upsampling factor 1.25: orders 0-4 at
     10 m/s on ``default`` (|x| = 0.27), none for a static scene. (The cell truth expands the same
     factor in its Taylor series, which separates in sigma and kappa.)
-    """
-    import finufft
 
+    ``eps`` defaults to :data:`NUFFT_EPS` of ``dtype`` (1e-6 for a frame's complex64 cube, chosen from
+    its dynamic range; 1e-9 for complex128); ``threads`` to :func:`synthesis_threads`, which changes
+    the time, never the cube.
+    """
     C, K, S = preset.n_virtual, preset.chirps_per_tx, preset.samples_per_chirp
-    parts = _channel_weights(paths, preset)
+    parts = _channel_factors(paths, preset)
     if parts is None:
         return np.zeros((C, K, S), dtype=dtype)
-    w, f_d, f_fast, g = parts
+    finufft = _finufft()
+    eps = NUFFT_EPS.get(np.dtype(dtype), min(NUFFT_EPS.values())) if eps is None else eps
+    nthreads = synthesis_threads() if threads is None else max(1, int(threads))
+    # FINUFFT spreads each transform of a batch on one thread, the threads sharing out the batch:
+    # the bits do not depend on nthreads
+    opts = dict(isign=1, nthreads=nthreads)
+    amp, e_tx, e_rx, f_d, f_fast, g = parts
     kc, sc = (K - 1) / 2, (S - 1) / 2
-    mu = _tx_of_channel(preset) / preset.n_tx
+    n_tx = preset.n_tx
+    mu = np.arange(n_tx) / n_tx                                  # TX slot offset of each TX [chirps]
     # phases per chirp and per sample in float64, wrapped (they are periodic in 2 pi); the
     # migration's linear parts shift the tones and add a per-channel constant phase
     a = 2 * np.pi * (np.mod(-f_d * preset.chirp_repetition_s + g * (sc / (2 * np.pi)) + 0.5, 1.0) - 0.5)
     b = 2 * np.pi * (np.mod(f_fast / preset.sample_rate_hz + g * (kc / (2 * np.pi)) + 0.5, 1.0) - 0.5)
     moving = np.flatnonzero(g != 0)
-    # FINUFFT's modes run -N/2 .. N/2-1; shift them to 0 .. N-1
-    w = w * np.exp(1j * (K // 2 * a + S // 2 * b))[:, None]
+    # FINUFFT's modes run -N/2 .. N/2-1; shift them to 0 .. N-1 (a per-path phase)
+    left = (amp * np.exp(1j * (K // 2 * a + S // 2 * b)))[None, :] * e_tx      # [n_tx, P]
     if len(moving):
-        w[moving] *= np.exp(1j * np.outer(g[moving] * sc, mu - kc))
-    # one thread: multithreaded type-1 spreading adds the threads' subgrids in the order they
-    # finish, so the cube is not bit-reproducible (flatironinstitute/finufft#428) and would depend
-    # on the core count; at a frame's path counts one thread costs at most ~10 ms (2e4 paths)
-    still = np.flatnonzero(g == 0) if len(moving) else slice(None)
+        left[:, moving] *= np.exp(1j * np.outer(mu - kc, g[moving] * sc))
+    w = _outer_channels(left, e_rx)                              # [C, P], channel-major as FINUFFT takes it
     if len(moving) == len(g):
         adc = np.zeros((C, K, S), complex)
     else:
-        adc = finufft.nufft2d1(a[still], b[still], np.ascontiguousarray(w[still].T), n_modes=(K, S), eps=eps,
-                               isign=1, nthreads=1).reshape(C, K, S)
+        still = np.flatnonzero(g == 0) if len(moving) else slice(None)
+        ws = np.ascontiguousarray(w[:, still]) if len(moving) else w
+        adc = finufft.nufft2d1(a[still], b[still], ws, n_modes=(K, S), eps=eps, **opts).reshape(C, K, S)
     if len(moving):
         from scipy.special import jv
 
-        kappa = np.arange(K)[None, :] + mu[:, None] - kc            # [C, K]
+        mu_c = np.repeat(mu, preset.n_rx)                           # [C]
+        kappa = np.arange(K)[None, :] + mu_c[:, None] - kc          # [C, K]
         sigma = np.arange(S) - sc                                   # [S]
         Z = float(np.abs(kappa).max() * np.abs(sigma).max())
         x = g[moving] * Z
         eps_ord = max(eps, ORDER_EPS)
         n_ord = chebyshev_orders(float(np.abs(x).max()), eps_ord)
         z = kappa[:, :, None] * (sigma[None, None, :] / Z)          # [C, K, S] in [-1, 1]
-        plan = finufft.Plan(1, (K, S), n_trans=C, eps=eps_ord, isign=1, nthreads=1, upsampfac=1.25)
+        plan = finufft.Plan(1, (K, S), n_trans=C, eps=eps_ord, upsampfac=1.25, **opts)
         plan.setpts(a[moving].copy(), b[moving].copy())
-        wm = w[moving]
+        wm = np.ascontiguousarray(w[:, moving])
         t_prev, t_n = np.ones_like(z), z
         for n in range(n_ord + 1):
             # Jacobi-Anger: exp(i x z) = sum_n i^n (2 - [n = 0]) J_n(x) T_n(z), J_n(-x) = (-1)^n J_n(x)
             coef = (1j**n) * (1.0 if n == 0 else 2.0) * jv(n, x)
             t = t_prev if n == 0 else t_n
-            adc += t * plan.execute(np.ascontiguousarray((wm * coef[:, None]).T)).reshape(C, K, S)
+            adc += t * plan.execute(wm * coef[None, :]).reshape(C, K, S)
             if n >= 1:
                 t_prev, t_n = t_n, 2 * z * t_n - t_prev
     return adc.astype(dtype)
@@ -248,5 +331,10 @@ def thermal_noise(preset: RadarPreset, rng: np.random.Generator, dtype=np.comple
     """Complex white Gaussian noise [C, K, S] of power k T F fs per sample [sqrt(W)]."""
     shape = (preset.n_virtual, preset.chirps_per_tx, preset.samples_per_chirp)
     sigma = np.sqrt(preset.noise_power_w / 2)
-    noise = rng.standard_normal(shape, dtype=np.float32) + 1j * rng.standard_normal(shape, dtype=np.float32)
-    return (sigma * noise).astype(dtype)
+    # the real parts, then the imaginary parts: one draw of both is the same stream as two
+    draws = rng.standard_normal((2, *shape), dtype=np.float32)
+    out = np.empty(shape, dtype)
+    # scaled in float64 and rounded once to the cube's precision, without a complex128 temporary
+    for part, x in zip((out.real, out.imag), draws):
+        np.multiply(x, sigma, out=part, dtype=np.float64, casting="same_kind")
+    return out
