@@ -180,7 +180,9 @@ def coupling_signal(shape: tuple[int, int, int], n_tx: int, sample_rate_hz: floa
     else:
         phi = np.zeros((n_tx, K))
     slow = np.repeat(np.exp(1j * phi), n_rx, axis=0)          # [C, K]
-    return (slow[:, :, None] * fast[:, None, :]).astype(np.complex64)
+    out = np.empty(shape, np.complex64)
+    np.multiply(slow.astype(np.complex64)[:, :, None], fast.astype(np.complex64)[:, None, :], out=out)
+    return out
 
 
 def common_mode_noise(shape: tuple[int, int, int], n_tx: int, noise_power_w: float, i: Interference,
@@ -192,11 +194,20 @@ def common_mode_noise(shape: tuple[int, int, int], n_tx: int, noise_power_w: flo
     (its own chirps) a new one: integrated over the C channels it averages over n_tx draws
     only, not C, so it widens the floor's spread as thermal noise cannot.
     """
-    C, K, S = shape
+    C = shape[0]
+    return np.repeat(_common_mode_draw(shape, n_tx, noise_power_w, i, rng), C // n_tx, axis=0)
+
+
+def _common_mode_draw(shape: tuple[int, int, int], n_tx: int, noise_power_w: float, i: Interference,
+                      rng: np.random.Generator) -> np.ndarray:
+    """[n_tx, K, S] complex64: the draw of :func:`common_mode_noise` once per TX slot (same stream, same bits)."""
+    _, K, S = shape
     sigma = math.sqrt(noise_power_w * 10 ** (i.level_db / 10) / 2)
-    n = (rng.standard_normal((n_tx, K, S), dtype=np.float32)
-         + 1j * rng.standard_normal((n_tx, K, S), dtype=np.float32)) * sigma
-    return np.repeat(n.astype(np.complex64), C // n_tx, axis=0)
+    draws = rng.standard_normal((2, n_tx, K, S), dtype=np.float32)   # real parts, then imaginary: one stream
+    n = np.empty((n_tx, K, S), np.complex64)
+    for part, x in zip((n.real, n.imag), draws):
+        np.multiply(x, sigma, out=part, dtype=np.float64, casting="same_kind")
+    return n
 
 
 def phase_noise_rotation(n_chirps: int, n_samples: int, sample_rate_hz: float, slope_hz_per_s: float,
@@ -272,10 +283,17 @@ def quantise(adc: np.ndarray, a: ADC) -> np.ndarray:
     fs, step = a.full_scale, a.step
     top = fs - step / 2                      # highest mid-rise level
 
-    def rail(x):
-        return np.clip((np.floor(x / step) + 0.5) * step, -top, top)
+    def rail(x, out):
+        np.divide(x, step, out=out)
+        np.floor(out, out=out)
+        out += 0.5
+        out *= step
+        np.clip(out, -top, top, out=out)
 
-    return (rail(adc.real) + 1j * rail(adc.imag)).astype(adc.dtype)
+    out = np.empty_like(adc)
+    rail(adc.real, out.real)
+    rail(adc.imag, out.imag)
+    return out
 
 
 @dataclass(frozen=True)
@@ -318,12 +336,21 @@ def hardware_stages(adc: np.ndarray, preset, rng: np.random.Generator) -> tuple[
     hw: Hardware | None = getattr(preset, "hardware", None)
     if hw is None or hw.empty:
         return adc, LinearStages()
-    out = adc
+    import scipy.fft
+
+    from simtest.radar.synthesis import synthesis_threads
+
+    # one new cube, then every stage in place in its precision (complex64 for a frame): no complex128
+    # temporaries; the FFTs over fast time share out the C K chirps (the same bits for any thread count)
+    out = np.array(adc, copy=True)
+    cdt = out.dtype
     if hw.coupling is not None:
-        out = out + coupling_signal(adc.shape, preset.n_tx, preset.sample_rate_hz, preset.slope_hz_per_s,
-                                    preset.fc_hz, hw.coupling, rng)
+        out += coupling_signal(adc.shape, preset.n_tx, preset.sample_rate_hz, preset.slope_hz_per_s,
+                               preset.fc_hz, hw.coupling, rng)
     if hw.interference is not None:
-        out = out + common_mode_noise(adc.shape, preset.n_tx, preset.noise_power_w, hw.interference, rng)
+        C, K, S = adc.shape
+        n = _common_mode_draw(adc.shape, preset.n_tx, preset.noise_power_w, hw.interference, rng)
+        out.reshape(preset.n_tx, C // preset.n_tx, K, S)[...] += n[:, None]
     factor = None
     if hw.phase_noise is not None or hw.if_filter is not None:
         # both are per-bin factors over fast time: one FFT pair for the two (the same as
@@ -335,12 +362,19 @@ def hardware_stages(adc: np.ndarray, preset, rng: np.random.Generator) -> tuple[
                                           hw.phase_noise, rng)
         if hw.if_filter is not None:
             factor = factor * if_response(beat_frequencies_hz(S, preset.sample_rate_hz), hw.if_filter)[None]
-        out = np.fft.ifft(np.fft.fft(out, axis=2) * factor[None], axis=2).astype(adc.dtype)
+        workers = synthesis_threads()
+        spec = scipy.fft.fft(out, axis=2, overwrite_x=True, workers=workers)
+        spec *= factor.astype(cdt)[None]
+        out = scipy.fft.ifft(spec, axis=2, overwrite_x=True, workers=workers).astype(cdt, copy=False)
         factor = np.broadcast_to(factor, (adc.shape[1], S))
     gain = rot = None
     if hw.iq is not None:
         gain, rot = iq_image(hw.iq, adc.shape[2], preset.sample_rate_hz)
-        out = add_image(out, gain, rot).astype(adc.dtype)
+        im = np.conj(out)
+        if rot is not None:
+            im *= rot.astype(cdt)[None, None, :]
+        im *= cdt.type(gain)
+        out += im
     if hw.adc is not None:
         out = quantise(out, hw.adc)
     return out, LinearStages(fast_factor=factor, image_gain=gain, image_rot=rot)
