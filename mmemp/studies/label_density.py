@@ -501,12 +501,17 @@ def run(recipe: Recipe) -> dict[str, Any]:
         for kind in CFAR_KINDS:
             m = score(st, cfar_points(st, kind, root / "points" / st.name / kind), s.delta_m)
             doc["methods"][kind] = {p: _row(m[p]) for p in PROTOCOLS}
+            doc.setdefault("frames", {})[kind] = {"-1": {p: {k: [r[k] for r in m[p]["frames"]] for k in METRICS}
+                                                         for p in PROTOCOLS}}
             frames[kind] = {p: _per_frame(m[p]) for p in PROTOCOLS}
         for name in order:
             per_seed = {}
             for seed, r in runs[name].items():
                 out = root / "points" / st.name / Path(r["run"]).name
                 per_seed[seed] = score(st, generator_points(st, r["best"], out), s.delta_m)
+            doc.setdefault("frames", {})[name] = {
+                str(sd): {p: {m: [r[m] for r in per_seed[sd][p]["frames"]] for m in METRICS} for p in PROTOCOLS}
+                for sd in per_seed}
             rows = {p: {k: _mean_std([_row(per_seed[sd][p])[k] for sd in per_seed])
                         for k in _row(next(iter(per_seed.values()))[p])} for p in PROTOCOLS}
             doc["methods"][name] = {p: {**rows[p], "seeds": {str(sd): _row(per_seed[sd][p]) for sd in per_seed}}
@@ -529,7 +534,9 @@ def run(recipe: Recipe) -> dict[str, Any]:
     for name in runs:
         for r in runs[name].values():
             r.pop("best")
-    return {"study": "label_density", "split": split.name, "small": bool(getattr(recipe, "small", False)),
+    from mmemp.studies.common import code_version
+
+    results = {"study": "label_density", "split": split.name, "small": bool(getattr(recipe, "small", False)),
             "stores": {part: [{"name": p.name, "sequence": sequence_of[p], "frames": _n_frames(p)} for p in v]
                        for part, v in stores.items()},
             "levels": [{"name": lv.name, "tracker": lv.tracker, "seeds": list(_seeds(lv, recipe, s))}
@@ -538,7 +545,8 @@ def run(recipe: Recipe) -> dict[str, Any]:
                                                                   if k not in ("labels", "seed")},
             "label_pose_seed": s.pose_seed, "delta_m": s.delta_m, "labels": label_docs,
             "runs": {n: {str(k): v for k, v in r.items()} for n, r in runs.items()}, "test": test,
-            "wall_s": time.perf_counter() - t0}
+            "code_version": code_version(), "wall_s": time.perf_counter() - t0}
+    return rejudge(results, metric_table(results))
 
 
 def _n_frames(store: Path) -> int:
@@ -615,33 +623,85 @@ def _draw(results: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+RESULTS_FILE = "results.json"
+
+
+def _label(name: str) -> str:
+    return name if name in CFAR_KINDS else f"generator:{name}"
+
+
+def metric_table(results: dict[str, Any]):
+    """The long table of the test figures: drive = test store, one drive-level row (frame -1) per method and seed
+    (CFAR seed -1) from ``results["test"]``; columns ``TRUTH:metric``. Per-frame figures, where a run kept them
+    (``frames``: method -> seed -> truth -> metric -> per-frame list), replace the drive-level row."""
+    from mmemp.stats import long_table
+
+    cols: dict[str, list] = {"drive": [], "frame": [], "seed": [], "method": [],
+                             **{f"{p}:{m}": [] for p in PROTOCOLS for m in METRICS}}
+
+    def add(store, frame, seed, method, figs):
+        cols["drive"].append(store)
+        cols["frame"].append(frame)
+        cols["seed"].append(seed)
+        cols["method"].append(method)
+        for p in PROTOCOLS:
+            for m in METRICS:
+                cols[f"{p}:{m}"].append(figs[p][m])
+
+    for store, doc in results["test"].items():
+        per_frame = doc.get("frames") or {}
+        for name, meth in doc["methods"].items():
+            seeds = ({-1: {p: meth[p] for p in PROTOCOLS}} if name in CFAR_KINDS else
+                     {int(sd): {p: meth[p]["seeds"][sd] for p in PROTOCOLS} for sd in meth[PROTOCOLS[0]]["seeds"]})
+            for sd, figs in seeds.items():
+                pf = (per_frame.get(name) or {}).get(str(sd))
+                if pf:
+                    n = len(pf[PROTOCOLS[0]][next(iter(METRICS))])
+                    for i in range(n):
+                        add(store, i, sd, _label(name), {p: {m: pf[p][m][i] for m in METRICS} for p in PROTOCOLS})
+                else:
+                    add(store, -1, sd, _label(name), figs)
+    return long_table(**cols)
+
+
+def rejudge(results: dict[str, Any], table) -> dict[str, Any]:
+    """Every label set against CA- and OS-CFAR and every VI level against the truth labels, per truth and figure,
+    judged at the drive level over the test drives (:func:`mmemp.studies.common.judge_claims`, Holm over the whole
+    table); sets ``results["claims"]``."""
+    from mmemp.stats import Claim
+    from mmemp.studies.common import code_version, judge_claims
+
+    levels = [lv["name"] for lv in results["levels"]]
+    plan, claims = [], []
+    for name in levels + [TRUTH]:
+        for ref in CFAR_KINDS + (() if name == TRUTH else (TRUTH,)):
+            for p in PROTOCOLS:
+                for m, (_, higher) in METRICS.items():
+                    plan.append({"labels": name, "reference": ref, "truth": p, "metric": m})
+                    claims.append(Claim(_label(name), _label(ref), f"{p}:{m}", higher,
+                                        name=f"{name} labels beat {ref}", spec=".2f"))
+    results["claims"] = [{**r, **meta} for meta, r in zip(plan, judge_claims(table, claims))]
+    results["stats"] = {"unit": "drive", "seeds": "replicates (mmemp.stats)", "code_version": code_version()}
+    return results
+
+
 def answer(results: dict[str, Any]) -> list[str]:
-    """The study's answer, one line per test drive, protocol and reference: the lowest density whose
-    generator beats the reference on each figure with a paired per-frame test (p < 0.05)."""
+    """The study's answer from the drive-level verdicts: per truth and reference, the verdict of each density
+    level on RPCDL (sparse to dense)."""
+    from mmemp.stats import HOLDS, verdict_kind
+
     levels = [lv["name"] for lv in results["levels"]]
     lines = []
-    for store, doc in results["test"].items():
-        for p in PROTOCOLS:
-            for ref in CFAR_KINDS:
-                parts = []
-                for m, (label, _) in METRICS.items():
-                    won = [n for n in levels if doc["tests"][n][ref][p][m]["better"]]
-                    lost = [n for n in levels if doc["tests"][n][ref][p][m]["worse"]]
-                    if won:
-                        n = won[0]
-                        first = "already at the sparsest level tested, " if n == levels[0] else "from "
-                        parts.append(f"{label}: {first}**{_fmt(_x_of(results, n), '.0f')}** labelled points per "
-                                     f"frame (level {n}; p = {doc['tests'][n][ref][p][m]['p']:.2g})"
-                                     + ("" if all(x in won for x in levels[levels.index(n):]) else
-                                        ", not at every denser level"))
-                    else:
-                        parts.append(f"{label}: **at no density tested** (worse at {len(lost)} of {len(levels)} "
-                                     f"levels, p < 0.05)")
-                t = doc["tests"][TRUTH][ref][p]
-                truth_beats = [METRICS[m][0] for m in METRICS if t[m]["better"]]
-                lines.append(f"- {store}{' (unseen)' if doc['unseen'] else ''}, truth = {p}, against "
-                             f"{ref.upper()}: " + "; ".join(parts) + ". Truth labels beat it on: "
-                             + (", ".join(truth_beats) if truth_beats else "none") + ".")
+    for p in PROTOCOLS:
+        for ref in CFAR_KINDS:
+            cs = {c["labels"]: c for c in results["claims"]
+                  if (c["reference"], c["truth"], c["metric"]) == (ref, p, "rpcdl_pct")}
+            shown = [n for n in levels if n in cs and verdict_kind(cs[n]["verdict"]) == HOLDS]
+            lines.append(f"- truth = {p}, against {ref.upper()} (RPCDL): " + "; ".join(
+                f"{n} ({_fmt(_x_of(results, n), '.0f')}/frame): {cs[n]['verdict']}, {cs[n]['delta']:+.1f} "
+                f"[{cs[n]['ci'][0]:+.1f}, {cs[n]['ci'][1]:+.1f}]" for n in levels if n in cs)
+                + (f". Lowest density shown to beat it: {_fmt(_x_of(results, shown[0]), '.0f')} labelled points/frame."
+                   if shown else ". No density is shown to beat it."))
     return lines
 
 
@@ -670,10 +730,11 @@ def _protocol(results: dict[str, Any], recipe: Recipe) -> list[str]:
         ("Truth (both protocols)", "`camera` = corner features lifted with the exact depth image (the paper's "
          f"protocol); `radar` = the exact radar-visible single-bounce cloud; δ = {results['delta_m']:g} m; RPCDL "
          "pooled over frames, Chamfer and modified Hausdorff medians over frames"),
-        ("Paired test", "per test frame, the label set's figure (mean over its seeds) against CA-CFAR's and "
-         "OS-CFAR's: two-sided Wilcoxon signed-rank (`scipy.stats.wilcoxon`); *better* = p < 0.05 with the "
-         "median difference on the better side"),
-        ("Wall clock", f"{results['wall_s'] / 60:.1f} min for this run (steps on disk reused)"),
+        ("Verdicts", "at the drive level (`mmemp.stats`, docs/metrics.md): each test drive one unit, the seeds "
+         "replicates whose spread enters the test; sign-flip over drive means and a t over drive and seed variance, "
+         "two-level bootstrap CI, Holm over the table's claims; the per-frame Wilcoxon p of each drive below is the "
+         "superseded test, printed for comparison and no evidence (frames of one drive are not independent)"),
+        ("Wall clock", "in `timings.json` beside this page (no check compares it)"),
     ]
     return protocol_header(recipe, "Label density: at what density of VI labels does camera supervision beat CFAR?",
                            sequences=seqs, extra=extra)
@@ -681,8 +742,11 @@ def _protocol(results: dict[str, Any], recipe: Recipe) -> list[str]:
 
 def write(results: dict[str, Any], recipe: Recipe) -> None:
     """``results.json``, ``label_density.png`` and ``README.md`` into ``recipe.report_dir``."""
+    from mmemp.studies.common import write_report_files
+
     out = Path(recipe.report_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    timings = {k: results.pop(k) for k in ("wall_s",) if k in results}
+    write_report_files(out, metric_table(results), timings)
     (out / "results.json").write_text(json.dumps(results, indent=1, allow_nan=False) + "\n")
     _draw(results, out / "label_density.png")
     levels = [lv["name"] for lv in results["levels"]]
@@ -733,8 +797,9 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
                       f"{_pm(r['points_per_frame'], '.0f')} | {_pm(r['clutter_per_frame'], '.0f')} | "
                       + " | ".join(_pm(y[m], ".1f" if m == "rpcdl_pct" else ".2f") for y in (c, r) for m in METRICS)
                       + " |")
-        md += ["", "Paired per-frame tests against CA-CFAR (median difference generator − CFAR; frames better / "
-               "worse; p):", "",
+        md += ["", "Superseded per-frame Wilcoxon against CA-CFAR on this drive alone (median difference generator − "
+               "CFAR; frames better / worse; p): frames are not independent, so these p are no evidence; the "
+               "verdicts are in the answer below.", "",
                "| labels | truth | " + " | ".join(lab for lab, _ in METRICS.values()) + " |",
                "|---|---|" + "---|" * len(METRICS)]
         for name in levels + [TRUTH]:
@@ -742,7 +807,7 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
                 cells = []
                 for m in METRICS:
                     t = doc["tests"][name]["ca-cfar"][p][m]
-                    mark = " **better**" if t["better"] else (" worse" if t["worse"] else "")
+                    mark = ""
                     cells.append(f"{_fmt(t['median_diff'], '+.2f')} ({t['frames_better']}/{t['frames_worse']}; "
                                  f"p {_fmt(t['p'], '.2g')}){mark}")
                 md.append(f"| {name} | {p} | " + " | ".join(cells) + " |")
@@ -766,12 +831,13 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
                 md.append(f"| {p} | {label} | " + " | ".join(cells) + f" | "
                           f"{_pm(doc['methods'][TRUTH][p][m], spec)} |")
         md.append("")
-    md += ["## The answer (generated from the paired tests)", "",
-           "The lowest density whose generator beats the reference with p < 0.05 on the test frames. Read it "
-           "with the tables: at these fixed operating points a generator may emit more points, and more "
-           "clutter, than CFAR (so part of an RPCDL gain is bought with points; the distances charge for the "
-           "clutter), and the frames of one drive are not independent draws (neighbouring frames are near "
-           "copies), so the p values are optimistic.", ""]
+    n_drives = {c["n_drives"] for c in results["claims"]}
+    md += ["## The answer (generated from the drive-level verdicts)", "",
+           f"Per truth and reference, each density level's verdict on RPCDL, the difference generator − CFAR and "
+           f"its two-level 95 % CI, over {'/'.join(map(str, sorted(n_drives)))} test drives, Holm over the "
+           f"{len(results['claims'])} claims of `results.json` (`claims`). Read it with the tables: at these fixed "
+           "operating points a generator may emit more points, and more clutter, than CFAR (so part of an RPCDL "
+           "gain is bought with points; the distances charge for the clutter).", ""]
     md += answer(results)
     md += ["", "Every figure is in `results.json`; per-frame figures in `DATA/points/STORE/*/metrics*.json`.", ""]
     (out / "README.md").write_text("\n".join(md))

@@ -385,7 +385,71 @@ def run(recipe: Recipe) -> dict:
                 "points": points, "seeds": list(seeds), "flow_model": flow.info.get("stores", None),
                 "classifier": {k: clf.info.get(k) for k in ("seed", "feature_set") if k in clf.info},
                 "classifier_threshold": _r(clf.threshold), "first_checked_frame": first}
-    return {"protocol": protocol, "drives": drives, "summary": summarise(drives, seeds)}
+    from mmemp.studies.common import code_version
+
+    results = {"protocol": protocol, "drives": drives, "summary": summarise(drives, seeds),
+               "code_version": code_version()}
+    return rejudge(results, metric_table(results))
+
+
+RESULTS_FILE = "summary.json"
+#: the direct comparisons of the summary: key -> (a, b), the claim being that a localises better than b
+PAIRS = {"refined_vs_random_matched": ("refined", "random_matched"),
+         "ghosts_removed_vs_real_removed": ("oracle_ghosts", "real_removed_matched"),
+         "refined_vs_put_back": ("refined", "refined_put_back"),
+         "truth_vs_truth_matched": ("truth", "truth_matched"),
+         "truth_matched_vs_raw": ("truth_matched", "raw")}
+
+
+def metric_table(results: dict):
+    """The long table: drive = test drive, method = cloud variant, seed = the control's draw (-1 for the unseeded
+    variants); per estimator ``EST:ate_rmse_m`` (one drive-level row, frame -1) and ``EST:frame_trans_cm`` (one row
+    per frame pair)."""
+    from mmemp.stats import long_table
+
+    cols: dict[str, list] = {"drive": [], "frame": [], "seed": [], "method": [],
+                             **{f"{e}:{k}": [] for e in ESTIMATORS for k in ("ate_rmse_m", "frame_trans_cm")}}
+    for drive, d in results["drives"].items():
+        for key, rec in d["variants"].items():
+            variant, _, seed = key.partition("@")
+            seed = int(seed) if seed else -1
+            n = max((len(rec[e]["frame_trans_cm"]) for e in ESTIMATORS if e in rec), default=0)
+            for frame in range(-1, n):
+                cols["drive"].append(drive)
+                cols["frame"].append(frame)
+                cols["seed"].append(seed)
+                cols["method"].append(variant)
+                for e in ESTIMATORS:
+                    r = rec.get(e)
+                    cols[f"{e}:ate_rmse_m"].append(r["ate_rmse_m"] if r is not None and frame < 0 else None)
+                    cols[f"{e}:frame_trans_cm"].append(r["frame_trans_cm"][frame] if r is not None and frame >= 0
+                                                       else None)
+    return long_table(**cols)
+
+
+def rejudge(results: dict, table) -> dict:
+    """Per estimator, one table of claims on ATE (every variant against raw, and the direct comparisons), judged at
+    the drive level (:func:`mmemp.studies.common.judge_claims`, Holm within the estimator's table); sets
+    ``results["summary"]["claims"]`` (estimator -> list)."""
+    from mmemp.stats import Claim
+    from mmemp.studies.common import code_version, judge_claims
+
+    methods = set(table["method"].to_pylist())
+    out = {}
+    for est in ESTIMATORS:
+        col = f"{est}:ate_rmse_m"
+        have = {m for m in methods if any(v is not None and v == v for v, mm in
+                                          zip(table[col].to_pylist(), table["method"].to_pylist()) if mm == m)}
+        pairs = [(f"{v}_vs_raw", v, "raw") for v in VARIANTS if v != "raw"] + [(k, a, b) for k, (a, b) in PAIRS.items()]
+        pairs = [(k, a, b) for i, (k, a, b) in enumerate(pairs) if a in have and b in have
+                 and (a, b) not in [(x, y) for _, x, y in pairs[:i]]]
+        claims = [Claim(a, b, col, False, name=f"{_LABELS[a]} localises better than {_LABELS[b]}", spec=".2f")
+                  for _, a, b in pairs]
+        out[est] = [{**r, "key": k} for (k, _, _), r in zip(pairs, judge_claims(table, claims))]
+    results["summary"]["claims"] = out
+    results["stats"] = {"unit": "drive", "seeds": "replicates of the controls' random draws (mmemp.stats)",
+                        "code_version": code_version()}
+    return results
 
 
 def _p(t: dict | None) -> str:
@@ -455,8 +519,10 @@ def _protocol_lines(results: dict, recipe: Recipe) -> list[str]:
 
 def write(results: dict, recipe: Recipe) -> None:
     """summary.json, ate_by_variant.png and README.md into recipe.report_dir."""
+    from mmemp.studies.common import fmt_ci, fmt_p, write_report_files
+
     out = Path(recipe.report_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    write_report_files(out, metric_table(results))
     (out / "summary.json").write_text(json.dumps(results, indent=1) + "\n")
     _fig(results, out / "ate_by_variant.png")
     S = results["summary"]
@@ -520,6 +586,19 @@ def write(results: dict, recipe: Recipe) -> None:
             cells.append("-" if t is None else f"{t['drives']['median_diff']:+.2f} m (p {_p(t['drives'])} / "
                          f"{_p(t['frames'])})")
         L.append(f"| {names[k]} | " + " | ".join(cells) + " |")
+    L += ["", "## Verdicts at the drive level (ATE)", "",
+          "Each test drive one unit; seeded controls' draws are replicates whose spread enters the test "
+          "(`mmemp.stats`, docs/metrics.md): sign-flip over drive means and a t over drive and seed variance, "
+          "two-level bootstrap CI (95 %), Holm within each estimator's table. The claim is that the first cloud "
+          "localises better (lower ATE) than the second. The Wilcoxon p above are superseded, printed for "
+          "comparison (the per-frame ones treat frames as independent).", "",
+          "| estimator | claim | a - b ATE m [95 % CI] | drives | seeds a / b | p (Holm) | MDE m | verdict |",
+          "|---|---|---:|---:|---:|---:|---:|---|"]
+    for est, cs in S.get("claims", {}).items():
+        for c in cs:
+            L.append(f"| {est} | {c['claim']} | {c['delta']:+.2f} {fmt_ci(c['ci'])} | {c['n_drives']} | "
+                     f"{' / '.join(str(v) for v in c['n_seeds'].values())} | {fmt_p(c['p_holm'])} | "
+                     f"{'-' if c['mde'] is None else format(c['mde'], '.2f')} | {c['verdict']} |")
     L += ["", "## Reading", ""] + findings(results) + ["",
           "Figure: `ate_by_variant.png` (per drive, each variant's ATE over raw's under the same estimator). "
           "Numbers: `summary.json`. The design note: docs/localisation.md.", ""]
