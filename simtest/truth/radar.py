@@ -94,23 +94,59 @@ def cell_kernels(paths: RadarPaths, preset: RadarPreset) -> tuple[np.ndarray, np
     kernel replaces it (:func:`migration_corrections`), and far from it the two differ at the
     second order of the migration times a sidelobe.
     """
+    beta_r, beta_d = _kernel_bins(paths, preset)
+    return _kernel(beta_r, preset.samples_per_chirp), _kernel(beta_d, preset.chirps_per_tx)
+
+
+def _kernel_bins(paths: RadarPaths, preset: RadarPreset) -> tuple[np.ndarray, np.ndarray]:
+    """The (range, Doppler) bins [P] at which :func:`cell_kernels` centres each path's kernels."""
     beta_r, beta_d = path_bins(paths, preset)
-    R, K = preset.samples_per_chirp, preset.chirps_per_tx
+    K = preset.chirps_per_tx
     mig_bins = migration_bins(paths, preset)
     if np.any(np.abs(mig_bins) > _MIN_MIGRATION_BINS):
         w2 = window(K) ** 2
         k_mean = (w2 * np.arange(K)).sum() / w2.sum() + (preset.n_tx - 1) / (2 * preset.n_tx)
         beta_r = beta_r + mig_bins / K * k_mean
-    return _kernel(beta_r, R), _kernel(beta_d, K)
+    return beta_r, beta_d
+
+
+def _kernel_peak(beta: np.ndarray, n: int) -> np.ndarray:
+    """[P] max over the n bins of ``hann_power_kernel(beta, n)``, from the two bins either side of each tone.
+
+    The Hann response falls monotonically over its main lobe (2 bins each side) and its side lobes
+    lie 31 dB under it, so the maximum is at floor(beta) or floor(beta) + 1 (mod n). Both are
+    evaluated with :func:`simtest.radar.processing.hann_power_kernel`'s own arithmetic, term for
+    term, so the peak has its bits: O(P) instead of the kernel's O(P n).
+    """
+    beta = np.asarray(beta, dtype=np.float64).reshape(-1)
+    if not len(beta):
+        return np.zeros(0)
+    r = np.arange(-1, n + 1)
+    cr_all, sr_all = np.cos(np.pi * r / n), np.sin(np.pi * r / n)
+    c, s = np.cos(np.pi / n), np.sin(np.pi / n)
+    frac = np.abs(beta - np.round(beta))
+    b = np.where(frac < 1e-7, beta + 1e-7, beta)
+    cb, sb = np.cos(np.pi * b / n), np.sin(np.pi * b / n)
+    lead = (np.sin(np.pi * b) / n) ** 2
+    best = np.zeros(len(b))
+    j0 = np.mod(np.floor(b).astype(np.int64), n)
+    for j in (j0, np.mod(j0 + 1, n)):
+        # bin j: 1 / sin(pi (r - beta) / n) at r = j - 1, j, j + 1 (entries j, j + 1, j + 2 of r)
+        im, i0, ip = (1.0 / (sr_all[j + k] * cb - cr_all[j + k] * sb) for k in range(3))
+        re = i0 - 0.5 * c * (ip + im)
+        imag = 0.5 * s * (ip - im)
+        best = np.maximum(best, lead * (re * re + imag * imag))
+    return best
 
 
 def straddle_gain(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
     """[P] peak of each path's own cell kernel over the grid, max_r |W_r|^2 max_d |W_d|^2, in (0, 1].
 
     1 for a path on a bin centre in both axes; the straddle (scalloping) loss is -10 log10 of it.
+    (The kernels' peaks only, :func:`_kernel_peak`: the same values as the maxima of :func:`cell_kernels`.)
     """
-    kr, kd = cell_kernels(paths, preset)
-    return kr.max(axis=1, initial=0.0) * kd.max(axis=1, initial=0.0)
+    beta_r, beta_d = _kernel_bins(paths, preset)
+    return _kernel_peak(beta_r, preset.samples_per_chirp) * _kernel_peak(beta_d, preset.chirps_per_tx)
 
 
 MIGRATION_TRUTH_EPS = 1e-5  # Taylor remainder of a migrating path's exact kernel, relative to its amplitude
