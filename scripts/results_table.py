@@ -4,7 +4,9 @@ Every figure in the table is read from a report's JSON file (never typed), with 
 operating point it was measured at. The table sits in README.md between the two marker lines below;
 ``--check`` exits 1 when README.md differs from what the reports give (a test runs it).
 
-Reports not yet rerun under the frozen protocol (docs/protocol.md) say so in their row.
+Reports not yet rerun under the frozen protocol (docs/protocol.md) say so in their row. A verdict is
+copied from the report's JSON (computed there by ``mmemp.stats``); this script never states one of its own
+(``tests/test_readme_results.py`` checks it holds no verdict word outside ``mmemp.stats``' vocabulary).
 """
 
 from __future__ import annotations
@@ -14,6 +16,10 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mmemp.stats import HOLDS, verdict_kind  # noqa: E402  (the vocabulary, not a verdict of this script)
+
 BEGIN = "<!-- results table: made by `python scripts/results_table.py` from the reports' JSON; do not edit -->"
 END = "<!-- end of results table -->"
 
@@ -115,24 +121,23 @@ def generator_rows() -> list[tuple[str, str, str]]:
     return [("Does the generator beat CFAR?", ans, "[`reports/generator/`](reports/generator/README.md)")]
 
 
-def _verdicts(a: dict, store: str, claim_prefix: str, metric: str) -> str:
-    """The paired tests' verdicts on ``metric`` for the claims starting with ``claim_prefix``: one phrase when they
-    all agree, else one per claim and truth."""
-    ts = [t for t in a["tests"] if t["store"] == store and t["claim"].startswith(claim_prefix)
-          and t["metric"] == metric]
+def _verdicts(a: dict, claim_prefix: str, metric: str) -> str:
+    """The JSON's verdicts on ``metric`` for the claims starting with ``claim_prefix``: one phrase when they all
+    agree, else one per claim and truth."""
+    ts = [t for t in a["tests"] if t["claim"].startswith(claim_prefix) and t["metric"] == metric]
     if not ts:
         return "-"
     kinds = {t["verdict"] for t in ts}
     if len(kinds) == 1:
-        ps = [t["p"] for t in ts if t["p"] is not None]
-        return f"{kinds.pop()} in all {len(ts)} tests" + (f" (p <= {max(ps):.2g})" if ps else "")
+        return f"{kinds.pop()} in all {len(ts)} claims (Holm p >= {min(t['p_holm'] for t in ts):.2g})"
     return "; ".join(f"{t['claim'].removeprefix(claim_prefix).strip(' ,') or 'unrefined'}, {t['truth']}: "
-                     f"{t['verdict']}" + ("" if t["p"] is None else f" (p {t['p']:.2g})") for t in ts)
+                     f"{t['verdict']} (Holm p {t['p_holm']:.2g})" for t in ts)
 
 
 def ablation_study_row(a: dict, recipe: dict | None = None) -> str:
-    """The answer from a Table I made by ``mmemp study reports/ablation/study.toml`` (both truths, seeds, tests)."""
-    store = next(iter(a["runs"]))
+    """The answer from a Table I made by ``mmemp study reports/ablation/study.toml`` (both truths, seeds, verdicts)."""
+    stores = list(a["runs"])
+    store = stores[0]
 
     def rpcdl(method, refined, truth) -> dict:
         return next(r for r in a["rows"] if (r["store"], r["method"], r["refinement"], r["truth"])
@@ -142,11 +147,6 @@ def ablation_study_row(a: dict, recipe: dict | None = None) -> str:
         r = rpcdl(method, refined, truth)
         return "-" if r["mean"] is None else f"{r['mean']:.1f}" + ("" if r["std"] is None else f" ± {r['std']:.1f}")
 
-    def mean(method, truth):
-        return rpcdl(method, False, truth)["mean"]
-
-    below = [t for t in ("camera", "radar")
-             if max(mean("dvir", t), mean("conventional", t)) < mean("os-cfar", t)]
     parts = []
     for truth, label in (("camera", "camera-feature truth (the paper's protocol)"), ("radar", "exact radar truth")):
         parts.append(f"{label}: RPCDL with DVIR labels {rp('dvir', False, truth)} % (refined "
@@ -159,25 +159,28 @@ def ablation_study_row(a: dict, recipe: dict | None = None) -> str:
         ran = full is not None and full.get("study") == "ablation" and not full.get("small")
         head = (f"**small recipe** (the first {a['frames']} frames of each drive, {len(a['sequences']['train'])} "
                 f"training drives" + ("" if epochs is None else f", {epochs} epochs") + "; "
-                + ("a check that the pipeline runs, not a result: its verdicts differ from the full recipe's "
-                   "above" if ran else "the full recipe has not been run") + "), ")
+                + ("a check that the pipeline runs, not a result" if ran else "the full recipe has not been run")
+                + "), ")
     else:
         head = ""
-    # where the paper's DVIR > conventional ordering (RPCDL) holds, by truth
-    holds = {t["truth"] for t in a["tests"] if t["store"] == store and t["metric"] == "rpcdl_pct"
-             and t["claim"].startswith("DVIR labels beat conventional labels") and t["verdict"] == "holds"}
-    every = {t["truth"] for t in a["tests"] if t["store"] == store and t["metric"] == "rpcdl_pct"
-             and t["claim"].startswith("DVIR labels beat conventional labels")}
-    where = ("under neither truth" if not holds else "under both truths" if holds == every
-             else f"under {' and '.join(sorted(holds))} truth only")
-    return (head + f"test split ({store}), {len(a['seeds'])} seeds per label source, thresholds fixed on "
-            "validation: " + "; ".join(parts) + ". DVIR > conventional, paired per frame on RPCDL (unrefined and "
-            f"refined, both truths): {_verdicts(a, store, 'DVIR labels beat conventional labels', 'rpcdl_pct')}, "
-            f"so the paper's ordering appears {where}"
-            + (f", while both VI-label generators stay below OS-CFAR under {' and '.join(below)} truth"
-               if below else "") + "; refinement raising RPCDL: "
-            f"{_verdicts(a, store, 'refinement improves', 'rpcdl_pct')} (it only removes points), lowering Chamfer: "
-            f"{_verdicts(a, store, 'refinement improves', 'chamfer_m')}. The paper reports 74.39 / 78.64 (DVIR) "
+    dvir = [t for t in a["tests"] if t["claim"].startswith("DVIR labels beat conventional labels")
+            and t["metric"] == "rpcdl_pct"]
+    cam = next((t for t in dvir if t["truth"] == "camera" and not t["a"]["refinement"]), None)
+    rad = next((t for t in dvir if t["truth"] == "radar" and not t["a"]["refinement"]), None)
+    diff = "" if not (cam and rad) else (
+        f" (DVIR - conventional {cam['delta']:+.1f} [{cam['ci'][0]:+.1f}, {cam['ci'][1]:+.1f}] camera, "
+        f"{rad['delta']:+.1f} [{rad['ci'][0]:+.1f}, {rad['ci'][1]:+.1f}] radar; the superseded per-frame Wilcoxon "
+        f"gave p {cam['frame_level_p']:.2g} / {rad['frame_level_p']:.2g})" if cam.get("frame_level_p") is not None
+        and rad.get("frame_level_p") is not None else
+        f" (DVIR - conventional {cam['delta']:+.1f} [{cam['ci'][0]:+.1f}, {cam['ci'][1]:+.1f}] camera, "
+        f"{rad['delta']:+.1f} [{rad['ci'][0]:+.1f}, {rad['ci'][1]:+.1f}] radar)")
+    n_d = {t["n_drives"] for t in a["tests"]}
+    return (head + f"test split ({', '.join(stores)}; {'/'.join(map(str, sorted(n_d)))} drives), {len(a['seeds'])} "
+            "seeds per label source, thresholds fixed on validation: " + "; ".join(parts) + ". DVIR > conventional "
+            f"on RPCDL at the drive level (unrefined and refined, both truths): "
+            f"{_verdicts(a, 'DVIR labels beat conventional labels', 'rpcdl_pct')}{diff}; refinement raising "
+            f"RPCDL: {_verdicts(a, 'refinement improves', 'rpcdl_pct')} (it only removes points), lowering Chamfer: "
+            f"{_verdicts(a, 'refinement improves', 'chamfer_m')}. The paper reports 74.39 / 78.64 (DVIR) "
             "against 59.07 / 68.68 (conventional)")
 
 
@@ -205,13 +208,16 @@ def label_density_rows() -> list[tuple[str, str, str]]:
     levels = [lv["name"] for lv in d["levels"]]
     dens = {n: d["labels"][n]["fit"]["labelled_per_frame"] for n in levels}
 
-    def lowest(tests, ref, truth):
-        """The sparsest level whose RPCDL beats ``ref`` (p < 0.05) per frame, or None."""
-        for n in levels:
-            t = tests.get(n, {}).get(ref, {}).get(truth, {}).get("rpcdl_pct")
-            if t and t.get("better"):
-                return n
-        return None
+    claims = d.get("claims", [])
+
+    def shown(ref, truth):
+        """Per level the JSON's verdict on RPCDL against ``ref``, and the sparsest level whose verdict holds."""
+        cs = {c["labels"]: c for c in claims if (c["reference"], c["truth"], c["metric"]) == (ref, truth, "rpcdl_pct")}
+        kinds = {cs[n]["verdict"] for n in levels if n in cs}
+        first = next((n for n in levels if n in cs and verdict_kind(cs[n]["verdict"]) == HOLDS), None)
+        text = (f"{kinds.pop()} at every density" if len(kinds) == 1 else
+                ", ".join(f"{dens[n]:.0f}: {cs[n]['verdict']}" for n in levels if n in cs))
+        return text + ("" if first is None else f", lowest density holding {dens[first]:.0f}")
 
     cells = []
     for store, t in d["test"].items():
@@ -221,23 +227,19 @@ def label_density_rows() -> list[tuple[str, str, str]]:
             x = m[method][truth]["rpcdl_pct"]
             return f"{x['mean']:.1f}" if isinstance(x, dict) else f"{x:.1f}"
 
-        per_truth = []
-        for truth in ("camera", "radar"):
-            beats = []
-            for ref, name in (("ca-cfar", "CA-CFAR"), ("os-cfar", "OS-CFAR")):
-                lv = lowest(t["tests"], ref, truth)
-                beats.append(f"{name} from {dens[lv]:.0f}" if lv else f"{name} at no density")
-            per_truth.append(f"{truth} truth: RPCDL {' / '.join(v(n, truth) for n in levels)} % "
-                             f"(truth labels {v('truth', truth)}, CA-CFAR {v('ca-cfar', truth)}, OS-CFAR "
-                             f"{v('os-cfar', truth)}); beats {', '.join(beats)} labelled points/frame")
+        per_truth = [f"{truth} truth: RPCDL {' / '.join(v(n, truth) for n in levels)} % (truth labels "
+                     f"{v('truth', truth)}, CA-CFAR {v('ca-cfar', truth)}, OS-CFAR {v('os-cfar', truth)})"
+                     for truth in ("camera", "radar")]
         tag = " (unseen geometry)" if t.get("unseen") else ""
         cells.append(f"{store.rsplit('-f', 1)[0]}{tag}: " + "; ".join(per_truth))
+    verdicts = "; ".join(f"{truth} truth against {name}: {shown(ref, truth)}" for truth in ("camera", "radar")
+                         for ref, name in (("ca-cfar", "CA-CFAR"), ("os-cfar", "OS-CFAR")))
     n_frames = {s["frames"] for s in d["stores"]["test"]}
     ans = (f"test split, {len(d['stores']['test'])} drives ({'/'.join(str(n) for n in sorted(n_frames))} frames each), "
            f"VI labels at {len(levels)} tracker densities ({' / '.join(f'{dens[n]:.0f}' for n in levels)} labelled "
-           f"points/frame; the paper's clouds hold 100-230), {len(d['levels'][0]['seeds'])} seeds each, every "
-           "generator at its validation threshold against its own labels, CFAR at Pfa 1e-4, 'beats' = paired per-frame "
-           "Wilcoxon p < 0.05: " + ". ".join(cells))
+           f"points/frame; the paper's clouds carry 100-230), {len(d['levels'][0]['seeds'])} seeds each, every "
+           "generator at its validation threshold against its own labels, CFAR at Pfa 1e-4: " + ". ".join(cells)
+           + f". Drive-level verdicts on RPCDL (Holm over the report's {len(claims)} claims): {verdicts}")
     return [("From what density of VI labels does camera supervision beat CFAR?", ans,
              "[`reports/label_density/`](reports/label_density/README.md)")]
 
@@ -252,17 +254,19 @@ def localisation_rows() -> list[tuple[str, str, str]]:
         x = tab.get(variant, {}).get(est)
         return "-" if x is None else f"{x['ate_median_m']:.2f}"
 
+    claims = {c["key"]: c for c in s["summary"].get("claims", {}).get("flow", [])}
+
     def worse(variant, est="flow"):
-        x = tab.get(variant, {}).get(est, {}).get("vs_raw_drives")
-        return "" if x is None else f" (worse on {x['worse_in']} of {x['n']} drives, p {x['p']:.2g})"
+        c = claims.get(f"{variant}_vs_raw")
+        return "" if c is None else (f" (worse on {c['b_better_drives']} of {c['n_drives']} drives; {c['verdict']}, "
+                                     f"Holm p {c['p_holm']:.2g})")
 
     ans = (f"test split, {len(pr['test'])} drives, {pr['points']} points, ATE median over drives, flow network / "
            f"Doppler-only chain: raw {ate('raw')} / {ate('raw', 'doppler')} m, refined {ate('refined')}"
            f"{worse('refined')} / {ate('refined', 'doppler')} m; removing only the true ghosts {ate('oracle_ghosts')}"
            f"{worse('oracle_ghosts')}, as many random points {ate('random_matched')}, as many real points "
            f"{ate('real_removed_matched')}; the truth cloud {ate('truth')} / {ate('truth', 'doppler')} m (outside "
-           "the flow network's training distribution). Removing points, even ghosts, costs the network more than "
-           "the ghosts cost it; ICP on these sparse clouds "
+           "the flow network's training distribution); ICP on these sparse clouds "
            f"{ate('raw', 'icp')} m")
     return [("Do refined clouds localise better (odometry controls)?", ans,
              "[`reports/localisation/`](reports/localisation/README.md)")]
@@ -305,15 +309,13 @@ def calibration_rows() -> list[tuple[str, str, str]]:
         g = rec.get("gradient_check")
         ans = (f"street_canyon, a simulated target ({r['frames']} frame, {r['rays'] / 1e6:g}e6 rays) with hidden "
                f"facade S = {rec['hidden'][sc]} and coupling {rec['hidden'][cp]:g} dBm, fit from ({rec['start'][sc]}, "
-               f"{rec['start'][cp]:g} dBm): {rec['fitted'][sc]:.3f} ({100 * rec['relative_error'][sc]:.0f} % off, the "
-               f"Monte-Carlo noise of the target's statistics) and {rec['fitted'][cp]:.2f} dBm in "
+               f"{rec['start'][cp]:g} dBm): {rec['fitted'][sc]:.3f} ({100 * rec['relative_error'][sc]:.0f} % off; one "
+               f"run, no repeat) and {rec['fitted'][cp]:.2f} dBm in "
                f"{len(r['history'])} simulated steps, loss {r['loss_start']:.1f} -> {r['loss_fitted']:.2f} dB²; "
-               f"{r['seconds_per_iteration']:.1f} s per step (goal 5 s, "
-               + ("met" if r["seconds_per_iteration"] <= 5 else "not met") + ")")
+               f"{r['seconds_per_iteration']:.1f} s per step (goal 5 s)")
         if g:
             ans += (f"; Dr.Jit gradient against a central difference at the start point "
-                    f"{100 * g['relative_error']:.1f} % apart (goal 5 %, not met there: with the facade returns near "
-                    "the noise floor the loss is piecewise linear on a scale finer than the difference step)")
+                    f"{100 * g['relative_error']:.1f} % apart (goal 5 %)")
         rows.append(("Does the differentiable calibration recover hidden material and hardware parameters?", ans,
                      "[`reports/calibrate/`](reports/calibrate/README.md)"))
     fits = [(n, _load(f"reports/calibrate/{n}/calibration.json")) for n in ("lab", "lab_with_energy")]
@@ -356,9 +358,9 @@ def real_rows() -> list[tuple[str, str, str]]:
                      f"12 real frames against a lab scene of our own (4 frames): range-bin median profile within ±2 dB "
                      f"of the real one in {ca['range_profile_bins_within_2db']} of 256 bins with the hardware model "
                      f"({cb['range_profile_bins_within_2db']} without; worst {ca['range_profile_max_abs_diff_db']:.1f} "
-                     f"dB at bin {ca['range_profile_worst_bin']}, goal: all within 2 dB, not met); floor "
+                     f"dB at bin {ca['range_profile_worst_bin']}; goal: all within 2 dB); floor "
                      f"interquartile range {ca['floor_iqr_diff_db']:+.2f} dB from the real one "
-                     f"({cb['floor_iqr_diff_db']:+.2f} dB without; goal ±0.5 dB, met)",
+                     f"({cb['floor_iqr_diff_db']:+.2f} dB without; goal ±0.5 dB)",
                      "[`reports/real/`](reports/real/README.md)"))
     if e:
         fr = e["frames"]

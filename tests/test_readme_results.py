@@ -50,3 +50,87 @@ def test_every_report_with_json_has_its_row_and_figures():
         assert f"]({page})" in table, f"no row links {page}"
         assert (ROOT / page).exists(), f"the row links {page}, which does not exist"
         assert figure(json.loads(path.read_text())) in table, rel
+
+
+#: words that state a verdict; results_table.py may only copy them from a report's JSON (mmemp.stats' vocabulary)
+VERDICT_WORDS = ("holds", "hold", "reversed", "met", "not met", "no difference", "underpowered", "significant",
+                 "beats", "costs the network more")
+
+
+def _string_literals(path: Path) -> list[tuple[int, str]]:
+    """Every string constant of a module (f-strings' literal parts included), with its line; docstrings left out."""
+    import ast
+
+    tree = ast.parse(path.read_text())
+    docs = {id(n.body[0].value) for n in ast.walk(tree)
+            if isinstance(n, (ast.Module, ast.FunctionDef, ast.ClassDef)) and n.body
+            and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+    return [(n.lineno, n.value) for n in ast.walk(tree)
+            if isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docs]
+
+
+def test_results_table_types_no_verdict():
+    """A verdict word in results_table.py's own strings would be a verdict typed by hand (the issue's finding)."""
+    import re
+
+    bad = [(line, text) for line, text in _string_literals(ROOT / "scripts" / "results_table.py")
+           for w in VERDICT_WORDS if re.search(rf"(?<![\w-]){re.escape(w)}(?![\w-])", text, re.IGNORECASE)]
+    # the question column asks; it does not answer
+    bad = [(line, t) for line, t in bad if not t.rstrip().endswith("?")]
+    assert not bad, f"verdict words typed in scripts/results_table.py: {bad}"
+
+
+def _json_numbers(x, out: set[float]) -> None:
+    if isinstance(x, bool):
+        return
+    if isinstance(x, (int, float)):
+        out.add(float(x))
+    elif isinstance(x, dict):
+        out.add(float(len(x)))
+        for v in x.values():
+            _json_numbers(v, out)
+    elif isinstance(x, list):
+        out.add(float(len(x)))
+        for v in x:
+            _json_numbers(v, out)
+    elif isinstance(x, str):
+        import re
+
+        for tok in re.findall(r"-?\d+(?:\.\d+)?", x):  # names carry numbers too (sc_v12, urban_crossing_s11)
+            out.add(float(tok))
+
+
+def test_every_figure_of_the_results_table_is_in_a_reports_json():
+    """Each number the README's results table prints is a report JSON's figure (at the printed precision, as a
+    count, or x100 for a fraction) or a literal of results_table.py (goals, the paper's constants); nothing else."""
+    import importlib.util
+    import json
+    import math
+    import re
+
+    spec = importlib.util.spec_from_file_location("results_table", ROOT / "scripts" / "results_table.py")
+    rt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rt)
+    table = rt.table()
+    known: set[float] = set()
+    for p in (ROOT / "reports").rglob("*.json"):
+        _json_numbers(json.loads(p.read_text()), known)
+    literals: set[str] = set()
+    for _, text in _string_literals(ROOT / "scripts" / "results_table.py"):
+        literals.update(re.findall(r"\d+(?:\.\d+)?(?:e-?\d+)?", text))
+    missing = []
+    for row in table.splitlines()[4:-2]:
+        answer = row.split(" | ")[1] if row.count(" | ") >= 2 else ""
+        for tok in re.findall(r"(?<![\w.])-?\d+(?:\.\d+)?(?:e-?\d+)?", answer.replace("−", "-")):
+            if tok.lstrip("-+") in literals:
+                continue
+            x = float(tok)
+            dec = len(tok.split(".")[1].split("e")[0]) if "." in tok else 0
+            tol = 0.5 * 10 ** -dec + 1e-9
+            if "e" in tok.lower():
+                tol = abs(x) * 0.05
+            if not any(abs(v - x) <= tol or abs(100 * v - x) <= tol or abs(abs(v) - abs(x)) <= tol
+                       or (v and abs(v / 1e6 - x) <= tol) or (v and abs(v / 1e3 - x) <= tol) for v in known
+                       if math.isfinite(v)):
+                missing.append(tok)
+    assert not missing, f"figures in README's results table that no report JSON holds: {missing}"
