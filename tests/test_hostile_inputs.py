@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from conftest import TINY_OBJECTS, scene_toml
 
 from simtest.cli import main as simtest_main
 
@@ -71,3 +72,66 @@ def test_a_split_seed_no_sequence_has_is_refused_naming_split_and_seed(tmp_path,
     assert simtest_main(["campaign", str(camp), "-o", str(tmp_path / "o"), "--dry-run"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert sorted(line.split()[1] for line in out) == ["test", "validation"]
+
+
+# -- scene files ----------------------------------------------------------------------------------------------
+
+POINT_ONLY = [TINY_OBJECTS[0]]
+
+
+@pytest.mark.parametrize("cell, ok", [(0.0, False), (1e-300, False), (0.0005, False), (0.001, True), (0.2, True)])
+def test_scatterer_cell_must_be_a_positive_size(tmp_path, capsys, cell, ok):
+    scene = tmp_path / "s.toml"
+    scene.write_text(scene_toml(TINY_OBJECTS, solver={"scatterer_cell_m": cell}))
+    if ok:
+        assert simtest_main(["check", str(scene)]) == 0
+        capsys.readouterr()
+        return
+    err = one_error(simtest_main, ["check", str(scene)], capsys)
+    assert err.startswith(f"error: {scene}: [solver.scatterer_cell_m] must be >= 0.001 m, got "), err
+
+
+def test_a_solver_that_follows_no_reflection_is_refused_where_meshes_would_return_nothing(tmp_path, capsys):
+    scene = tmp_path / "s.toml"
+    scene.write_text(scene_toml(TINY_OBJECTS, solver={"specular": False, "diffuse": False}))
+    err = one_error(simtest_main, ["check", str(scene)], capsys)
+    assert f"{scene}: [solver.diffuse] specular = false with diffuse = false" in err and "'floor'" in err, err
+    assert "set specular or diffuse to true" in err
+    for solver in ({"specular": False}, {"diffuse": False}):  # one of the two is a legal choice
+        scene.write_text(scene_toml(TINY_OBJECTS, solver=solver))
+        assert simtest_main(["check", str(scene)]) == 0
+    # point targets alone return by their direct path whatever the two flags say
+    scene.write_text(scene_toml(POINT_ONLY, solver={"specular": False, "diffuse": False}))
+    assert simtest_main(["check", str(scene)]) == 0
+    capsys.readouterr()
+
+
+def _with_pedestrian(extra: str) -> str:
+    return (scene_toml(TINY_OBJECTS) + '\n[[actors]]\nname = "walker"\nkind = "pedestrian"\n'
+            f"waypoints_xy_m = [[8.0, -3.0], [8.0, 3.0]]\nspeeds_mps = 1.4\n{extra}")
+
+
+@pytest.mark.parametrize("extra, warned", [
+    ('material = "glass"\n', "material = 'glass'"),
+    ("scattering_coefficient = 0.9\n", "scattering_coefficient = 0.9"),
+    ('material = "metal"\nscattering_coefficient = 0.5\n', "material = 'metal', scattering_coefficient = 0.5"),
+    ("", None),
+])
+def test_a_pedestrian_given_a_material_is_one_warning_line(tmp_path, capsys, extra, warned):
+    scene = tmp_path / "s.toml"
+    scene.write_text(_with_pedestrian(extra))
+    assert simtest_main(["check", str(scene)]) == 0  # legal: the scene loads
+    err = capsys.readouterr().err
+    if warned is None:
+        assert "pedestrian" not in err, err
+        return
+    lines = [line for line in err.splitlines() if "pedestrian" in line]
+    assert len(lines) == 1 and lines[0].startswith(f"warning: {scene}: [actors[0]] pedestrian 'walker': "), err
+    assert warned in lines[0] and "point scatterer of its rcs_m2" in lines[0]
+
+
+def test_a_car_keeps_its_material_without_a_warning(tmp_path, capsys):
+    scene = tmp_path / "s.toml"
+    scene.write_text(_with_pedestrian("").replace('kind = "pedestrian"', 'kind = "car"') + 'material = "glass"\n')
+    assert simtest_main(["check", str(scene)]) == 0
+    assert "not used" not in capsys.readouterr().err

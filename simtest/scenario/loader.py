@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simtest.config import Table, read_toml_bytes
+from simtest.config import Table, read_toml_bytes, show
 from simtest.errors import ScenarioError
 from simtest.radar.presets import RadarPreset, load_preset
 from simtest.scenario import limits as L
@@ -341,13 +341,20 @@ def load_scene(path: str | Path) -> Scenario:
                           specular=so.bool("specular", True), diffuse=so.bool("diffuse", True),
                           refraction=so.bool("refraction", False),
                           rcs_samples=so.int("rcs_samples", 100_000, min=1000, max=L.MAX_SAMPLES),
-                          scatterer_cell_m=so.float("scatterer_cell_m", 0.2, min=0.0, max=L.MAX_CELL_M, unit="m"),
+                          scatterer_cell_m=so.float("scatterer_cell_m", 0.2, min=L.MIN_CELL_M, max=L.MAX_CELL_M,
+                                                    unit="m"),
                           diffuse_model=DiffuseModel(so.str("diffuse_model", "rays",
                                                             choices=tuple(m.value for m in DiffuseModel))),
                           intra_frame_motion=so.bool("intra_frame_motion", False),
                           micro_doppler=so.bool("micro_doppler", True))
     if not objects and not rig_kw["actors"] and "traffic" not in rig_kw:
         top.fail("the scene has no [[objects]], [[actors]] or [traffic]")
+    meshes = ([o.name for o in objects if o.shape is not Shape.POINT]
+              + [a.name for a in rig_kw["actors"] if a.kind != "pedestrian"] + ["traffic"] * ("traffic" in rig_kw))
+    if not solver.specular and not solver.diffuse and meshes:
+        so.fail(f"specular = false with diffuse = false: the ray tracer would follow no reflection, so '{meshes[0]}' "
+                "and every other box, plane, cylinder, mesh and vehicle would return nothing; set specular or "
+                "diffuse to true", "diffuse")
     scenario = Scenario(name=scene_name, description=description, seed=seed,
                         frames=frames, radar=radar, solver=solver, objects=tuple(objects), source=path.resolve(),
                         sha256=scene_digest(data, objects) if include_files else hashlib.sha256(data).hexdigest(),
@@ -361,8 +368,20 @@ def load_scene(path: str | Path) -> Scenario:
     if not solver.diffuse:
         warnings.warn(f"{path}: [solver] diffuse = false: flat faces return nothing to a monostatic "
                       "radar under specular reflection alone", ScenarioWarning, stacklevel=2)
+    _warn_unused_actor_keys(path, scenario.actors, actor_tables)
     _warn_ambiguities(scenario, tracks)
     return scenario
+
+
+def _warn_unused_actor_keys(path: Path, actors: tuple[ActorConfig, ...], tables: list[Table]) -> None:
+    """Warn of a pedestrian given a material or scattering coefficient: it is a point scatterer of its ``rcs_m2``."""
+    for i, (a, t) in enumerate(zip(actors, tables)):
+        unused = [k for k in ("material", "scattering_coefficient") if a.kind == "pedestrian" and t.has(k)]
+        if unused:
+            given = ", ".join(f"{k} = {show(t.raw(k))}" for k in unused)
+            warnings.warn(f"{path}: [actors[{i}]] pedestrian '{a.name}': {given} is not used: a pedestrian "
+                          "returns as a point scatterer of its rcs_m2 (no ITU material models a person); remove "
+                          f"{' and '.join(unused)} or give another kind", ScenarioWarning, stacklevel=3)
 
 
 def scene_digest(data: bytes, objects: list[ObjectConfig]) -> str:
