@@ -135,3 +135,100 @@ def test_cell_truth_splits_real_and_multipath():
     assert np.allclose(ct.energy_multipath_w, cell_energy(paths.select(mp), p), rtol=1e-5)
     f = ct.multipath_fraction[np.isfinite(ct.multipath_fraction)]
     assert f.min() >= 0 and f.max() <= 1
+
+
+def cascade_paths(rng: np.random.Generator, n: int, p, migrate: bool) -> RadarPaths:
+    """Random paths on ``p`` with received powers spread over 60 dB and, with ``migrate``, delays moving at
+    speeds up to 30 m/s (up to 0.5 range bins of migration on ``awr2243_cascade``)."""
+    from dataclasses import replace
+
+    paths = random_paths(rng, n, p)
+    paths = replace(paths, a=paths.a / np.abs(paths.a) * 10 ** rng.uniform(-9, -6, n))
+    if not migrate:
+        return paths
+    v = rng.uniform(-30, 30, n)
+    return replace(paths, doppler_hz=2 * v / p.wavelength_m, delay_rate=-2 * v / 299792458.0)
+
+
+@pytest.mark.parametrize("migrate", [False, True])
+def test_cascade_synthesis_matches_dense_twin(migrate):
+    """The frame's complex64 cube on the 192-channel cascade against the dense twin, migration off and on:
+    relative error at the NUFFT accuracy, and in every RD cell far under the thermal noise of one cell."""
+    from simtest.radar.processing import noise_cell_power_w
+    from simtest.radar.synthesis import NUFFT_EPS, migration_bins
+
+    p = load_preset("awr2243_cascade")
+    paths = cascade_paths(np.random.default_rng(11), 400, p, migrate)
+    if migrate:
+        assert np.abs(migration_bins(paths, p)).max() > 0.3
+    dense = synthesize_adc_direct(paths, p, dtype=np.complex128)
+    fast = synthesize_adc(paths, p)                       # the simulator's call: complex64, default eps
+    assert fast.dtype == np.complex64
+    rel = np.linalg.norm(fast - dense) / np.linalg.norm(dense)
+    assert rel < 5 * NUFFT_EPS[np.dtype(np.complex64)]
+    # the dynamic range the truth needs: the error of the strongest cell's frame stays 40 dB under the noise
+    # of one RD cell even with that cell 80 dB over it (here the paths are scaled so that it is)
+    rd_err = integrate(range_doppler((fast - dense).astype(np.complex64)))
+    rd_sig = integrate(range_doppler(dense.astype(np.complex64)))
+    noise = p.n_virtual * noise_cell_power_w(p.noise_power_w, p.samples_per_chirp, p.chirps_per_tx)
+    scale = 1e8 * noise / rd_sig.max()                    # strongest cell 80 dB over the noise
+    assert rd_err.max() * scale < 1e-4 * noise
+    # and the complex128 path keeps its reference accuracy (the migration orders run at ORDER_EPS, 1e-6)
+    full = synthesize_adc(paths, p, dtype=np.complex128)
+    assert np.linalg.norm(full - dense) / np.linalg.norm(dense) < (1e-5 if migrate else 1e-6)
+
+
+def test_synthesis_bits_do_not_depend_on_threads():
+    """1, 2 and 3 NUFFT threads give the same cube bit for bit, frozen and migrating paths."""
+    p = load_preset("awr2243_cascade")
+    rng = np.random.default_rng(3)
+    for migrate in (False, True):
+        paths = cascade_paths(rng, 3000, p, migrate)
+        one = synthesize_adc(paths, p, threads=1)
+        for n in (2, 3):
+            assert np.array_equal(synthesize_adc(paths, p, threads=n), one)
+
+
+def test_synthesis_threads_setting(monkeypatch):
+    from simtest.radar.synthesis import synthesis_threads
+
+    monkeypatch.setenv("SIMTEST_THREADS", "3")
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert synthesis_threads() == 3
+    monkeypatch.delenv("SIMTEST_THREADS")
+    assert synthesis_threads() == 1          # a Ray task's setting
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert synthesis_threads() >= 1
+
+
+def test_straddle_gain_is_the_kernels_peak():
+    """The O(P) peak of each path's kernels equals the maximum of the full kernels, bit for bit."""
+    from simtest.radar.processing import hann_power_kernel
+    from simtest.truth.radar import _kernel_peak, cell_kernels, straddle_gain
+
+    rng = np.random.default_rng(4)
+    for n in (8, 64, 256):
+        beta = np.concatenate([rng.uniform(-3 * n, 3 * n, 3000), np.arange(-n, 2 * n) + 0.5,
+                               np.arange(-n, 2 * n) * 1.0, np.arange(-n, 2 * n) + 1e-8])
+        assert np.array_equal(_kernel_peak(beta, n), hann_power_kernel(beta, n).max(axis=1))
+    p = load_preset("awr2243_cascade")
+    paths = cascade_paths(rng, 500, p, migrate=True)
+    kr, kd = cell_kernels(paths, p)
+    assert np.array_equal(straddle_gain(paths, p), kr.max(axis=1) * kd.max(axis=1))
+    # a path on a bin centre has no straddle loss; half a bin off in range costs Hann's 1.42 dB
+    assert _kernel_peak(np.array([10.0]), 64)[0] == pytest.approx(1.0, abs=1e-6)
+    assert 10 * np.log10(_kernel_peak(np.array([10.5]), 64)[0]) == pytest.approx(-1.42, abs=0.02)
+
+
+def test_thermal_noise_power_and_stream():
+    """Noise power k T F fs per sample, and the real parts drawn before the imaginary ones (one stream)."""
+    from simtest.radar.synthesis import thermal_noise
+
+    p = load_preset("default")
+    x = thermal_noise(p, np.random.default_rng(9))
+    assert x.dtype == np.complex64
+    assert np.mean(np.abs(x.astype(np.complex128)) ** 2) == pytest.approx(p.noise_power_w, rel=0.01)
+    shape = x.shape
+    draws = np.random.default_rng(9).standard_normal((2, *shape), dtype=np.float32) * np.sqrt(p.noise_power_w / 2)
+    np.testing.assert_allclose(x.real, draws[0], rtol=1e-6)
+    np.testing.assert_allclose(x.imag, draws[1], rtol=1e-6)
