@@ -100,4 +100,62 @@ def import_mitsuba(variant: str = _VARIANT):
 
     if mi.variant() != variant:
         mi.set_variant(variant)
+    if variant.startswith("llvm_"):
+        apply_llvm_target()
     return mi
+
+
+VECTOR_WIDTH_ENV = "SIMTEST_LLVM_VECTOR_WIDTH"
+_TARGET_APPLIED = False
+
+
+def _jit_core():
+    """Dr.Jit's core library (ctypes), for the LLVM target calls its Python module does not expose."""
+    import ctypes
+
+    import drjit as dr
+
+    return ctypes.CDLL(str(Path(dr.__file__).parent / "libdrjit-core.so"))
+
+
+def apply_llvm_target(environ: MutableMapping[str, str] = os.environ) -> None:
+    """Compile Dr.Jit's CPU kernels for another vector width when ``$SIMTEST_LLVM_VECTOR_WIDTH`` is set.
+
+    Dr.Jit picks the host's width (8 float32 lanes with AVX2, 16 with AVX-512); another width changes
+    the order of its reductions and so the last bits of the path solver's output, as another CPU
+    does. This is how one machine checks that a store's numeric fingerprint holds across CPUs
+    (:mod:`simtest.fingerprint`). The host's CPU name and features are kept. Once per process,
+    before the first kernel is compiled.
+    """
+    global _TARGET_APPLIED
+    value = environ.get(VECTOR_WIDTH_ENV)
+    if not value or _TARGET_APPLIED:
+        return
+    if value not in ("4", "8", "16"):
+        raise UsageError(f"{VECTOR_WIDTH_ENV}={value}: not a vector width; use 4, 8 or 16")
+    import ctypes
+
+    lib = _jit_core()
+    cpu, features = lib._Z19jit_llvm_target_cpuv, lib._Z24jit_llvm_target_featuresv
+    cpu.restype = features.restype = ctypes.c_char_p
+    set_target = lib._Z19jit_llvm_set_targetPKcS0_j
+    set_target.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+    set_target(cpu(), features(), int(value))
+    _TARGET_APPLIED = True
+
+
+def llvm_target() -> dict | None:
+    """Dr.Jit's LLVM target of this process (CPU name, vector width), or None before Mitsuba is loaded."""
+    import ctypes
+    import sys
+
+    if "drjit" not in sys.modules:
+        return {"vector_width_env": os.environ.get(VECTOR_WIDTH_ENV)}
+    try:
+        lib = _jit_core()
+        cpu, width = lib._Z19jit_llvm_target_cpuv, lib._Z21jit_llvm_vector_widthv
+        cpu.restype, width.restype = ctypes.c_char_p, ctypes.c_uint32
+        return {"cpu": (cpu() or b"").decode(), "vector_width": int(width()),
+                "vector_width_env": os.environ.get(VECTOR_WIDTH_ENV)}
+    except (OSError, AttributeError):
+        return {"vector_width_env": os.environ.get(VECTOR_WIDTH_ENV)}

@@ -1,0 +1,187 @@
+"""A store's numeric fingerprint: its identity across machines.
+
+A store has two identities. The exact one is its truth digest (SHA-256 over the per-frame digests of
+every array): the same scene file and seed give the same bytes on the same platform and build, so the
+digest is the strong check there. On another CPU the bytes move: Dr.Jit compiles the path solver for
+the host's vector width (4, 8 or 16 float32 lanes), so reductions and fused multiply-adds run in
+another order, and numpy's FFT and BLAS pick other kernels. The same scene then gives the same paths
+and the same truth up to float32 rounding, and a different digest.
+
+The fingerprint is what stays put: per radar frame, integer figures that the geometry alone decides
+(paths, paths per bounce count, paths per object, cells per dominant object) compared exactly, and
+float figures (path power and its power-weighted range and Doppler, cell energies, RD-cube energy,
+RDM quantiles, truth-stream poses) compared within tolerances that follow from the arithmetic:
+
+* ``rel_energy`` (relative, sums of powers and energies): a path's gain is a float32 product of a
+  few tens of factors (free-space loss, Fresnel coefficients per bounce, antenna gains, the
+  scattering lobe), each rounded at 6e-8, so a path's power carries up to ~1e-6 relative error from
+  the order of operations; a float64 sum over paths keeps that. 1e-5 leaves a factor 10 for the
+  intersection points themselves moving by float32 rounding (the path length enters the power as
+  1/r^2 and r is ~1e-7 relative).
+* ``rel_moment`` (power-weighted mean range and radial velocity): the same bound, 1e-5.
+* ``abs_db`` (RDM quantiles, dB): a cell's value is a coherent sum of paths whose phases carry the
+  path delay's rounding (1e-7 relative of ~1e-7 s, at 77 GHz ~5 mrad), so a cell where paths cancel
+  can move by much more than its energy does; a quantile over 16 k cells moves by the spacing of
+  neighbouring order statistics at most, measured ~1e-5 dB; 1e-3 dB.
+* ``rel_pose`` (truth-stream poses, float64 numpy on both sides): 1e-9.
+
+``emulate`` runs the check the other way round on one machine: ``SIMTEST_LLVM_VECTOR_WIDTH=4`` (or
+16) makes Dr.Jit compile for another vector width (:func:`simtest.llvm.apply_llvm_target`), the
+digest changes and the fingerprint must not (``tests/test_fingerprint.py``). The measured spread
+between widths is recorded by ``benchmarks/fingerprint_spread.py``.
+"""
+
+from __future__ import annotations
+
+import platform
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FINGERPRINT_FORMAT", "TOLERANCES", "compare_fingerprints", "fingerprint", "platform_info"]
+
+FINGERPRINT_FORMAT = "simtest-store-fingerprint"
+FINGERPRINT_VERSION = 1
+
+#: tolerance name -> value; see the module docstring for where each comes from
+TOLERANCES: dict[str, float] = {"rel_energy": 1e-5, "rel_moment": 1e-5, "abs_db": 1e-3, "rel_pose": 1e-9}
+
+#: figure -> (kind, tolerance name or None for exact)
+FIGURES: dict[str, tuple[str, str | None]] = {
+    "n_paths": ("int", None),
+    "paths_per_depth": ("counts", None),
+    "paths_per_object": ("counts", None),
+    "cells_per_dominant_object": ("counts", None),
+    "path_power_w": ("rel", "rel_energy"),
+    "path_mean_range_m": ("rel", "rel_moment"),
+    "path_mean_radial_velocity_mps": ("abs_scaled", "rel_moment"),
+    "cell_energy_real_w": ("rel", "rel_energy"),
+    "cell_energy_multipath_w": ("rel", "rel_energy"),
+    "rd_cube_energy": ("rel", "rel_energy"),
+    "rdm_db_p50": ("abs", "abs_db"),
+    "rdm_db_p90": ("abs", "abs_db"),
+    "rdm_db_p99": ("abs", "abs_db"),
+    "rdm_db_max": ("abs", "abs_db"),
+}
+
+
+def _counts(values: np.ndarray) -> dict[str, int]:
+    return {str(int(k)): int(v) for k, v in sorted(Counter(values.tolist()).items())}
+
+
+def frame_fingerprint(reader, index: int) -> dict[str, Any]:
+    """The fingerprint figures of one radar frame of a store (module docstring)."""
+    paths = reader.paths(index)
+    cells = reader.cells(index)
+    power = np.asarray(paths.power_w, dtype=np.float64)
+    total = float(power.sum())
+    objects = np.asarray(paths.objects)
+    touched = np.concatenate([np.unique(row[row >= 0]) for row in objects]) if len(objects) else np.zeros(0)
+    cube = reader.rd_cube(index)
+    rdm = np.asarray(reader.rdm_db(index), dtype=np.float64)
+    q = np.quantile(rdm, [0.5, 0.9, 0.99])
+    dom = np.asarray(cells.dominant_object)
+    return {
+        "n_paths": int(len(power)),
+        "paths_per_depth": _counts(np.asarray(paths.n_interactions)),
+        "paths_per_object": _counts(touched.astype(np.int64)),
+        "cells_per_dominant_object": _counts(dom[dom >= 0].astype(np.int64)),
+        "path_power_w": total,
+        "path_mean_range_m": float(np.dot(power, paths.range_m) / total) if total > 0 else 0.0,
+        "path_mean_radial_velocity_mps": float(np.dot(power, paths.radial_velocity_mps) / total) if total > 0 else 0.0,
+        "cell_energy_real_w": float(np.sum(cells.energy_real_w, dtype=np.float64)),
+        "cell_energy_multipath_w": float(np.sum(cells.energy_multipath_w, dtype=np.float64)),
+        "rd_cube_energy": float(np.sum(np.abs(cube.astype(np.complex128)) ** 2)),
+        "rdm_db_p50": float(q[0]), "rdm_db_p90": float(q[1]), "rdm_db_p99": float(q[2]),
+        "rdm_db_max": float(rdm.max()),
+    }
+
+
+def _truth_stream_figures(reader) -> dict[str, float]:
+    out = {}
+    for stream in ("radar", "imu", "camera"):
+        if stream not in reader.streams:
+            continue
+        t = reader.truth(stream)
+        for key in ("T_world_ego", "v_world_ego", "T_world_object", "v_world_object"):
+            value = np.asarray(getattr(t, key), dtype=np.float64)
+            if value.size:
+                out[f"{stream}.{key}"] = float(np.sum(np.abs(value)))
+    return out
+
+
+def fingerprint(data: str | Path) -> dict[str, Any]:
+    """The numeric fingerprint of a store: per-frame figures, truth-stream pose sums, the tolerances."""
+    from simtest.store import open_sequence
+
+    reader = open_sequence(data)
+    frames = reader.complete_frames("radar")
+    return {"format": FINGERPRINT_FORMAT, "format_version": FINGERPRINT_VERSION,
+            "frames": [int(i) for i in frames],
+            "per_frame": [frame_fingerprint(reader, i) for i in frames],
+            "truth_streams": _truth_stream_figures(reader), "tolerances": dict(TOLERANCES)}
+
+
+def _close(kind: str, tol_name: str | None, base, cur, tolerances: dict[str, float], scale: float = 0.0
+           ) -> tuple[bool, float | None]:
+    if kind in ("int", "counts"):
+        return base == cur, None
+    tol = tolerances[tol_name]
+    if kind == "rel":
+        allowed = tol * max(abs(base), abs(cur))
+    elif kind == "abs_scaled":  # a signed mean: relative to the scale of its magnitude (the mean range's)
+        allowed = tol * max(scale, 1.0)
+    else:
+        allowed = tol
+    return abs(cur - base) <= allowed, allowed
+
+
+def compare_fingerprints(base: dict[str, Any], cur: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every fingerprint figure that differs beyond its tolerance, one row each (empty: the same store).
+
+    Rows: ``{"figure": "frame 3 path_power_w", "baseline": b, "current": c, "tolerance": t}``
+    (``tolerance`` None for an exact figure).
+    """
+    tolerances = {**TOLERANCES, **base.get("tolerances", {})}
+    rows: list[dict[str, Any]] = []
+    if base.get("frames") != cur.get("frames"):
+        return [{"figure": "frames", "baseline": base.get("frames"), "current": cur.get("frames"), "tolerance": None}]
+    for i, fb, fc in zip(base["frames"], base["per_frame"], cur["per_frame"], strict=True):
+        for name, (kind, tol_name) in FIGURES.items():
+            b, c = fb.get(name), fc.get(name)
+            if b is None or c is None:
+                if b != c:
+                    rows.append({"figure": f"frame {i} {name}", "baseline": b, "current": c, "tolerance": None})
+                continue
+            ok, allowed = _close(kind, tol_name, b, c, tolerances, scale=abs(fb.get("path_mean_range_m", 0.0)))
+            if not ok:
+                rows.append({"figure": f"frame {i} {name}", "baseline": b, "current": c, "tolerance": allowed})
+    tb, tc = base.get("truth_streams", {}), cur.get("truth_streams", {})
+    for key in sorted(set(tb) | set(tc)):
+        b, c = tb.get(key), tc.get(key)
+        ok, allowed = (False, None) if b is None or c is None else _close("rel", "rel_pose", b, c, tolerances)
+        if not ok:
+            rows.append({"figure": f"truth {key}", "baseline": b, "current": c, "tolerance": allowed})
+    return rows
+
+
+def platform_info() -> dict[str, Any]:
+    """Where a baseline was recorded: CPU model and SIMD flags, Dr.Jit's LLVM target, library versions."""
+    from simtest.store.zarr_store import package_versions
+
+    info: dict[str, Any] = {"machine": platform.machine(), "system": platform.system(),
+                            "versions": package_versions()}
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        model = next((ln.split(":", 1)[1].strip() for ln in text.splitlines() if ln.startswith("model name")), None)
+        flags = next((ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith("flags")), [])
+        info["cpu"] = model
+        info["simd_flags"] = sorted(f for f in flags if f.startswith(("sse", "avx", "fma", "amx")))
+    except OSError:
+        info["cpu"] = platform.processor() or None
+    from simtest.llvm import llvm_target
+
+    info["llvm_target"] = llvm_target()
+    return info
