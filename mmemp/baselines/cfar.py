@@ -243,8 +243,9 @@ def threshold_factor(
         raise ValueError("OS-CFAR needs a rank")
 
     def log_ratio(log_factor: float) -> float:
-        return math.log(false_alarm_probability(kind, math.exp(log_factor), n_train, rank=rank,
-                                                n_channels=n_channels)) - math.log(pfa)
+        p = false_alarm_probability(kind, math.exp(log_factor), n_train, rank=rank, n_channels=n_channels)
+        # many channels (the cascade's 192) make the tail underflow to 0 well inside the bracket
+        return (math.log(p) if p > 0.0 else -800.0) - math.log(pfa)
 
     lo, hi = math.log(1e-3), math.log(10.0)
     while log_ratio(hi) > 0:
