@@ -9,8 +9,9 @@ Median milliseconds over repeated runs:
   SNR); also printed with de-aliasing off, for reference. Goal: <= 3 ms;
 - ``evaluate_clouds`` on a pair of 10^4-point clouds (both KD-tree directions and all scalars).
 
-The last line is ``ca_ms=A os_ms=B chamfer_ms=C angle_ms=W`` (W with de-aliasing).
-Run: ``python benchmarks/baselines.py [--repeats N]``.
+The last line is ``ca_ms=A os_ms=B chamfer_ms=C angle_ms=W`` (W with de-aliasing); goal ``os_ms`` <= 8.
+One thread (BLAS, OpenMP). The figures go to ``benchmarks/results/baselines[.L].json``.
+Run: ``python benchmarks/baselines.py [--repeats N] [--label L]``.
 """
 
 from __future__ import annotations
@@ -40,7 +41,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--label", help="write benchmarks/results/baselines.LABEL.json")
     args = ap.parse_args()
+    from _results import Run
+    from threadpoolctl import threadpool_limits
+
+    run = Run("baselines", args.label)
+    threadpool_limits(limits=1)
     rng = np.random.default_rng(args.seed)
     preset = load_preset("default")
     n_c, n_r, n_d = preset.n_virtual, preset.samples_per_chirp, preset.chirps_per_tx
@@ -72,6 +79,8 @@ def main() -> None:
           f"folds {bf.fold_hypotheses.tolist()}")
     print(f"angle plain  {plain_ms:8.2f} ms per RDM, de-aliasing off")
     print(f"chamfer      {chamfer_ms:8.2f} ms per 10^4-point pair")
+    figures = {"ca_ms": ca_ms, "os_ms": os_ms, "chamfer_ms": chamfer_ms, "angle_ms": angle_ms}
+    print(f"figures written to {run.write(figures, {'angle_plain_ms': plain_ms}, repeats=args.repeats)}")
     print(f"ca_ms={ca_ms:.2f} os_ms={os_ms:.2f} chamfer_ms={chamfer_ms:.2f} angle_ms={angle_ms:.2f}")
 
 

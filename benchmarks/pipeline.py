@@ -26,10 +26,16 @@ Frames: those of a store (``--data``; it needs an IMU, as ``mmemp refine``), or 
 10-frame ego drive through ``scenes/street_canyon.toml`` at 6 m/s generated into a temporary
 directory (about 20 s).
 
+``--preset awr2243_cascade`` makes the drive with the 192-channel cascade (its frames, its shipped
+model and beamformer follow the store's preset).
+
 The last line is ``pipeline_ms=P generator_ms=.. angle_ms=.. flow_ms=.. learned_ms=..`` (medians
 over frames; P is the median of the per-frame sums, so the stages need not add up to it exactly).
-The goal is P <= 50 (a 20 Hz radar in real time without a GPU). Run:
-``python benchmarks/pipeline.py [--data DIR] [--threads N] [--check]``.
+Goals: P <= 50 on ``default`` (a 20 Hz radar in real time without a GPU), P <= 100 on
+``awr2243_cascade`` (its 10 Hz frame rate). Everything runs at one thread by default (torch, and
+the BLAS and OpenMP pools through threadpoolctl). The figures go to
+``benchmarks/results/pipeline_PRESET[.L].json``. Run:
+``python benchmarks/pipeline.py [--preset P] [--data DIR] [--threads N] [--check] [--label L]``.
 """
 
 from __future__ import annotations
@@ -45,14 +51,22 @@ import numpy as np
 STAGES = ("generator", "angle", "flow", "learned")
 
 
-def make_store(root: Path, frames: int = 10, speed_mps: float = 6.0) -> Path:
-    """A radar + IMU ego drive through the street canyon (multipath between facades and cars)."""
+def make_store(root: Path, frames: int = 10, speed_mps: float = 6.0, preset: str = "default") -> Path:
+    """A radar + IMU ego drive through the street canyon (multipath between facades and cars) with ``preset``."""
+    import tomllib
+
+    import tomli_w
+
     from mmemp.refine.scenes import ego_variant
     from simtest.pipeline import generate
     from simtest.scenario import load_scene
 
     scene = Path(__file__).resolve().parents[1] / "scenes" / "street_canyon.toml"
     toml = ego_variant(scene, root / "street_canyon_ego.toml", speed_mps, frames=frames, samples_per_src=30000)
+    if preset != "default":
+        doc = tomllib.loads(toml.read_text())
+        doc["radar"]["preset"] = preset
+        toml.write_text(tomli_w.dumps(doc))
     generate(load_scene(toml), root / "store", progress=False)
     return root / "store"
 
@@ -159,6 +173,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", help="sequence store with radar + IMU (default: a street_canyon drive made in a "
                                    "temporary directory)")
+    ap.add_argument("--preset", default="default", help="radar preset of the drive made when --data is not "
+                                                      "given (default, awr2243_cascade)")
+    ap.add_argument("--label", help="write benchmarks/results/pipeline_PRESET.LABEL.json")
     ap.add_argument("--frames", type=int, default=10, help="frames of the store used (default 10)")
     ap.add_argument("--repeats", type=int, default=3, help="timed passes over the frames (default 3)")
     ap.add_argument("--threads", type=int, default=1,
@@ -167,9 +184,13 @@ def main() -> None:
                     help="also assert the streamed marks equal those of `mmemp enhance` + `mmemp refine`")
     args = ap.parse_args()
     import torch
+    from _results import Run
+    from threadpoolctl import threadpool_limits
 
     if args.threads:
         torch.set_num_threads(args.threads)
+        # numpy's BLAS and any OpenMP pool at the same count (the torch setting covers torch's own)
+        threadpool_limits(limits=args.threads)
     from simtest.store import open_sequence
 
     with tempfile.TemporaryDirectory(prefix="mmemp_pipeline_") as tmp:
@@ -177,9 +198,10 @@ def main() -> None:
             data = Path(args.data)
         else:
             t0 = time.perf_counter()
-            data = make_store(Path(tmp), frames=args.frames)
+            data = make_store(Path(tmp), frames=args.frames, preset=args.preset)
             print(f"made {data} in {time.perf_counter() - t0:.0f} s")
         reader = open_sequence(data)
+        run = Run(f"pipeline_{reader.preset.name}", args.label)  # the load from here: the timed part
         idx = reader.complete_frames()[: args.frames]
         frames = [(i, (reader.rd_cube(i), reader.rdm_db(i), reader.time_s(i))) for i in idx]
         pipe = Pipeline(reader.preset)
@@ -211,6 +233,10 @@ def main() -> None:
         v = [r[s] for r in rows]
         print(f"{s:<10} {med[s]:8.2f} {min(v):8.2f} {100 * med[s] / total:5.0f}% {cpu_med[s]:8.2f}")
     print(f"{'total':<10} {total:8.2f} {min(sum(r.values()) for r in rows):8.2f} {'':>6} {cpu_total:8.2f}")
+    figures = {"pipeline_ms": total, **{f"{s}_ms": med[s] for s in STAGES}}
+    path = run.write(figures, {f"cpu_{s}_ms": cpu_med[s] for s in STAGES} | {"cpu_pipeline_ms": cpu_total},
+                     torch_threads=torch.get_num_threads(), frames=len(frames), points=float(np.median(n_in)))
+    print(f"figures written to {path}")
     print(f"pipeline_ms={total:.1f} " + " ".join(f"{s}_ms={med[s]:.1f}" for s in STAGES))
 
 

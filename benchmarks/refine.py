@@ -11,7 +11,9 @@ Run ``python benchmarks/refine.py``; the last line is ``refine_ms=X flow_ms=Y le
   predictions, marks).
 
 Wall-clock medians over repeats; the line before the last gives the same medians in CPU time of
-this process, which a busy shared machine disturbs less, and the learned rule's parts.
+this process, which a busy shared machine disturbs less, and the learned rule's parts. Goal:
+``learned_ms`` <= 20. One thread (torch, BLAS, OpenMP). The figures go to
+``benchmarks/results/refine[.L].json`` (``--label L``).
 """
 
 from __future__ import annotations
@@ -57,6 +59,15 @@ def _scene(rng: np.random.Generator, F: int, n: int, v_mps: float = 8.0, dt_s: f
 
 
 def main() -> None:
+    import sys
+
+    import torch
+    from _results import Run, pop_label
+    from threadpoolctl import threadpool_limits
+
+    run = Run("refine", pop_label(sys.argv))
+    torch.set_num_threads(1)
+    threadpool_limits(limits=1)
     from mmemp.odometry.sceneflow import DEFAULT_WEIGHTS, FlowModel
     from mmemp.refine.classifier import GhostClassifier
     from mmemp.refine.evaluate import refine_frame, window_transforms
@@ -117,6 +128,10 @@ def main() -> None:
           f"{clf.model.n_iter_} trees")
     print("learned rule parts (cpu ms): " + " ".join(f"{k}={v:.1f}" for k, v in part_ms.items()))
     print(f"cpu: refine_ms={refine_ms[1]:.1f} flow_ms={flow_ms[1]:.1f} learned_ms={learned_ms[1]:.1f}")
+    figures = {"refine_ms": refine_ms[0], "flow_ms": flow_ms[0], "learned_ms": learned_ms[0]}
+    cpu = {"cpu_refine_ms": refine_ms[1], "cpu_flow_ms": flow_ms[1], "cpu_learned_ms": learned_ms[1],
+           **{f"cpu_{k}_ms": v for k, v in part_ms.items()}}
+    print(f"figures written to {run.write(figures, cpu, points=n, frames=F)}")
     print(f"refine_ms={refine_ms[0]:.1f} flow_ms={flow_ms[0]:.1f} learned_ms={learned_ms[0]:.1f}")
 
 
