@@ -65,7 +65,7 @@ def make_store(root: Path, frames: int = 10, speed_mps: float = 6.0, preset: str
     toml = ego_variant(scene, root / "street_canyon_ego.toml", speed_mps, frames=frames, samples_per_src=30000)
     if preset != "default":
         doc = tomllib.loads(toml.read_text())
-        doc["radar"]["preset"] = preset
+        doc["sensors"]["radar"]["preset"] = preset   # an ego variant mounts its radar among its sensors
         toml.write_text(tomli_w.dumps(doc))
     generate(load_scene(toml), root / "store", progress=False)
     return root / "store"
