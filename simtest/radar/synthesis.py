@@ -172,8 +172,10 @@ THREADS_ENV = "SIMTEST_THREADS"  # threads of the synthesis NUFFTs (:func:`synth
 # NUFFT accuracy (relative l2) by output precision. A complex64 cube is a frame's ADC: 1e-6 puts the
 # transform's error 126 dB under the strongest return and 68 dB under the thermal noise of one RD cell
 # in the worst cell of a street_canyon cascade frame (strongest cell 58 dB over that noise), so a return
-# up to ~100 dB over the noise still leaves it 20 dB under, and the complex64 rounding of the stored cube
-# (6e-8) is of the same order; a complex128 cube (references, adjoint checks) keeps 1e-9.
+# up to ~100 dB over the noise still leaves it 20 dB under (1e-9 bought nothing there: the stored cube's
+# complex64 rounding, 6e-8, lies between the two and both sit far under the noise); 1e-6 against 1e-9
+# takes 0.31 s against 0.48 s of CPU on one thread for 2e4 paths x 192 channels. A complex128 cube
+# (references, adjoint checks) keeps 1e-9.
 NUFFT_EPS = {np.dtype(np.complex64): 1e-6, np.dtype(np.complex128): 1e-9}
 
 
