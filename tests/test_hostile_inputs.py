@@ -135,3 +135,127 @@ def test_a_car_keeps_its_material_without_a_warning(tmp_path, capsys):
     scene.write_text(_with_pedestrian("").replace('kind = "pedestrian"', 'kind = "car"') + 'material = "glass"\n')
     assert simtest_main(["check", str(scene)]) == 0
     assert "not used" not in capsys.readouterr().err
+
+
+# -- mmEMP's released layout and maps of absurd values ----------------------------------------------------------
+
+def _mmemp_folder(root: Path, maps: dict[int, object]) -> Path:
+    """A folder of mmEMP's layout: ``data/NNNNN.mat`` of each map (bytes: written as they are) and its labels."""
+    import numpy as np
+    import scipy.io
+
+    (root / "data").mkdir(parents=True)
+    (root / "label").mkdir()
+    for i, m in maps.items():
+        name = f"{i:05d}.mat"
+        if isinstance(m, bytes):
+            (root / "data" / name).write_bytes(m)
+            continue
+        scipy.io.savemat(root / "data" / name, {"DopplerFFTOutinte": m}, do_compression=True)
+        scipy.io.savemat(root / "label" / name, {"binary_matrix": (np.asarray(m) > 100).astype(np.int64)})
+    return root
+
+
+def _map(value: float | None = None):
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    m = 92.0 + 3.0 * rng.standard_normal((256, 64))
+    m[40:44, 10:12] = 125.0
+    if value is not None:
+        m[7, 9] = value
+    return m
+
+
+def _compressed_mat() -> bytes:
+    import io
+
+    import scipy.io
+
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, {"DopplerFFTOutinte": _map()}, do_compression=True)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("content", [
+    b"",                                              # zero bytes
+    b"# a text file\nnot MATLAB at all\n",           # text
+    b"root:x:0:0:root:/root:/bin/bash\n" * 8,         # another text
+    "truncated",                                      # a real file cut short
+    "flipped",                                        # a real file with damaged compressed bytes
+])
+def test_a_damaged_mat_file_of_the_mmemp_layout_is_one_line(tmp_path, capsys, content):
+    from mmemp.cli import main as mmemp_main
+    from mmemp.datasets import open_folder
+    from mmemp.datasets.base import DatasetError
+
+    if content == "truncated":
+        content = _compressed_mat()[:300]
+    elif content == "flipped":
+        raw = bytearray(_compressed_mat())
+        raw[200:210] = bytes(10)
+        content = bytes(raw)
+    folder = _mmemp_folder(tmp_path / "seq", {1: content, 2: _map()})
+    bad = folder / "data" / "00001.mat"
+    with pytest.raises(DatasetError, match=f"^{bad}: not a readable MATLAB v5 file"):
+        open_folder(folder).frame(1)
+    assert open_folder(folder).frame(2).rdm_db.shape == (256, 64)  # the intact frame reads
+    err = one_error(mmemp_main, ["enhance", str(folder), "-q", "-o", str(tmp_path / "cells")], capsys)
+    assert err.startswith(f"error: {bad}: not a readable MATLAB v5 file") and "re-export it" in err, err
+
+
+@pytest.mark.parametrize("value", [1e308, -1e308, 5000.0, float("inf"), float("nan")])
+def test_a_map_of_absurd_values_is_refused_naming_file_and_frame(tmp_path, capsys, value):
+    from mmemp.cli import main as mmemp_main
+
+    folder = _mmemp_folder(tmp_path / "seq", {1: _map(), 2: _map(value)})
+    err = one_error(mmemp_main, ["enhance", str(folder), "-q", "-o", str(tmp_path / "cells")], capsys)
+    assert err.startswith(f"error: {folder / 'data' / '00002.mat'}: [DopplerFFTOutinte] frame 2 holds "), err
+    assert ("NaN or infinite" in err) if abs(value) == float("inf") or value != value else "outside" in err
+
+
+def test_maps_in_the_range_of_recorded_and_simulated_data_are_read(tmp_path):
+    from mmemp.datasets import open_folder
+
+    folder = _mmemp_folder(tmp_path / "seq", {1: _map(-3076.5), 2: _map(999.0)})  # an empty cell; a hot one
+    assert [open_folder(folder).frame(i).rdm_db[7, 9] for i in (1, 2)] == [-3076.5, 999.0]
+
+
+def _store_with(tiny_radar_store: Path, tmp_path: Path, frame: int, value: float) -> Path:
+    """A copy of the tiny store whose ``rdm_db`` of ``frame`` holds ``value`` in one cell, with records to match
+    (a store written by other code: digests alone cannot catch it)."""
+    import hashlib
+    import json
+    import shutil
+
+    import numpy as np
+    import zarr
+
+    store = tmp_path / "store"
+    shutil.copytree(tiny_radar_store, store)
+    arr = zarr.open_array(store / "data.zarr" / "radar" / "rdm_db", mode="r+")
+    row = np.asarray(arr[frame])
+    row[3, 5] = value
+    arr[frame] = row
+    rec_path = store / "frames" / "radar" / f"{frame:06d}.json"
+    rec = json.loads(rec_path.read_text())
+    group = zarr.open_group(store / "data.zarr", mode="r")
+    joint = hashlib.sha256()
+    for path in rec["arrays"] + rec["ragged"]:
+        b = np.ascontiguousarray(np.asarray(group[path][frame] if path in rec["arrays"] else group[path][...]))
+        joint.update(b.tobytes())
+        rec["digests"][path] = hashlib.sha256(b.tobytes()).hexdigest()
+    rec["digest"] = joint.hexdigest()
+    rec_path.write_text(json.dumps(rec))
+    return store
+
+
+@pytest.mark.parametrize("value", [3e38, -3e38, 2000.0])
+def test_a_store_map_of_absurd_values_is_refused_by_the_methods(tiny_radar_store, tmp_path, capsys, value):
+    from mmemp.cli import main as mmemp_main
+
+    store = _store_with(tiny_radar_store, tmp_path, 1, value)
+    for argv in (["baseline", str(store), "--method", "ca-cfar", "-q", "-o", str(tmp_path / "pts")],
+                 ["enhance", str(store), "-q", "-o", str(tmp_path / "gen")]):
+        err = one_error(mmemp_main, argv, capsys)
+        assert f"{store}: radar frame 1: array radar/rdm_db holds " in err and "outside -3100 to 1000 dB" in err, err

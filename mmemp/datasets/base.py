@@ -63,12 +63,23 @@ def rdm_db_of_cube(rd_cube: np.ndarray) -> np.ndarray:
     return 10.0 * np.log10(np.maximum(power, np.finfo(np.float64).tiny))
 
 
-def check_rdm(rdm: np.ndarray, path: Path, key: str) -> np.ndarray:
-    """A finite real 2-D map as float64, or DatasetError naming the file and key."""
+#: the dB values a map may hold: from the floor :func:`rdm_db_of_cube` gives a cell without power (10 log10 of the
+#: smallest normal float64, -3076.5 dB) to 10^100 times the reference; beyond, the powers ``10 ** (dB / 10)`` the
+#: methods compute overflow (past 3082 dB) and a frame would silently mark nothing
+RDM_DB_RANGE = (-3100.0, 1000.0)
+
+
+def check_rdm(rdm: np.ndarray, path: Path, key: str, frame: int | str | None = None) -> np.ndarray:
+    """A finite real 2-D map within :data:`RDM_DB_RANGE` as float64, or DatasetError naming the file, frame and key."""
     a = np.asarray(rdm)
+    where = f"{path}: [{key}]" + (f" frame {frame}" if frame is not None else "")
     if a.ndim != 2 or not np.issubdtype(a.dtype, np.number) or np.iscomplexobj(a):
-        raise DatasetError(f"{path}: [{key}] is {a.dtype} {list(a.shape)}, expected a real [range, Doppler] map")
+        raise DatasetError(f"{where} is {a.dtype} {list(a.shape)}, expected a real [range, Doppler] map")
     a = a.astype(np.float64)
     if not np.all(np.isfinite(a)):
-        raise DatasetError(f"{path}: [{key}] holds NaN or infinite values; re-export the frame")
+        raise DatasetError(f"{where} holds NaN or infinite values; re-export the frame")
+    lo, hi = RDM_DB_RANGE
+    if a.size and (a.min() < lo or a.max() > hi):
+        raise DatasetError(f"{where} holds {a.min():.6g} to {a.max():.6g}, outside {lo:g} to {hi:g} dB: not a "
+                           "power map in dB (linear power or a corrupt file?); re-export the frame in dB")
     return a

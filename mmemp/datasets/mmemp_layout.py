@@ -33,7 +33,9 @@ from __future__ import annotations
 import io
 import json
 import re
+import struct
 import zipfile
+import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -72,10 +74,12 @@ def is_mmemp_layout(path: str | Path) -> bool:
 
 def _loadmat(path: Path, key: str) -> np.ndarray:
     import scipy.io
+    from scipy.io.matlab import MatReadError
 
     try:
         doc = scipy.io.loadmat(path)
-    except (ValueError, TypeError, OSError, NotImplementedError) as exc:
+    except (ValueError, TypeError, OSError, NotImplementedError, IndexError, KeyError, EOFError, struct.error,
+            zlib.error, MatReadError) as exc:  # what scipy raises on empty, truncated, text or damaged files
         raise DatasetError(f"{path}: not a readable MATLAB v5 file ({type(exc).__name__}: "
                            f"{str(exc).splitlines()[0] if str(exc) else ''}); re-export it") from None
     if key not in doc:
@@ -121,7 +125,7 @@ class MmempFolder:
         if name is None:
             raise DatasetError(f"{self.root}: no frame {index} (have {self.frames()[0]}..{self.frames()[-1]})")
         path = self.data_dir / name
-        rdm = check_rdm(_loadmat(path, DATA_KEY), path, DATA_KEY)
+        rdm = check_rdm(_loadmat(path, DATA_KEY), path, DATA_KEY, int(index))
         label = None
         if self.label_dir is not None and (self.label_dir / name).is_file():
             lpath = self.label_dir / name

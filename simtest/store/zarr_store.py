@@ -441,8 +441,13 @@ class SequenceReader:
         return self.array("radar/rd_cube", index)
 
     def rdm_db(self, index: int) -> np.ndarray:
-        """[R, D] float32 integrated power [dBW]."""
-        return self.array("radar/rdm_db", index)
+        """[R, D] float32 integrated power [dBW]; StoreError when it holds values no power map in dB can hold."""
+        rdm = self.array("radar/rdm_db", index)
+        problem = _rdm_problem(rdm)
+        if problem:
+            raise StoreError(f"{self.root}: radar frame {index}: array radar/rdm_db {problem}; regenerate the "
+                             "sequence")
+        return rdm
 
     def cells(self, index: int) -> CellTruth:
         return CellTruth(**{n: self.array(f"truth/cells/{n}", index) for n in _CELL_FIELDS})
@@ -496,6 +501,24 @@ class SequenceReader:
     def camera_frames(self):
         for i in self.complete_frames("camera"):
             yield self.camera(i)
+
+
+#: the dB values a stored map may hold (the writer's floor is -300 dBW); beyond, the powers ``10 ** (dB / 10)``
+#: the methods compute overflow (past 3082 dB) and a frame would silently mark nothing
+RDM_DB_RANGE = (-3100.0, 1000.0)
+
+
+def _rdm_problem(rdm: np.ndarray) -> str | None:
+    """What makes ``rdm`` no power map in dB (NaN, inf, or values outside :data:`RDM_DB_RANGE`), or None."""
+    a = np.asarray(rdm, dtype=np.float64)
+    if not a.size:
+        return None
+    if not np.all(np.isfinite(a)):
+        return "holds NaN or infinite values"
+    lo, hi = RDM_DB_RANGE
+    if a.min() < lo or a.max() > hi:
+        return f"holds {a.min():.6g} to {a.max():.6g}, outside {lo:g} to {hi:g} dB (not a power map in dB)"
+    return None
 
 
 def _record_problem(rec: Any, stream: str, index: int | None) -> str | None:
