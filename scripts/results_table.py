@@ -39,6 +39,19 @@ def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.0f} %"
 
 
+def _claim(claims: list[dict], name: str) -> dict | None:
+    return next((c for c in claims if c["claim"] == name), None)
+
+
+def _judged(c: dict | None, scale: float = 1.0, spec: str = ".2f", unit: str = "") -> str:
+    """A judged claim as the JSON holds it: its effect with the two-level CI, the drives and the verdict."""
+    if c is None:
+        return "not judged"
+    lo, hi = (scale * x for x in c["ci"])
+    return (f"{format(scale * c['delta'], '+' + spec)}{unit} [{format(lo, spec)}, {format(hi, spec)}] over "
+            f"{c['n_drives']} drives: {c['verdict']}")
+
+
 def refine_rows() -> list[tuple[str, str, str]]:
     s = _load("reports/refine/summary.json")
     if s is None or "protocol" not in s:
@@ -62,6 +75,10 @@ def refine_rows() -> list[tuple[str, str, str]]:
     worst = max(lost, key=lost.get)
     ans += (f"; the learned rule's worst drive at its validation threshold is {worst}, "
             f"{100 * lost[worst]:.1f} % real points lost")
+    claims = s.get("claims", [])
+    for c in claims:
+        if c["metric"] in ("ghost_recall", "real_lost"):
+            ans += f"; {c['claim']}: {_judged(c, 100, '.1f', ' points')}"
     rows = [("Does spatial stability remove multipath ghosts?", ans, "[`reports/refine/`](reports/refine/README.md)")]
     seqs = s["sequences"]
     flow = sorted(v["ego_motion"]["flow"]["trans_cm_median"] for v in seqs.values())
@@ -77,7 +94,10 @@ def refine_rows() -> list[tuple[str, str, str]]:
                  f"test split: Kabsch-chain ATE median {med(raw):.2f} m from raw {raw.split()[1]} points, "
                  f"{med('refined'):.2f} m from refined points (better on {better} of {len(seqs)} drives), "
                  f"{med('truth cloud'):.2f} m from the truth cloud; frame alignment by the flow network "
-                 f"{flow[0]:.1f}-{flow[-1]:.1f} cm per frame (median)",
+                 f"{flow[0]:.1f}-{flow[-1]:.1f} cm per frame (median)"
+                 + "".join(f"; {c['claim']}: {_judged(c, 1, '.2f', ' m' if c['metric'] == 'ate_rmse_m' else ' cm')}"
+                           for c in claims
+                           if c["metric"] in ("ate_rmse_m", "trans_cm_median")),
                  "[`reports/refine/`](reports/refine/README.md)"))
     return rows
 
@@ -112,6 +132,7 @@ def generator_rows() -> list[tuple[str, str, str]]:
            f"{len(fz['seeds'])} seeds, each at its validation threshold, CFAR at Pfa 1e-4: " + "; ".join(cells)
            + ". At matched clutter (50 points/frame, thresholds set on the test sequences: a curve comparison, "
            "not an operating point): RPCDL " + "; ".join(at50))
+    ans += "".join(f"; {c['claim'].replace('_pct', '').replace('_m', '')}: {_judged(c)}" for c in fz.get("claims", []))
     uc = fo.get("urban_crossing_s11", {})
     if "mw1-s0" in uc:
         ans += (". The moving-object weight 8 was chosen earlier on test scenes; re-chosen on validation by cell F1 it "
@@ -284,12 +305,12 @@ def colmap_rows() -> list[tuple[str, str, str]]:
     def moving(pose, src):
         return c["summary"][pose]["sources"][src]["moving_points_per_frame"]["mean"]
 
-    t = c["summary"]["truth"]["tests"]["colmap_vs_conventional:frame_static_median_m"]
+    t = _claim(c["summary"]["truth"].get("claims", []), "colmap static error below conventional's (truth poses)")
     ans = (f"{len(c['stores'])} camera test drives ({', '.join(c['stores'])}), {c['frames']} frames, poses given and "
            "fixed, nothing tuned: static points' median error with exact poses COLMAP (pycolmap) "
            f"{cm('truth', 'colmap')} cm against {cm('truth', 'conventional')} cm for the testbed's own conventional "
-           f"triangulation ({cm('truth', 'conventional_noiseless')} cm without its added track noise; COLMAP better on "
-           f"{t['b_better_frames']} of {t['n']} frames, p {t['p']:.2g}); with the drifting VIO stand-in "
+           f"triangulation ({cm('truth', 'conventional_noiseless')} cm without its added track noise; COLMAP - "
+           f"conventional {_judged(t, 100, '.1f', ' cm')}); with the drifting VIO stand-in "
            f"{cm('drift', 'colmap')} against {cm('drift', 'conventional')} cm ({len(c['seeds'])} drift seeds). "
            f"Moving objects: COLMAP places {moving('truth', 'colmap'):.0f} points per frame on them, the testbed's "
            f"triangulation is {c['summary']['truth']['sources']['conventional']['dyn_median_m']['mean']:.1f} m off (it "
@@ -344,7 +365,8 @@ def dvir_rows() -> list[tuple[str, str, str]]:
            f"drifting VIO stand-in (docs/stand-ins.md): the paper's two-frame formulation is degenerate (scale "
            f"free; median 3-D error {src['paper-literal']['dyn_cam_median_m']:.1f} m as printed), the ground-plane "
            f"variant reaches {src['ground-plane']['dyn_cam_median_m']:.2f} m, conventional triangulation "
-           f"{src['conventional']['dyn_cam_median_m']:.1f} m on the moving features")
+           f"{src['conventional']['dyn_cam_median_m']:.1f} m on the moving features; ground plane - conventional "
+           f"{_judged(_claim(d.get('claims', []), 'ground-plane below conventional (drift poses)'), 1, '.2f', ' m')}")
     return [("Can the paper's DVIR recover moving features?", ans, "[`reports/dvir/`](reports/dvir/README.md)")]
 
 

@@ -19,9 +19,13 @@ each feature's surface point from the exact depth through the true pose, carried
 * coverage: points per radar frame (static, moving), the share of (frame, moving object in view)
   pairs with at least one point, and the label recall against the radar-visible truth cells.
 
-Per-frame medians of the static error are compared between sources by a paired Wilcoxon test over
-the radar frames (all stores and seeds pooled, :func:`mmemp.studies.common.paired_test`). No source
-learns anything: the seeds are the draws of the VI drift, and every row carries mean ± std over them.
+The claims (COLMAP's static points better than each other source's, DVIR's moving points better than the
+conventional ones) are judged at the drive level (:mod:`mmemp.stats`: each camera sequence one unit, the drift
+draws replicates, Holm within each pose source's table) from the per-(drive, frame, seed, source) table
+(:func:`metric_table`, ``metrics.parquet``); ``mmemp study reports/colmap/study.toml --stats-only`` recomputes
+them. The per-frame Wilcoxon over radar frames (:func:`mmemp.studies.common.paired_test`) is kept only as the
+superseded figure: frames of one sequence are not independent. No source learns anything: the seeds are the
+draws of the VI drift, and every row carries mean ± std over them.
 """
 
 from __future__ import annotations
@@ -33,12 +37,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmemp.studies.common import fmt_mean_std, log, mean_std, paired_test, protocol_header, split_stores
+from mmemp.studies.common import (
+    claims_table,
+    fmt_mean_std,
+    log,
+    mean_std,
+    paired_test,
+    protocol_header,
+    provenance,
+    split_stores,
+)
 
 if TYPE_CHECKING:
     from mmemp.studies.recipe import Recipe
 
-__all__ = ["RECIPE_KEYS", "run", "score_sources", "write"]
+__all__ = ["CLAIMS", "RECIPE_KEYS", "RESULTS_FILE", "metric_table", "rejudge", "run", "score_sources", "write"]
 
 RECIPE_KEYS = ("stores", "frames", "poses", "colmap.matcher", "colmap.max_num_features", "colmap.min_tri_angle_deg",
                "colmap.parity_angle_deg",
@@ -171,8 +184,69 @@ def run(recipe: Recipe) -> dict:
                     doc = {"key": key, "result": _one(recipe, store, pose, seed, cfg, parity)}
                     f.write_text(json.dumps(doc) + "\n")
                 runs[f"{name}|{pose}|{seed}"] = {"store": name, "pose": pose, "seed": seed, **doc["result"]}
-    return {"stores": list(stores), "frames": frames, "poses": poses, "seeds": list(recipe.seeds),
-            "colmap": settings, "runs": runs, "summary": summarise(runs, poses)}
+    results = {"stores": list(stores), "frames": frames, "poses": poses, "seeds": list(recipe.seeds),
+               "colmap": settings, "runs": runs, "summary": summarise(runs, poses)}
+    results = rejudge(results, metric_table(results))
+    results["provenance"] = provenance(recipe.seeds, stores, seeds_are="draws of the VI stand-in's pose drift")
+    return results
+
+
+RESULTS_FILE = "summary.json"
+#: the per-frame figures of a run that go into the metric table
+_FRAME_FIGS = ("frame_static_median_m", "frame_dyn_median_m", "frame_dyn_cam_median_m")
+#: the claims of each pose source's table: (a, b, per-frame figure, what), the claim being that a has the lower error
+CLAIMS = (("colmap", "conventional", "frame_static_median_m", "static"),
+          ("colmap", "conventional_noiseless", "frame_static_median_m", "static"),
+          ("colmap", "colmap_parity", "frame_static_median_m", "static"),
+          ("dvir", "conventional", "frame_dyn_cam_median_m", "moving (camera)"))
+
+
+def metric_table(results: dict):
+    """The long table: drive = camera sequence, method = ``SOURCE|POSE``, seed = the drift draw (the exact poses'
+    run keeps its seed), one row per radar frame with the per-frame medians [m] (NaN where a source has none)."""
+    from mmemp.stats import long_table
+
+    cols: dict[str, list] = {"drive": [], "frame": [], "seed": [], "method": [], **{f: [] for f in _FRAME_FIGS}}
+    for r in results["runs"].values():
+        for src in SOURCES:
+            n = len(r[src]["frame_static_median_m"])
+            for i in range(n):
+                cols["drive"].append(r["store"])
+                cols["frame"].append(i)
+                cols["seed"].append(int(r["seed"]))
+                cols["method"].append(f"{src}|{r['pose']}")
+                for f in _FRAME_FIGS:
+                    cols[f].append(r[src][f][i])
+    return long_table(**cols)
+
+
+def rejudge(results: dict, table) -> dict:
+    """Per pose source, the :data:`CLAIMS` with a defined figure on both sides judged at the drive level
+    (:func:`mmemp.studies.common.judge_claims`, Holm within the pose source's table); sets
+    ``results["summary"][POSE]["claims"]`` and ``results["stats"]``."""
+    from mmemp.stats import Claim
+    from mmemp.studies.common import code_version, judge_claims
+
+    method = table["method"].to_pylist()
+    for pose in results["poses"]:
+        defined = {f: {m for m, v in zip(method, table[f].to_pylist()) if v is not None and v == v}
+                   for f in _FRAME_FIGS}
+        keep = [(a, b, f, what) for a, b, f, what in CLAIMS
+                if f"{a}|{pose}" in defined[f] and f"{b}|{pose}" in defined[f]]
+        claims = [Claim(f"{a}|{pose}", f"{b}|{pose}", f, False, name=f"{a} {what} error below {b}'s ({pose} poses)",
+                        spec=".3f") for a, b, f, what in keep]
+        results["summary"][pose]["claims"] = [{**r, "figure": what} for (_, _, _, what), r
+                                              in zip(keep, judge_claims(table, claims))]
+        results["summary"][pose]["claims_not_judged"] = [
+            f"{a} against {b}, {what}: no defined figure for one of them" for a, b, f, what in CLAIMS
+            if (a, b, f, what) not in keep]
+    results["stats"] = {"unit": "drive (camera sequence)", "seeds": "replicates: draws of the VI drift (mmemp.stats)",
+                        "code_version": code_version(),
+                        "superseded": "summary[POSE].tests: per-frame Wilcoxon over radar frames, frames not "
+                                      "independent"}
+    results.setdefault("provenance", provenance(results["seeds"], None,
+                                                seeds_are="draws of the VI stand-in's pose drift"))
+    return results
 
 
 _ROWS = ("static_median_m", "dyn_median_m", "dyn_cam_median_m", "static_points_per_frame",
@@ -274,8 +348,15 @@ def write(results: dict, recipe: Recipe) -> None:
                      f"{fmt_mean_std(r['movable_segment_points_per_frame'], '.0f')} | "
                      f"{_pct(r['moving_objects_covered'])} | {_pct(r['label_recall_truth'])} | "
                      f"{_pct(r['dyn_cell_recall'])} |")
-        L += ["", "Paired per-frame tests (Wilcoxon over radar frames; median difference COLMAP - other, cm):", "",
-              "| comparison | frames | median diff cm | COLMAP worse / better frames | p |", "|---|---|---|---|---|"]
+        L += ["", "Claims at the drive level (`mmemp.stats`: each camera sequence one unit, the drift draws "
+              "replicates; sign-flip over drive means and a t over drive and seed variance, two-level bootstrap CI, "
+              "Holm within this table). The claim is that the first source's per-frame median error is lower:", "",
+              *claims_table(B.get("claims", []), scale=100, unit="cm", spec=".1f"),
+              *[f"- not judged: {x}" for x in B.get("claims_not_judged", [])],
+              "", "Superseded: the per-frame Wilcoxon over radar frames (frames of one sequence are not independent; "
+              "kept for comparison only; median difference COLMAP - other, cm):", "",
+              "| comparison | frames | median diff cm | COLMAP worse / better frames | p (superseded) |",
+              "|---|---|---|---|---|"]
         for k, t in B["tests"].items():
             other, fig = k.split(":")
             what = "static" if "static" in fig else "moving (camera)"
@@ -321,6 +402,11 @@ def findings(results: dict) -> list[str]:
                    f"COLMAP {_cm(src['colmap']['dyn_cam_median_m'])} cm, conventional "
                    f"{_cm(src['conventional']['dyn_cam_median_m'])} cm, "
                    f"DVIR {_cm(src['dvir']['dyn_cam_median_m'])} cm.")
+    for pose in results["poses"]:
+        for c in results["summary"][pose].get("claims", []):
+            out.append(f"- {pose} poses, drive level: {c['claim']}: {100 * c['delta']:+.1f} cm "
+                       f"[{100 * c['ci'][0]:+.1f}, {100 * c['ci'][1]:+.1f}] over {c['n_drives']} sequences, "
+                       f"{c['verdict']}.")
     runs = list(results["runs"].values())
     if runs and "colmap_run" in runs[0]:
         f = sum(r["colmap_run"]["features"] for r in runs)

@@ -32,9 +32,10 @@ from typing import Any
 
 from mmemp.studies.recipe import Recipe, RecipeError
 
-__all__ = ["PAPER_TABLE_I", "STATS_SEED", "campaign_stores", "code_version", "fmt_ci", "fmt_mean_std", "fmt_p",
-           "generator_run", "index_stores", "judge_claims", "log", "mean_std", "moving_coverage", "paired_test",
-           "protocol_header", "split_stores", "store_complete", "timed", "write_report_files"]
+__all__ = ["PAPER_TABLE_I", "STATS_SEED", "campaign_stores", "claims_table", "code_version", "fmt_ci",
+           "fmt_mean_std", "fmt_p", "generator_run", "index_stores", "judge_claims", "log", "mean_std",
+           "moving_coverage", "paired_test", "protocol_header", "provenance", "split_stores", "store_complete",
+           "timed", "write_report_files"]
 
 
 #: Table I of the paper: (DVIR, point refinement) -> RPCDL %, Chamfer m, modified Hausdorff m
@@ -318,6 +319,42 @@ def write_report_files(report_dir: Path, table, timings: dict[str, Any] | None =
     write_table(table, report_dir / "metrics.parquet")
     if timings:
         (report_dir / "timings.json").write_text(json.dumps(timings, indent=1) + "\n")
+
+
+def provenance(seeds: Sequence[int], stores: dict[str, Path] | None = None, *,
+               seeds_are: str = "training seeds") -> dict[str, Any]:
+    """What a report's JSON records of its own making: the code version, the seeds and the store fingerprints.
+
+    Args:
+        seeds: the seeds the recipe ran.
+        stores: drive -> store folder, where the study has the stores at hand (each is fingerprinted,
+            :func:`simtest.fingerprint.fingerprint`); None for a report re-judged from its committed JSON alone
+            (``fingerprints`` is then None: nothing says which stores made it).
+        seeds_are: what the seeds are draws of (training seeds, the VI drift's draws, ...).
+    """
+    fps = None
+    if stores is not None:
+        from simtest.fingerprint import fingerprint
+
+        fps = {name: fingerprint(path) for name, path in stores.items()}
+    return {"code_version": code_version(), "seeds": [int(s) for s in seeds], "seeds_are": seeds_are,
+            "fingerprints": fps}
+
+
+def claims_table(claims: Sequence[dict[str, Any]], *, label: str = "claim", scale: float = 1.0,
+                 unit: str = "", spec: str = ".2f") -> list[str]:
+    """Markdown rows of judged claims (:func:`judge_claims`): a - b with its two-level CI, drives, seeds, p (Holm),
+    MDE and the verdict; figures multiplied by ``scale`` (e.g. 100 for m -> cm) and labelled ``unit``."""
+    u = f" {unit}" if unit else ""
+    L = [f"| {label} | a - b{u} [95 % CI] | drives | seeds a / b | p (Holm) | MDE{u} | verdict |",
+         "|---|---:|---:|---:|---:|---:|---|"]
+    for c in claims:
+        ci = None if c.get("ci") is None else [scale * c["ci"][0], scale * c["ci"][1]]
+        mde = "-" if c.get("mde") is None else format(scale * c["mde"], spec)
+        L.append(f"| {c['claim']} | {format(scale * c['delta'], '+' + spec)} {fmt_ci(ci, spec)} | {c['n_drives']} | "
+                 f"{' / '.join(str(v) for v in c['n_seeds'].values())} | {fmt_p(c['p_holm'])} | {mde} | "
+                 f"{c['verdict']} |")
+    return L
 
 
 def fmt_p(p: float | None) -> str:

@@ -273,6 +273,15 @@ def write_markdown(doc: dict, path: Path, recipe) -> None:
                          f"{_f(o['dyn_cell_recall'])} | - | - |")
         lines.append("")
     st = doc["study"]
+    if doc.get("claims"):
+        from mmemp.studies.common import claims_table
+
+        lines += ["## Claims at the drive level", "",
+                  f"`mmemp.stats` over the drives of this report ({doc['claims'][0]['n_drives']}: "
+                  f"`{', '.join(doc['claims'][0]['drives'])}`), Holm over the table; the claim is that the first "
+                  "source's median 3-D error of moving features (camera frame) is lower. One drive cannot reach "
+                  "p < 0.05 by any test over drives: the tables above describe this drive, they do not generalise.",
+                  "", *claims_table(doc["claims"], scale=1.0, unit="m", spec=".3f"), ""]
     lines += ["## Preliminary study", "", "![study](preliminary_study.png)", "",
               f"{st['seeds']} seeds per count, radar frames {st['frames_used']}; mean (std over seeds).", "",
               "| dynamic features | " + " | ".join(f"{s} CD [m] | {s} MHD [m] | {s} IoU" for s in st["sources"]) + " |",
@@ -298,6 +307,51 @@ def write_markdown(doc: dict, path: Path, recipe) -> None:
     if "benchmark" in doc:
         lines += ["", "## Solve time", "", doc["benchmark"]]
     path.write_text("\n".join(lines) + "\n")
+
+
+RESULTS_FILE = "dvir.json"
+#: the claims: (a, b) per pose source, the claim being that a's moving-feature error (camera frame) is lower
+CLAIMS = ((Variant.GROUND_PLANE.value, CONVENTIONAL), (Variant.PAPER_LITERAL.value, CONVENTIONAL),
+          (Variant.GROUND_PLANE.value, Variant.PAPER_LITERAL.value))
+_FIGS = ("dyn_cam_median_m", "dyn_median_m", "trans_median_m", "static_median_m")
+
+
+def _drive(results: dict) -> str:
+    return Path(str(results.get("data") or "drive")).name
+
+
+def metric_table(results: dict):
+    """The long table: one drive (the report's store), method = ``SOURCE|POSE``, seed = the pose drift's draw
+    (-1 for exact poses), one drive-level row (frame -1) of the variant table's medians [m]."""
+    from mmemp.stats import long_table
+
+    cols: dict[str, list] = {"drive": [], "frame": [], "seed": [], "method": [], **{f: [] for f in _FIGS}}
+    for pose, table in results["tables"].items():
+        for src, figs in table["sources"].items():
+            cols["drive"].append(_drive(results))
+            cols["frame"].append(-1)
+            cols["seed"].append(int(results.get("pose_seed", 0)) if pose == "drift" else -1)
+            cols["method"].append(f"{src}|{pose}")
+            for f in _FIGS:
+                cols[f].append(figs.get(f))
+    return long_table(**cols)
+
+
+def rejudge(results: dict, table) -> dict:
+    """The :data:`CLAIMS` under each pose source judged at the drive level (one table, Holm over it); sets
+    ``results["claims"]`` and ``results["stats"]``."""
+    from mmemp.stats import Claim
+    from mmemp.studies.common import code_version, judge_claims, provenance
+
+    plan = [(a, b, pose) for pose in results["tables"] for a, b in CLAIMS]
+    claims = [Claim(f"{a}|{pose}", f"{b}|{pose}", "dyn_cam_median_m", False,
+                    name=f"{a} below {b} ({pose} poses)", spec=".3f") for a, b, pose in plan]
+    results["claims"] = [{**r, "pose": pose} for (_, _, pose), r in zip(plan, judge_claims(table, claims))]
+    results["stats"] = {"unit": "drive", "seeds": "one pose-drift draw; the preliminary study's feature draws are "
+                        "not replicates of a method (mmemp.stats)", "code_version": code_version()}
+    results.setdefault("provenance", provenance([results.get("pose_seed", 0)], None,
+                                                seeds_are="the VI stand-in's pose drift draw"))
+    return results
 
 
 #: recipe keys the study reads (docs/studies.md)
@@ -328,7 +382,11 @@ def run(recipe) -> dict:
            "masks": mask_robustness(reader), "degenerate": degenerate_cases()}
     if recipe.has("dvir.benchmark"):
         doc["benchmark"] = recipe.get("dvir.benchmark", None, str)
-    return _jsonable(doc)
+    from mmemp.studies.common import provenance
+
+    doc = _jsonable(doc)
+    doc["provenance"] = provenance([pose_seed], {name: store}, seeds_are="the VI stand-in's pose drift draw")
+    return rejudge(doc, metric_table(doc))
 
 
 def write(results: dict, recipe) -> None:

@@ -546,7 +546,68 @@ def run(recipe) -> dict[str, Any]:
                      "unseen": [stores[n].name for n in parts["test"] if split.get(n).unseen], "runs": runs,
                      "fixed_operating_point": group_stats(runs, groups)}
     doc["models"] = {k: recipe.display(v) for k, v in models.items()}
-    return doc
+    from mmemp.studies.common import provenance
+
+    doc["provenance"] = provenance(sorted(set(seeds_used)), {s.name: s for s in test})
+    return rejudge(doc, metric_table(doc))
+
+
+RESULTS_FILE = "comparison.json"
+#: the figures of a fixed operating point that go into the metric table, and whether higher is better
+TABLE_FIGS = {"rpcdl_pct": True, "moving_rpcdl_pct": True, "chamfer_m": False, "modified_hausdorff_m": False,
+              "clutter_per_frame": False, "ghost_fraction": False}
+#: the claims: the group's generator against each CFAR, on these figures
+CLAIM_FIGS = ("rpcdl_pct", "chamfer_m")
+
+
+def _method_of(name: str, groups: dict[str, list[str]]) -> tuple[str, int]:
+    """(method, seed) of a fixed-operating-point run: a group's member is the group at its seed (``NAME-sS``), a CFAR
+    or a single checkpoint is its own method with seed -1."""
+    for g, members in groups.items():
+        if name in members:
+            _, _, sd = name.rpartition("-s")
+            return g, int(sd) if sd.isdigit() else members.index(name)
+    return name, -1
+
+
+def metric_table(results: dict[str, Any]):
+    """The long table of the fixed operating points: drive = test store, method = CFAR kind, generator group
+    (seeds its members) or single checkpoint, one drive-level row (frame -1) per (drive, method, seed); the frozen
+    runs keep no per-frame figures."""
+    from mmemp.stats import long_table
+
+    fz = results["frozen"]
+    cols: dict[str, list] = {"drive": [], "frame": [], "seed": [], "method": [], **{f: [] for f in TABLE_FIGS}}
+    for store, entry in fz["runs"].items():
+        for name, figs in entry.items():
+            method, seed = _method_of(name, fz.get("groups", {}))
+            cols["drive"].append(store)
+            cols["frame"].append(-1)
+            cols["seed"].append(seed)
+            cols["method"].append(method)
+            for f in TABLE_FIGS:
+                cols[f].append(figs.get(f))
+    return long_table(**cols)
+
+
+def rejudge(results: dict[str, Any], table) -> dict[str, Any]:
+    """Each generator group against CA- and OS-CFAR on :data:`CLAIM_FIGS` at the fixed operating points, judged at
+    the drive level over the test drives (seen and unseen together; Holm over the table); sets
+    ``results["frozen"]["claims"]`` and ``results["stats"]``."""
+    from mmemp.stats import Claim
+    from mmemp.studies.common import code_version, judge_claims, provenance
+
+    fz = results["frozen"]
+    methods = set(table["method"].to_pylist())
+    plan = [(g, ref, f) for g in fz.get("groups", {}) for ref in ("ca-cfar", "os-cfar") for f in CLAIM_FIGS
+            if g in methods and ref in methods]
+    claims = [Claim(g, ref, f, TABLE_FIGS[f], name=f"{g} beats {ref.upper()} on {f}", spec=".2f")
+              for g, ref, f in plan]
+    fz["claims"] = [{**r, "reference": ref} for (_, ref, _), r in zip(plan, judge_claims(table, claims))]
+    results["stats"] = {"unit": "drive (test store)", "seeds": "replicates: training seeds of a group (mmemp.stats)",
+                        "code_version": code_version()}
+    results.setdefault("provenance", provenance(fz.get("seeds", []), None))
+    return results
 
 
 def write(results: dict[str, Any], recipe) -> None:
@@ -567,6 +628,14 @@ def write(results: dict[str, Any], recipe) -> None:
                         extra=[("Groups", "; ".join(f"`{g}` = {', '.join(m)}" for g, m in fz.get("groups", {}).items())
                                 or "none")])
     L += _fixed_lines(results)
+    if fz.get("claims"):
+        from mmemp.studies.common import claims_table
+
+        L += ["### Claims at the drive level", "",
+              f"`mmemp.stats`: each test store one unit ({fz['claims'][0]['n_drives']} drives), a group's training "
+              "seeds replicates whose spread enters the test (sign-flip over drive means and a t over drive and seed "
+              "variance, two-level bootstrap CI), Holm over the table; the claim is that the first method is better "
+              "(higher RPCDL, lower Chamfer).", "", *claims_table(fz["claims"]), ""]
     L += ["Matched-clutter curves (thresholds set on the test sequences: a curve comparison, not an operating "
           "point), every figure: [`comparison.md`](comparison.md), [`comparison.json`](comparison.json).", ""]
     notes = recipe.path.parent / "notes.md"

@@ -333,6 +333,14 @@ def write_readme(summary: dict, path: Path, recipe) -> None:
           "| sequence | " + " | ".join(keys) + " |", "|---" * (1 + len(keys)) + "|"]
     for n, sec in seqs.items():
         L.append(f"| {n} | " + " | ".join(f"{sec['ate'][k]['rmse_m']:.2f}" for k in keys) + " |")
+    if summary.get("claims"):
+        from mmemp.studies.common import claims_table
+
+        L += ["", "## Claims at the drive level", "",
+              f"`mmemp.stats` over the {summary['claims'][0]['n_drives']} test drives (seen and unseen together), the "
+              "classifier seeds replicates (sign-flip over drive means and a t over drive and seed variance, "
+              "two-level bootstrap CI), Holm over the table. ATE in m, frame alignment in cm per frame, ghost "
+              "figures as fractions.", "", *claims_table(summary["claims"], spec=".3f")]
     if "nees" in summary:
         ne = summary["nees"]
         L += ["", "## EKF consistency", "",
@@ -529,6 +537,10 @@ def run(recipe) -> dict:
     nees = nees_monte_carlo(args.nees_runs, duration_s=10.0, seed=1, network=net)
     summary["nees"] = {**nees.summary(), "with_inertial_network": net is not None, "duration_s": 10.0}
     summary["elapsed_s"] = round(time.time() - t0, 1)
+    from mmemp.studies.common import provenance
+
+    summary["provenance"] = provenance(args.seeds, {s.name: data / s.name for s in parts["test"]})
+    summary = rejudge(summary, metric_table(summary))
     # arrays for the figures, not part of summary.json (write() draws them)
     summary["_figures"] = {"curves": all_curves, "trajectories": trajs, "nees": nees,
                            "nees_title": f"EKF NEES, {'VI + IMU + learned displacement' if net else 'VI + IMU'}"}
@@ -546,5 +558,69 @@ def write(results: dict, recipe) -> None:
         plot_traj(figures["trajectories"], out / "odometry_trajectories.png")
         (out / "ghost_pr_curves.json").write_text(json.dumps(figures["curves"], default=float) + "\n")
         plot_nees(figures["nees"], out / "ekf_nees.png", figures["nees_title"])
-        (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     write_readme(summary, out / "README.md", recipe)
+
+
+RESULTS_FILE = "summary.json"
+#: the ghost rules in the table: summary key -> method name
+_GHOST_RULES = {"learned_position-free": "learned position-free", "learned_all": "learned all features",
+                "published_adaptive_p5": "published 5th percentile"}
+#: the claims of the report's one table: (a, b, metric, higher is better, claim)
+CLAIMS = (("refined", "raw CA-CFAR", "ate_rmse_m", False, "refined points localise better than raw CA-CFAR points"),
+          ("flow", "icp_raw_points", "trans_cm_median", False, "the flow network aligns frames better than ICP"),
+          ("flow", "doppler_prior", "trans_cm_median", False,
+           "the flow network aligns frames better than its Doppler prior"),
+          ("learned position-free", "expected count", "ghost_recall", True,
+           "the learned rule removes more ghosts than the expected-count rule"),
+          ("learned position-free", "expected count", "real_lost", False,
+           "the learned rule loses fewer real points than the expected-count rule"),
+          ("learned position-free", "published 5th percentile", "ghost_recall", True,
+           "the learned rule removes more ghosts than the published 5th-percentile rule"))
+
+
+def metric_table(summary: dict):
+    """The long table of the test drives (one drive-level row each, frame -1): ``ate_rmse_m`` per odometry input
+    (method = the ATE row's name), ``trans_cm_median`` per ego-motion source, and ``ghost_recall`` / ``real_lost`` per
+    ghost rule at its fixed operating point under the flow network's transforms (the learned rules one row per
+    classifier seed, the others seed -1)."""
+    from mmemp.stats import long_table
+
+    cols: dict[str, list] = {"drive": [], "frame": [], "seed": [], "method": [], "ate_rmse_m": [],
+                             "trans_cm_median": [], "ghost_recall": [], "real_lost": []}
+
+    def add(drive, seed, method, **figs):
+        cols["drive"].append(drive)
+        cols["frame"].append(-1)
+        cols["seed"].append(seed)
+        cols["method"].append(method)
+        for k in ("ate_rmse_m", "trans_cm_median", "ghost_recall", "real_lost"):
+            cols[k].append(figs.get(k))
+
+    for drive, sec in summary["sequences"].items():
+        for name, a in sec["ate"].items():
+            add(drive, -1, name, ate_rmse_m=a["rmse_m"])
+        for name, e in sec["ego_motion"].items():
+            add(drive, -1, name, trans_cm_median=e["trans_cm_median"])
+        for key, rule in sec["ghosts_flow_transforms"]["fixed"].items():
+            name = _GHOST_RULES.get(key, "expected count" if key.startswith("expected_alpha") else key)
+            for r in rule.get("per_seed", [rule]):
+                add(drive, int(r.get("seed", -1)) if "per_seed" in rule else -1, name, ghost_recall=r["recall"],
+                    real_lost=r["real_lost"])
+    return long_table(**cols)
+
+
+def rejudge(summary: dict, table) -> dict:
+    """The :data:`CLAIMS` judged at the drive level over the test drives (seen and unseen together, Holm over the
+    table); sets ``summary["claims"]`` and ``summary["stats"]``."""
+    from mmemp.stats import Claim
+    from mmemp.studies.common import code_version, judge_claims, provenance
+
+    methods = set(table["method"].to_pylist())
+    keep = [c for c in CLAIMS if c[0] in methods and c[1] in methods]
+    claims = [Claim(a, b, m, hib, name=name, spec=".3g") for a, b, m, hib, name in keep]
+    summary["claims"] = judge_claims(table, claims)
+    summary["stats"] = {"unit": "drive (test sequence)", "seeds": "replicates: the ghost classifier's training seeds "
+                        "(mmemp.stats)", "code_version": code_version()}
+    summary.setdefault("provenance", provenance(summary["protocol"]["seeds"], None))
+    return summary
