@@ -6,28 +6,37 @@ than the baseline by more than its tolerance, 1 when one is (listing each), 2 on
 baseline, a baseline recorded on another sequence). ``--update`` records the current figures as
 the new baseline.
 
-The baseline ties itself to the ground truth: it stores the truth digest of the sequence (SHA-256
-over the per-frame digests of the radar frames and of the truth stream, which the simulator makes
-identical for the same scene file and seed), so a comparison against a regenerated or different
-sequence is refused instead of passing or failing for the wrong reason.
+The baseline ties itself to the ground truth by two identities of the store
+(:mod:`simtest.fingerprint`): the truth digest (SHA-256 over the per-frame digests; the same scene
+file and seed give the same bytes on the same platform and build) and the numeric fingerprint
+(per-frame path counts, energies and RDM quantiles within tolerances measured across Dr.Jit vector
+widths), with the platform the baseline was recorded on. The digest is checked first; where it
+differs (another CPU, another library build) the fingerprint decides, and the output says which
+identity held. A store whose fingerprint differs is another sequence: refused (exit 2) instead of
+passing or failing for the wrong reason.
 
 Figures and their good direction: RPCDL, ghost precision and recall up; Chamfer, modified
 Hausdorff, median nearest-neighbour distances, clutter per frame, the ghost share, real points lost
 and the number of frames with no points down. Ghost figures use the point classes real / ghost /
 noise (:mod:`mmemp.pipeline.truth`); mark scores are those of the checked frames and of all frames
-(:mod:`mmemp.pipeline.evaluate`). Default tolerances: 0.5 percentage points for RPCDL, 0.02 for
-shares and ghost scores, 0.01 for real points lost, 2 % of the baseline (at least 1 cm) for
-distances, 2 % (at least 1 point) for clutter per frame, none for the empty-prediction frames: a
-median over frames skips a frame with no points, so one more such frame fails the gate whatever the
-medians do.
+(:mod:`mmemp.pipeline.evaluate`). Default tolerances (a user's baseline): 0.5 percentage points for
+RPCDL, 0.02 for shares and ghost scores, 0.01 for real points lost, 2 % of the baseline (at least
+1 cm) for distances, 2 % (at least 1 point) for clutter per frame, none for the empty-prediction
+frames: a median over frames skips a frame with no points, so one more such frame fails the gate
+whatever the medians do. The project's own baselines carry measured tolerances (below).
 
 The project gates itself (``python -m mmemp.regress --check-project``, run by
-``tests/test_ci_gate.py``): a short fixed store (``ci/scene.toml``) is generated, the shipped
-pipeline -- CA-CFAR, OS-CFAR, the generator (``mmemp enhance``'s default model) and the refinement
-(``mmemp refine``'s default, on the CA-CFAR points) -- is run on it, and every figure is compared
-with ``ci/baselines/``: the store's truth digest and truth figures (simulator determinism and the
-truth it gives) and one regression baseline per method. ``--update-project-baselines`` re-records
-them (ci/baselines/README.md).
+``tests/test_ci_gate.py``) on two short fixed stores (:data:`PROJECT_CASES`): ``urban_crossing``
+(``ci/scene.toml``: the default radar and diffuse model, radar + IMU) with CA-CFAR, OS-CFAR, the
+generator and the main job's refinement (``mmemp refine``'s learned rule on the OS-CFAR points: its
+marks and its refined cloud, scored apart), and ``lab_cascade`` (``ci/cascade.toml``: the paper's
+AWR2243 cascade with its fitted receiver model) with CA-CFAR, OS-CFAR, the generator and the RDM-only
+generator on the store exported in mmEMP's released layout (cells scored against the exported truth
+labels). Every figure of every method is compared and every one that moved is listed, the store's
+included. Method tolerances come from ``ci/baselines/tolerances.json``, measured by
+``benchmarks/gate_tolerances.py`` (the figure's spread over scene seeds and its change under another
+Dr.Jit vector width). ``--update-project-baselines`` re-records (ci/baselines/README.md) and needs a
+CHANGELOG.md entry naming the new store digests.
 """
 
 from __future__ import annotations
@@ -35,15 +44,18 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mmemp.errors import MmempError
 
-__all__ = ["FIGURES", "PROJECT_METHODS", "add_commands", "check_project", "compare_to_baseline", "main",
-           "project_points", "record_project_baselines", "store_figures", "truth_digest"]
+__all__ = ["CELL_FIGURES", "FIGURES", "PROJECT_CASES", "add_commands", "check_identity", "check_project",
+           "compare_to_baseline", "main", "project_figures", "record_project_baselines", "store_figures",
+           "truth_digest"]
 
 BASELINE_FORMAT = "mmemp-regression-baseline"
+BASELINE_VERSION = 3
 
 #: figure -> (higher is better, absolute tolerance, relative tolerance)
 FIGURES: dict[str, tuple[bool, float, float]] = {
@@ -62,6 +74,18 @@ FIGURES: dict[str, tuple[bool, float, float]] = {
     "ghost_recall_all_frames": (True, 0.02, 0.0),
     "real_lost_all_frames": (False, 0.01, 0.0),
 }
+#: the scores of marks only (a refinement's marks directory holds its input's points: their
+#: point figures are the input detector's, gated there)
+MARK_FIGURES = tuple(k for k in FIGURES if k.startswith(("ghost_precision", "ghost_recall", "real_lost")))
+POINT_FIGURES = tuple(k for k in FIGURES if k not in MARK_FIGURES)
+#: cell-level scores of marked cells against a frame folder's label matrices (RDM-only generator)
+CELL_FIGURES: dict[str, tuple[bool, float, float]] = {
+    "cell_precision": (True, 0.01, 0.0),
+    "cell_recall": (True, 0.01, 0.0),
+    "cell_f1": (True, 0.01, 0.0),
+    "cells_marked_per_frame": (False, 1.0, 0.02),
+}
+_ALL_FIGURES = {**FIGURES, **CELL_FIGURES}
 
 
 def truth_digest(data: str | Path) -> str:
@@ -77,10 +101,53 @@ def truth_digest(data: str | Path) -> str:
     return h.hexdigest()
 
 
+def store_identity(data: str | Path) -> dict[str, Any]:
+    """Both identities of a store and the platform they were taken on (module docstring)."""
+    from simtest.fingerprint import fingerprint, platform_info
+
+    return {"truth_digest": truth_digest(data), "fingerprint": fingerprint(data), "platform": platform_info()}
+
+
+def check_identity(doc: dict[str, Any], data: str | Path, identity: dict[str, Any] | None = None
+                   ) -> tuple[str, list[dict[str, Any]]]:
+    """Which identity of ``data`` matches the baseline ``doc``: ``"digest"``, ``"fingerprint"`` or ``"none"``.
+
+    Returns:
+        (the identity that held, or "none"; the fingerprint figures that differ, empty unless "none").
+    """
+    from simtest.fingerprint import compare_fingerprints
+
+    identity = identity or store_identity(data)
+    if doc.get("truth_digest") == identity["truth_digest"]:
+        return "digest", []
+    if "fingerprint" not in doc:
+        return "none", [{"figure": "fingerprint", "baseline": None, "current": "present", "tolerance": None}]
+    rows = compare_fingerprints(doc["fingerprint"], identity["fingerprint"])
+    return ("fingerprint" if not rows else "none"), rows
+
+
+def describe_identity(which: str, doc: dict[str, Any], identity: dict[str, Any]) -> str:
+    """One line saying which identity held and where the baseline was recorded."""
+    where = (doc.get("platform") or {}).get("cpu") or "an unrecorded platform"
+    if which == "digest":
+        return f"identity: truth digest {identity['truth_digest'][:12]} (bit-identical store)"
+    return (f"identity: numeric fingerprint (truth digest {identity['truth_digest'][:12]} differs from the "
+            f"baseline's {str(doc.get('truth_digest'))[:12]}, recorded on {where}: another CPU or library build; "
+            "every fingerprint figure within its tolerance)")
+
+
+def _format_fingerprint_rows(rows: list[dict[str, Any]], most: int = 6) -> str:
+    def f(x):
+        return f"{x:.6g}" if isinstance(x, float) else str(x)
+
+    text = "; ".join(f"{r['figure']} baseline {f(r['baseline'])}, current {f(r['current'])}" for r in rows[:most])
+    return text + (f"; and {len(rows) - most} more" if len(rows) > most else "")
+
+
 def _tolerance(name: str, base: float, overrides: dict[str, float]) -> float:
     if name in overrides:
         return overrides[name]
-    _, absolute, relative = FIGURES[name]
+    _, absolute, relative = _ALL_FIGURES[name]
     return max(absolute, relative * abs(base))
 
 
@@ -95,10 +162,10 @@ def compare_to_baseline(current: dict[str, Any], baseline: dict[str, Any], toler
     tolerances = tolerances or {}
     rows = []
     for name, base in baseline.items():
-        if name not in FIGURES:
+        if name not in _ALL_FIGURES:
             continue
         cur = current.get(name)
-        higher_better = FIGURES[name][0]
+        higher_better = _ALL_FIGURES[name][0]
         if base is None or cur is None:
             rows.append({"figure": name, "baseline": base, "current": cur, "tolerance": None,
                          "regressed": (base is None) != (cur is None)})
@@ -106,12 +173,13 @@ def compare_to_baseline(current: dict[str, Any], baseline: dict[str, Any], toler
         tol = _tolerance(name, float(base), tolerances)
         worse = (float(base) - float(cur)) if higher_better else (float(cur) - float(base))
         rows.append({"figure": name, "baseline": float(base), "current": float(cur), "tolerance": tol,
-                     "change": float(cur) - float(base), "regressed": worse > tol})
+                     "change": float(cur) - float(base), "regressed": worse > tol,
+                     "moved": abs(float(cur) - float(base)) > 1e-12 * max(1.0, abs(float(base)))})
     return rows
 
 
 def _check_figure_names(path: Path, doc: dict[str, Any]) -> None:
-    unknown = sorted(set(doc.get("figures", {})) - set(FIGURES))
+    unknown = sorted(set(doc.get("figures", {})) - set(_ALL_FIGURES))
     if unknown:
         raise MmempError(f"{path}: figures {', '.join(unknown)} are no longer scored (renamed or redefined); record "
                          "the baseline again with --update")
@@ -132,33 +200,45 @@ def _parse_tolerances(items: list[str] | None) -> dict[str, float]:
     return out
 
 
+def _read_baseline(path: Path, hint: str) -> dict[str, Any]:
+    if not path.exists():
+        raise MmempError(f"{path}: no baseline; {hint}")
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MmempError(f"{path}: damaged baseline ({type(exc).__name__}: {exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != BASELINE_FORMAT:
+        raise MmempError(f"{path}: not a regression baseline (format "
+                         f"{doc.get('format') if isinstance(doc, dict) else None!r})")
+    return doc
+
+
 def _cmd_regress(args) -> int:
     from mmemp.pipeline import evaluate_points
 
     tolerances = _parse_tolerances(args.tolerance)
     baseline_path = Path(args.baseline)
-    digest = truth_digest(args.data)
+    identity = store_identity(args.data)
     doc = None
     if not args.update:  # check the baseline before scoring anything
-        if not baseline_path.exists():
-            raise MmempError(f"{baseline_path}: no baseline; record one with `mmemp regress {args.data} --points "
-                             f"{args.points} --baseline {baseline_path} --update`")
-        try:
-            doc = json.loads(baseline_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise MmempError(f"{baseline_path}: damaged baseline ({exc})") from None
-        if doc.get("format") != BASELINE_FORMAT:
-            raise MmempError(f"{baseline_path}: not a regression baseline (format {doc.get('format')!r})")
-        if doc["truth_digest"] != digest:
-            raise MmempError(f"{baseline_path}: recorded on another sequence (truth digest "
-                             f"{doc['truth_digest'][:12]}, {args.data} has {digest[:12]}); regenerate the store from "
+        doc = _read_baseline(baseline_path, f"record one with `mmemp regress {args.data} --points {args.points} "
+                                            f"--baseline {baseline_path} --update`")
+        which, rows = check_identity(doc, args.data, identity)
+        if which == "none":
+            detail = ("the baseline has no fingerprint (recorded before format 3)" if "fingerprint" not in doc
+                      else _format_fingerprint_rows(rows))
+            raise MmempError(f"{baseline_path}: recorded on another sequence (truth digest {doc['truth_digest'][:12]}, "
+                             f"{args.data} has {identity['truth_digest'][:12]}; {detail}); regenerate the store from "
                              "the same scene and seed or record a new baseline with --update")
+        if not args.quiet:
+            print(describe_identity(which, doc, identity))
     metrics = evaluate_points(args.data, args.points, progress=not args.quiet)
     current = {k: metrics.overall.get(k) for k in FIGURES}
     if args.update:
-        _write_baseline(baseline_path, digest, metrics, tolerances)
+        _write_baseline(baseline_path, identity, metrics.method, current,
+                        {"delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db}, tolerances)
         print(f"wrote {baseline_path}: {len([v for v in current.values() if v is not None])} figures of "
-              f"{args.points} (truth digest {digest[:12]})")
+              f"{args.points} (truth digest {identity['truth_digest'][:12]}, with its numeric fingerprint)")
         return 0
     if (doc.get("delta_m"), doc.get("truth_snr_db")) != (metrics.delta_m, metrics.truth_snr_db):
         raise MmempError(f"{baseline_path}: recorded with delta {doc.get('delta_m')} m and truth SNR "
@@ -166,7 +246,8 @@ def _cmd_regress(args) -> int:
                          f"{metrics.truth_snr_db} dB")
     _check_figure_names(baseline_path, doc)
     rows = compare_to_baseline(current, doc["figures"], {**doc.get("tolerances", {}), **tolerances})
-    print(format_rows(rows))
+    if not args.quiet:
+        print(format_rows(rows))
     bad = [r["figure"] for r in rows if r["regressed"]]
     if bad:
         print(f"regression against {baseline_path}: {', '.join(bad)}", file=sys.stderr)
@@ -175,10 +256,15 @@ def _cmd_regress(args) -> int:
     return 0
 
 
-def _write_baseline(path: Path, digest: str, metrics, tolerances: dict[str, float]) -> dict[str, Any]:
-    doc = {"format": BASELINE_FORMAT, "format_version": 2, "truth_digest": digest, "points_method": metrics.method,
-           "delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db,
-           "figures": {k: metrics.overall.get(k) for k in FIGURES}, "tolerances": tolerances}
+def _write_baseline(path: Path, identity: dict[str, Any], method: str, figures: dict[str, Any],
+                    scoring: dict[str, Any], tolerances: dict[str, float], tolerance_source: str | None = None
+                    ) -> dict[str, Any]:
+    doc = {"format": BASELINE_FORMAT, "format_version": BASELINE_VERSION, "truth_digest": identity["truth_digest"],
+           "points_method": method, **scoring, "figures": figures, "tolerances": tolerances}
+    if tolerance_source:
+        doc["tolerance_source"] = tolerance_source
+    doc["fingerprint"] = identity["fingerprint"]
+    doc["platform"] = identity["platform"]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=1) + "\n")
     return doc
@@ -189,39 +275,75 @@ def format_rows(rows: list[dict[str, Any]], prefix: str = "") -> str:
     def f(x):
         return "-" if x is None else f"{x:.4g}"
 
+    def state(r):
+        return "REGRESSED" if r["regressed"] else ("moved, within tolerance" if r.get("moved") else "ok")
+
     width = max((len(r["figure"]) for r in rows), default=0)
     return "\n".join(f"{prefix}{r['figure']:<{width}}  baseline {f(r['baseline']):>8}  current {f(r['current']):>8}  "
-                     f"tolerance {f(r['tolerance']):>7}  {'REGRESSED' if r['regressed'] else 'ok'}" for r in rows)
+                     f"tolerance {f(r['tolerance']):>7}  {state(r)}" for r in rows)
 
 
 # -- the project's own gate ------------------------------------------------------------------------
 
 ROOT = Path(__file__).resolve().parents[1]
-PROJECT_SCENE = ROOT / "ci" / "scene.toml"
 PROJECT_BASELINES = ROOT / "ci" / "baselines"
-#: the shipped pipeline's methods, each scored against the CI store
-PROJECT_METHODS = ("ca-cfar", "os-cfar", "generator", "refine")
 STORE_BASELINE_FORMAT = "mmemp-project-store-baseline"
-#: truth figures of the CI store; with the digest they must not move at all (the simulator is
-#: deterministic), and they say what moved when the digest does
+#: truth figures of a CI store; they say what moved when the identity does not hold
 STORE_FIGURES = ("truth_per_frame", "paths_per_frame", "multipath_energy_fraction")
 
 
-def build_project_store(out: str | Path, scene: str | Path = PROJECT_SCENE, progress: bool = False) -> Path:
-    """Simulate the CI scene into ``out`` (radar and IMU) and return the store directory.
+@dataclass(frozen=True)
+class GateCase:
+    """One store of the project gate: its scene file and the shipped methods scored on it."""
 
-    With the default thread counts: the simulator is bit-identical run to run
+    name: str
+    scene: Path
+    methods: tuple[str, ...]
+
+    def figures(self, method: str) -> tuple[str, ...]:
+        if method == "refine-marks":
+            return MARK_FIGURES
+        if method == "rdm-folder":
+            return tuple(CELL_FIGURES)
+        return POINT_FIGURES if method == "refine" else tuple(FIGURES)
+
+
+#: the project gate's stores and methods (module docstring)
+PROJECT_CASES: dict[str, GateCase] = {
+    "urban_crossing": GateCase("urban_crossing", ROOT / "ci" / "scene.toml",
+                               ("ca-cfar", "os-cfar", "generator", "refine-marks", "refine")),
+    "lab_cascade": GateCase("lab_cascade", ROOT / "ci" / "cascade.toml",
+                            ("ca-cfar", "os-cfar", "generator", "rdm-folder")),
+}
+METHOD_NOTES = {
+    "ca-cfar": "mmemp baseline --method ca-cfar (defaults)",
+    "os-cfar": "mmemp baseline --method os-cfar (defaults)",
+    "generator": "mmemp enhance (the shipped model for the store's cube)",
+    "refine-marks": "mmemp refine on the OS-CFAR points (learned rule, defaults): its marks' scores",
+    "refine": "mmemp refine on the OS-CFAR points (learned rule, defaults): the refined cloud",
+    "rdm-folder": "mmemp enhance on the store exported in mmEMP's layout (RDM-only model), cells against the "
+                  "exported truth labels",
+}
+
+
+def build_project_store(out: str | Path, scene: str | Path | None = None, progress: bool = False,
+                        seed: int | None = None, n_frames: int | None = None) -> Path:
+    """Simulate a gate scene (default the urban_crossing case's) into ``out``, radar and IMU; the store.
+
+    With the default thread counts the simulator is bit-identical run to run on one machine
     (``tests/test_determinism.py``).
     """
     from simtest.pipeline import generate
     from simtest.scenario import load_scene
 
-    return Path(generate(load_scene(scene), out, progress=progress, sensors=("radar", "imu")))
+    scene = scene or PROJECT_CASES["urban_crossing"].scene
+    return Path(generate(load_scene(scene), out, n_frames=n_frames, seed=seed, progress=progress,
+                         sensors=("radar", "imu")))
 
 
 def store_figures(data: str | Path) -> dict[str, Any]:
     """Truth figures of a store: visible truth points per frame (at the preset's ideal-detector SNR),
-    paths per frame, and the multipath share of all cell energy; with its truth digest."""
+    paths per frame, and the multipath share of all cell energy."""
     import numpy as np
 
     from mmemp.pipeline.truth import visible_snr_db, visible_truth
@@ -238,45 +360,119 @@ def store_figures(data: str | Path) -> dict[str, Any]:
         cells = reader.cells(i)
         e_real += float(np.sum(cells.energy_real_w, dtype=np.float64))
         e_mp += float(np.sum(cells.energy_multipath_w, dtype=np.float64))
-    return {"truth_digest": truth_digest(data), "n_frames": len(frames),
+    return {"n_frames": len(frames),
             "truth_per_frame": n_truth / len(frames) if frames else None,
             "paths_per_frame": n_paths / len(frames) if frames else None,
             "multipath_energy_fraction": e_mp / (e_real + e_mp) if e_real + e_mp > 0 else None}
 
 
-def project_points(data: str | Path, progress: bool = False) -> dict[str, Path]:
-    """Run the shipped pipeline on a store with every default: method -> its points directory."""
+def _cell_figures(folder: Path, cells: Path) -> dict[str, Any]:
+    from mmemp.datasets import open_folder
+    from mmemp.datasets.cells import score_cells
+
+    scores = score_cells(open_folder(folder), cells)
+    o = scores["overall"]
+    return {"cell_precision": o["precision"], "cell_recall": o["recall"], "cell_f1": o["f1"],
+            "cells_marked_per_frame": o["marked"] / len(scores["frames"])}
+
+
+def project_figures(case: GateCase, data: str | Path, work: str | Path | None = None, progress: bool = False,
+                    perturb: dict[str, dict[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
+    """Run the case's shipped methods on its store with every default: method -> figures.
+
+    Args:
+        case: the gate case.
+        data: its store.
+        work: where points and cells are written (default ``DATA/points``; a fresh folder per call).
+        perturb: method -> settings that replace a default (the planted regressions of the gate's
+            tests: ``{"ca-cfar": {"threshold_db": 10.0}}``, ``{"refine": {"threshold": 0.9}}``,
+            ``{"generator": {"model": PATH}}``).
+    """
     from mmemp.baselines.cfar import CfarKind
-    from mmemp.models.infer import enhance_sequence
-    from mmemp.pipeline import BaselineConfig, run_baseline
+    from mmemp.datasets.mmemp_layout import export_mmemp
+    from mmemp.models.infer import enhance_folder, enhance_sequence
+    from mmemp.pipeline import BaselineConfig, evaluate_points, run_baseline
     from mmemp.refine.run import refine_points
 
     data = Path(data)
-    out = {}
-    for kind in ("ca-cfar", "os-cfar"):
-        out[kind] = run_baseline(data, BaselineConfig(CfarKind(kind)), data / "points" / kind,
-                                 progress=progress).directory
-    out["generator"] = enhance_sequence(data, progress=progress).directory
-    out["refine"], _ = refine_points(data, data / "points" / "ca-cfar")  # mmemp refine's defaults
+    work = Path(work) if work is not None else data / "points"
+    perturb = perturb or {}
+    out: dict[str, dict[str, Any]] = {}
+    dirs: dict[str, Path] = {}
+
+    def score(method: str, points: Path) -> None:
+        metrics = evaluate_points(data, points, progress=progress)
+        out[method] = {k: metrics.overall.get(k) for k in case.figures(method)}
+        SCORING[method] = {"delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db}
+
+    for method in ("ca-cfar", "os-cfar"):
+        if method in case.methods or ("os-cfar" == method and "refine" in case.methods):
+            cfg = BaselineConfig(CfarKind(method), **perturb.get(method, {}))
+            dirs[method] = run_baseline(data, cfg, work / method, progress=progress).directory
+            if method in case.methods:
+                score(method, dirs[method])
+    if "generator" in case.methods:
+        gen = perturb.get("generator", {})
+        score("generator", enhance_sequence(data, gen.get("model"), work / "generator", threshold=gen.get("threshold"),
+                                            progress=progress).directory)
+    if "refine" in case.methods or "refine-marks" in case.methods:
+        marks, _ = refine_points(data, dirs["os-cfar"], work / "os-cfar_learned", **perturb.get("refine", {}))
+        if "refine-marks" in case.methods:
+            score("refine-marks", marks)
+        if "refine" in case.methods:
+            score("refine", marks / "refined")
+    if "rdm-folder" in case.methods:
+        folder = export_mmemp(data, work / "mmemp_layout", labels="truth")
+        rdm = perturb.get("rdm-folder", {})
+        enhance_folder(folder, rdm.get("model"), work / "rdm_cells", threshold=rdm.get("threshold"),
+                       progress=progress)
+        out["rdm-folder"] = _cell_figures(folder, work / "rdm_cells")
+        SCORING["rdm-folder"] = {"delta_m": None, "truth_snr_db": None}
     return out
 
 
-def record_project_baselines(data: str | Path, baselines: str | Path = PROJECT_BASELINES,
-                             progress: bool = False) -> list[Path]:
-    """Score the shipped pipeline on the store ``data`` and write ``baselines/`` (store.json, METHOD.json)."""
-    from mmemp.pipeline import evaluate_points
+#: how each method's figures were last scored by :func:`project_figures` (its baseline records it)
+SCORING: dict[str, dict[str, Any]] = {}
 
+
+def _case_dir(baselines: Path, case: GateCase) -> Path:
+    return baselines / case.name
+
+
+def _measured_tolerances(baselines: Path) -> dict[str, Any]:
+    path = baselines / "tolerances.json"
+    if not path.exists():
+        return {}
+    return json.loads(path.read_text())
+
+
+def record_project_baselines(stores: dict[str, Path], baselines: str | Path = PROJECT_BASELINES,
+                             progress: bool = False) -> list[Path]:
+    """Score the shipped methods on each case's store and write ``baselines/CASE/`` (store.json, METHOD.json).
+
+    Tolerances: those of ``baselines/tolerances.json`` where measured (benchmarks/gate_tolerances.py),
+    else the defaults of :data:`FIGURES`.
+    """
     baselines = Path(baselines)
-    baselines.mkdir(parents=True, exist_ok=True)
-    figures = store_figures(data)
-    store = {"format": STORE_BASELINE_FORMAT, "format_version": 1,
-             "scene": str(PROJECT_SCENE.relative_to(ROOT)), "scene_sha256": _sha256(PROJECT_SCENE), **figures}
-    written = [baselines / "store.json"]
-    written[0].write_text(json.dumps(store, indent=1) + "\n")
-    for method, points in project_points(data, progress).items():
-        metrics = evaluate_points(data, points, progress=progress)
-        _write_baseline(baselines / f"{method}.json", figures["truth_digest"], metrics, {})
-        written.append(baselines / f"{method}.json")
+    measured = _measured_tolerances(baselines)
+    written = []
+    for name, data in stores.items():
+        case = PROJECT_CASES[name]
+        d = _case_dir(baselines, case)
+        d.mkdir(parents=True, exist_ok=True)
+        identity = store_identity(data)
+        store = {"format": STORE_BASELINE_FORMAT, "format_version": 2, "case": name,
+                 "scene": str(case.scene.relative_to(ROOT)), "scene_sha256": _sha256(case.scene),
+                 "truth_digest": identity["truth_digest"], **store_figures(data),
+                 "fingerprint": identity["fingerprint"], "platform": identity["platform"]}
+        (d / "store.json").write_text(json.dumps(store, indent=1) + "\n")
+        written.append(d / "store.json")
+        for method, figures in project_figures(case, data, progress=progress).items():
+            tol = measured.get("cases", {}).get(name, {}).get(method, {})
+            _write_baseline(d / f"{method}.json", identity, method, figures, SCORING[method],
+                            {k: v["tolerance"] for k, v in tol.items()},
+                            measured.get("rule") if tol else "the defaults of mmemp.regress.FIGURES")
+            written.append(d / f"{method}.json")
     return written
 
 
@@ -286,51 +482,72 @@ def _sha256(path: Path) -> str:
 
 def _read_json(path: Path) -> dict[str, Any]:
     if not path.exists():
-        raise MmempError(f"{path}: no baseline; record the project's with `python -m mmemp.regress "
-                         "--update-project-baselines`")
+        raise MmempError(f"{path}: no baseline; record the project's with `bash scripts/update_baselines.sh`")
     try:
         return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise MmempError(f"{path}: damaged baseline ({exc})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MmempError(f"{path}: damaged baseline ({type(exc).__name__})") from None
 
 
-def check_project(data: str | Path, baselines: str | Path = PROJECT_BASELINES, progress: bool = False
-                  ) -> tuple[list[str], str]:
-    """Compare a fresh CI store and the shipped pipeline's figures on it with ``baselines/``.
+def check_project(stores: dict[str, Path], baselines: str | Path = PROJECT_BASELINES, progress: bool = False,
+                  figures: dict[str, dict[str, dict[str, Any]]] | None = None) -> tuple[list[str], str]:
+    """Compare the gate's stores and the shipped methods' figures on them with ``baselines/``.
+
+    Every figure is compared, the store's and every method's, whatever failed before it.
+
+    Args:
+        stores: case name -> its freshly simulated store.
+        figures: case -> method -> figures already computed on that store (re-scored, not rerun).
 
     Returns:
-        (failures, each "WHAT: FIGURE baseline B, current C"; the full comparison as text).
+        (failures, each "CASE/WHAT: FIGURE baseline B, current C"; the full comparison as text).
     """
-    from mmemp.pipeline import evaluate_points
-
     baselines = Path(baselines)
-    store_doc = _read_json(baselines / "store.json")
-    if store_doc.get("format") != STORE_BASELINE_FORMAT:
-        raise MmempError(f"{baselines / 'store.json'}: not a project store baseline")
     failures, lines = [], []
-    if store_doc.get("scene_sha256") != _sha256(PROJECT_SCENE):
-        failures.append(f"store: scene file {PROJECT_SCENE.relative_to(ROOT)} changed since the baseline")
-    figures = store_figures(data)
-    for name in ("truth_digest", "n_frames", *STORE_FIGURES):
-        base, cur = store_doc.get(name), figures[name]
-        same = base == cur if not isinstance(cur, float) or base is None else abs(cur - base) <= 1e-9 * abs(base)
-        lines.append(f"store  {name}: baseline {base}, current {cur}  {'ok' if same else 'CHANGED'}")
-        if not same:
-            failures.append(f"store: {name} baseline {base}, current {cur}")
-    if failures:  # the methods' figures mean nothing on other truth
-        return failures, "\n".join(lines)
-    points = project_points(data, progress)
-    for method in PROJECT_METHODS:
-        path = baselines / f"{method}.json"
-        doc = _read_json(path)
-        _check_figure_names(path, doc)
-        metrics = evaluate_points(data, points[method], progress=progress)
-        rows = compare_to_baseline({k: metrics.overall.get(k) for k in FIGURES}, doc["figures"],
-                                   doc.get("tolerances", {}))
-        lines.append(format_rows(rows, prefix=f"{method:<10} "))
-        failures += [f"{method}: {r['figure']} baseline {r['baseline']}, current {r['current']}"
-                     for r in rows if r["regressed"]]
+    for name, data in stores.items():
+        case = PROJECT_CASES[name]
+        d = _case_dir(baselines, case)
+        store_doc = _read_json(d / "store.json")
+        if store_doc.get("format") != STORE_BASELINE_FORMAT or store_doc.get("format_version") != 2:
+            raise MmempError(f"{d / 'store.json'}: not a project store baseline of format 2; re-record with "
+                             "`bash scripts/update_baselines.sh`")
+        if store_doc.get("scene_sha256") != _sha256(case.scene):
+            failures.append(f"{name}/store: scene file {case.scene.relative_to(ROOT)} changed since the baseline")
+        identity = store_identity(data)
+        which, rows = check_identity(store_doc, data, identity)
+        if which == "none":
+            lines.append(f"{name} store  identity: neither the truth digest nor the numeric fingerprint holds")
+            for r in rows:
+                lines.append(f"{name} store  {r['figure']}: baseline {r['baseline']}, current {r['current']}, "
+                             f"tolerance {r['tolerance']}  CHANGED")
+                failures.append(f"{name}/store: {r['figure']} baseline {r['baseline']}, current {r['current']}")
+        else:
+            lines.append(f"{name} store  {describe_identity(which, store_doc, identity)}")
+        cur_store = store_figures(data)
+        for key in ("n_frames", *STORE_FIGURES):
+            base, cur = store_doc.get(key), cur_store[key]
+            same = base == cur if which == "digest" or not isinstance(cur, float) else (
+                base is not None and abs(cur - base) <= 0.01 * abs(base))  # tolerance: tolerances.json notes
+            lines.append(f"{name} store  {key}: baseline {base}, current {cur}  {'ok' if same else 'CHANGED'}")
+            if not same:
+                failures.append(f"{name}/store: {key} baseline {base}, current {cur}")
+        got = (figures or {}).get(name) or project_figures(case, data, progress=progress)
+        for method in case.methods:
+            path = d / f"{method}.json"
+            doc = _read_json(path)
+            _check_figure_names(path, doc)
+            rows = compare_to_baseline(got.get(method, {}), doc["figures"], doc.get("tolerances", {}))
+            lines.append(format_rows(rows, prefix=f"{name} {method:<12} "))
+            failures += [f"{name}/{method}: {r['figure']} baseline {r['baseline']}, current {r['current']}, "
+                         f"tolerance {r['tolerance']}" for r in rows if r["regressed"]]
     return failures, "\n".join(lines)
+
+
+def build_project_stores(root: str | Path, progress: bool = False) -> dict[str, Path]:
+    """Simulate every gate case's store under ``root/CASE``."""
+    root = Path(root)
+    return {name: build_project_store(root / name, case.scene, progress=progress)
+            for name, case in PROJECT_CASES.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -339,31 +556,32 @@ def main(argv: list[str] | None = None) -> int:
     import tempfile
 
     ap = argparse.ArgumentParser(prog="python -m mmemp.regress",
-                                 description="The project's own regression gate on the CI store (ci/scene.toml)")
+                                 description="The project's own regression gate on its CI stores (ci/*.toml)")
     mode = ap.add_mutually_exclusive_group(required=True)
     mode.add_argument("--check-project", action="store_true", help="compare with ci/baselines (exit 1 on a regression)")
     mode.add_argument("--update-project-baselines", action="store_true",
-                      help="re-record ci/baselines (commit them with the reason in the message)")
-    ap.add_argument("--store", help="where to generate the CI store (default: a temporary directory)")
+                      help="re-record ci/baselines (add the CHANGELOG.md entry the tests ask for)")
+    ap.add_argument("--store", help="where to generate the CI stores, one folder per case (default: a temporary "
+                                    "directory)")
     ap.add_argument("--baselines", default=str(PROJECT_BASELINES), help="baselines directory (default ci/baselines)")
     args = ap.parse_args(argv)
     try:
         with tempfile.TemporaryDirectory(prefix="mmemp_ci_") as tmp:
-            store = Path(args.store) if args.store else Path(tmp) / "store"
-            if store.exists():
-                raise MmempError(f"{store}: exists; the gate generates a fresh store (give a new --store)")
-            build_project_store(store)
+            root = Path(args.store) if args.store else Path(tmp) / "stores"
+            if root.exists():
+                raise MmempError(f"{root}: exists; the gate generates fresh stores (give a new --store)")
+            stores = build_project_stores(root)
             if args.update_project_baselines:
-                for p in record_project_baselines(store, args.baselines):
+                for p in record_project_baselines(stores, args.baselines):
                     print(f"wrote {p}")
                 return 0
-            failures, text = check_project(store, args.baselines)
+            failures, text = check_project(stores, args.baselines)
     except MmempError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(text)
     if failures:
-        print("project gate failed:\n  " + "\n  ".join(failures), file=sys.stderr)
+        print(f"project gate failed ({len(failures)} figures):\n  " + "\n  ".join(failures), file=sys.stderr)
         return 1
     print("project gate: no regression")
     return 0
@@ -374,15 +592,18 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser(
         "regress", help="CI gate: score a points directory and compare it with a recorded baseline",
         description="Scores P against DATA's truth (as mmemp evaluate) and compares the figures with BASELINE. "
-                    "Exit 0: no figure worse than its tolerance; 1: a regression; 2: a user error. --update "
-                    "records the current figures.")
+                    "The baseline's store is recognised by its truth digest (same platform) or, on another CPU, "
+                    "by its numeric fingerprint; the output says which. Exit 0: no figure worse than its "
+                    "tolerance; 1: a regression; 2: a user error (including a store of another sequence). "
+                    "--update records the current figures.")
     p.add_argument("data", metavar="DATA", help="sequence store (the known ground truth)")
     p.add_argument("--points", required=True, metavar="P", help="the pipeline's points directory")
     p.add_argument("--baseline", required=True, metavar="FILE", help="baseline JSON (written by --update)")
     p.add_argument("--update", action="store_true", help="record the current figures as the baseline")
     p.add_argument("--tolerance", nargs="+", metavar="FIGURE=VALUE",
                    help=f"absolute tolerances overriding the defaults; figures: {', '.join(FIGURES)}")
-    p.add_argument("-q", "--quiet", action="store_true")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress bar and no table: only the verdict line (and the regressed figures on stderr)")
     p.set_defaults(func=_cmd_regress)
 
 

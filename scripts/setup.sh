@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Idempotent set-up: LLVM >= 16 for Dr.Jit, a virtual environment in .venv, the CPU build
-# of PyTorch, and this package with its test tools. Safe to run again; skips what is done.
+# of PyTorch, the pinned dependencies (requirements.lock) and this package with its test tools. Safe to run again; skips what is done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -31,10 +31,13 @@ if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
   echo "setup: installing torch==2.13.0 (CPU)"
   .venv/bin/python -m pip install -q torch==2.13.0
 fi
-stamp=".venv/.installed-$(sha256sum pyproject.toml | cut -c1-16)"
+# Pinned: requirements.lock (pip-compile from pyproject.toml, torch left out; docs/design.md says how
+# to refresh it), then this package without resolving again, so two fresh machines install one stack.
+stamp=".venv/.installed-$(cat pyproject.toml requirements.lock | sha256sum | cut -c1-16)"
 if [ ! -f "$stamp" ]; then
-  echo "setup: installing the package and its dependencies"
-  .venv/bin/python -m pip install -q -e ".[test]"
+  echo "setup: installing the pinned dependencies (requirements.lock) and the package"
+  .venv/bin/python -m pip install -q -r requirements.lock
+  .venv/bin/python -m pip install -q --no-deps -e .
   rm -f .venv/.installed-*
   touch "$stamp"
 fi

@@ -7,28 +7,33 @@ the host's vector width (4, 8 or 16 float32 lanes), so reductions and fused mult
 another order, and numpy's FFT and BLAS pick other kernels. The same scene then gives the same paths
 and the same truth up to float32 rounding, and a different digest.
 
-The fingerprint is what stays put: per radar frame, integer figures that the geometry alone decides
-(paths, paths per bounce count, paths per object, cells per dominant object) compared exactly, and
-float figures (path power and its power-weighted range and Doppler, cell energies, RD-cube energy,
-RDM quantiles, truth-stream poses) compared within tolerances that follow from the arithmetic:
+The fingerprint is what stays put, per radar frame: path counts (all, per bounce count, per object
+touched), cells per dominant object, path power and its power-weighted range and radial velocity,
+cell energies (real, multipath), the RD cube's energy, RDM quantiles, and the truth-stream poses.
+Each is compared within a tolerance set from what another build measurably does to it
+(``python benchmarks/fingerprint_spread.py``: the CI store of ``ci/scene.toml`` under Dr.Jit vector
+width 4 against the host's, the largest change over its 8 frames in brackets), with a factor of
+about 10 to spare:
 
-* ``rel_energy`` (relative, sums of powers and energies): a path's gain is a float32 product of a
-  few tens of factors (free-space loss, Fresnel coefficients per bounce, antenna gains, the
-  scattering lobe), each rounded at 6e-8, so a path's power carries up to ~1e-6 relative error from
-  the order of operations; a float64 sum over paths keeps that. 1e-5 leaves a factor 10 for the
-  intersection points themselves moving by float32 rounding (the path length enters the power as
-  1/r^2 and r is ~1e-7 relative).
-* ``rel_moment`` (power-weighted mean range and radial velocity): the same bound, 1e-5.
-* ``abs_db`` (RDM quantiles, dB): a cell's value is a coherent sum of paths whose phases carry the
-  path delay's rounding (1e-7 relative of ~1e-7 s, at 77 GHz ~5 mrad), so a cell where paths cancel
-  can move by much more than its energy does; a quantile over 16 k cells moves by the spacing of
-  neighbouring order statistics at most, measured ~1e-5 dB; 1e-3 dB.
-* ``rel_pose`` (truth-stream poses, float64 numpy on both sides): 1e-9.
+* counts, ``rel_count`` 1 % (at least 3): a ray that grazes an edge hits or misses by float32
+  rounding, and a diffuse ray sampled near a shadow boundary finds a path or not (0.1 %: 8851 against
+  8860 paths in frame 0; cells per dominant object 0.05 %);
+* path power and cell energies, ``rel_energy`` 1e-5: float32 products of a few tens of factors per
+  path, summed in float64 (2.2e-7);
+* power-weighted mean range and radial velocity, ``rel_moment`` 1e-5 (2.1e-8);
+* RD-cube energy, ``rel_cube`` 1e-2: coherent sums whose phases carry the path delay's float32
+  rounding (~1e-7 of ~1e-7 s, at 77 GHz a few mrad), so the cross terms of strong returns move
+  (1.0e-3);
+* RDM median and 90th percentile, ``abs_db_floor`` 0.05 dB (noise-dominated cells: 7e-3 dB); 99th
+  percentile and maximum, ``abs_db_peak`` 1 dB (cells where strong paths cancel: 0.12 dB);
+* truth-stream poses (float64 numpy on both sides), ``rel_pose`` 1e-9.
 
-``emulate`` runs the check the other way round on one machine: ``SIMTEST_LLVM_VECTOR_WIDTH=4`` (or
-16) makes Dr.Jit compile for another vector width (:func:`simtest.llvm.apply_llvm_target`), the
-digest changes and the fingerprint must not (``tests/test_fingerprint.py``). The measured spread
-between widths is recorded by ``benchmarks/fingerprint_spread.py``.
+An exact integer figure would make the fingerprint another digest: the measurement above shows the
+path set itself moves by a few paths in ten thousand.
+
+``SIMTEST_LLVM_VECTOR_WIDTH=4`` (or 16) makes Dr.Jit compile for another vector width
+(:func:`simtest.llvm.apply_llvm_target`): the digest changes and the fingerprint must hold
+(``tests/test_fingerprint.py``), while a 1 % change of one figure must not.
 """
 
 from __future__ import annotations
@@ -43,27 +48,28 @@ import numpy as np
 __all__ = ["FINGERPRINT_FORMAT", "TOLERANCES", "compare_fingerprints", "fingerprint", "platform_info"]
 
 FINGERPRINT_FORMAT = "simtest-store-fingerprint"
-FINGERPRINT_VERSION = 1
+FINGERPRINT_VERSION = 2
 
 #: tolerance name -> value; see the module docstring for where each comes from
-TOLERANCES: dict[str, float] = {"rel_energy": 1e-5, "rel_moment": 1e-5, "abs_db": 1e-3, "rel_pose": 1e-9}
+TOLERANCES: dict[str, float] = {"rel_count": 1e-2, "abs_count": 3, "rel_energy": 1e-5, "rel_moment": 1e-5,
+                                 "rel_cube": 1e-2, "abs_db_floor": 0.05, "abs_db_peak": 1.0, "rel_pose": 1e-9}
 
 #: figure -> (kind, tolerance name or None for exact)
 FIGURES: dict[str, tuple[str, str | None]] = {
-    "n_paths": ("int", None),
-    "paths_per_depth": ("counts", None),
-    "paths_per_object": ("counts", None),
-    "cells_per_dominant_object": ("counts", None),
+    "n_paths": ("count", "rel_count"),
+    "paths_per_depth": ("counts", "rel_count"),
+    "paths_per_object": ("counts", "rel_count"),
+    "cells_per_dominant_object": ("counts", "rel_count"),
     "path_power_w": ("rel", "rel_energy"),
     "path_mean_range_m": ("rel", "rel_moment"),
     "path_mean_radial_velocity_mps": ("abs_scaled", "rel_moment"),
     "cell_energy_real_w": ("rel", "rel_energy"),
     "cell_energy_multipath_w": ("rel", "rel_energy"),
-    "rd_cube_energy": ("rel", "rel_energy"),
-    "rdm_db_p50": ("abs", "abs_db"),
-    "rdm_db_p90": ("abs", "abs_db"),
-    "rdm_db_p99": ("abs", "abs_db"),
-    "rdm_db_max": ("abs", "abs_db"),
+    "rd_cube_energy": ("rel", "rel_cube"),
+    "rdm_db_p50": ("abs", "abs_db_floor"),
+    "rdm_db_p90": ("abs", "abs_db_floor"),
+    "rdm_db_p99": ("abs", "abs_db_peak"),
+    "rdm_db_max": ("abs", "abs_db_peak"),
 }
 
 
@@ -124,10 +130,23 @@ def fingerprint(data: str | Path) -> dict[str, Any]:
             "truth_streams": _truth_stream_figures(reader), "tolerances": dict(TOLERANCES)}
 
 
-def _close(kind: str, tol_name: str | None, base, cur, tolerances: dict[str, float], scale: float = 0.0
-           ) -> tuple[bool, float | None]:
-    if kind in ("int", "counts"):
-        return base == cur, None
+def _count_ok(base: int, cur: int, tolerances: dict[str, float]) -> tuple[bool, float]:
+    allowed = max(tolerances["abs_count"], tolerances["rel_count"] * max(abs(base), abs(cur)))
+    return abs(int(cur) - int(base)) <= allowed, allowed
+
+
+def _close(kind: str, tol_name: str, base, cur, tolerances: dict[str, float], scale: float = 0.0
+           ) -> tuple[bool, float]:
+    if kind == "count":
+        return _count_ok(base, cur, tolerances)
+    if kind == "counts":  # every key of either histogram, a missing key counting 0
+        allowed = 0.0
+        for key in set(base) | set(cur):
+            ok, a = _count_ok(base.get(key, 0), cur.get(key, 0), tolerances)
+            allowed = max(allowed, a)
+            if not ok:
+                return False, a
+        return True, allowed
     tol = tolerances[tol_name]
     if kind == "rel":
         allowed = tol * max(abs(base), abs(cur))
@@ -141,8 +160,7 @@ def _close(kind: str, tol_name: str | None, base, cur, tolerances: dict[str, flo
 def compare_fingerprints(base: dict[str, Any], cur: dict[str, Any]) -> list[dict[str, Any]]:
     """Every fingerprint figure that differs beyond its tolerance, one row each (empty: the same store).
 
-    Rows: ``{"figure": "frame 3 path_power_w", "baseline": b, "current": c, "tolerance": t}``
-    (``tolerance`` None for an exact figure).
+    Rows: ``{"figure": "frame 3 path_power_w", "baseline": b, "current": c, "tolerance": t}``.
     """
     tolerances = {**TOLERANCES, **base.get("tolerances", {})}
     rows: list[dict[str, Any]] = []

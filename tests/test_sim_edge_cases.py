@@ -142,9 +142,29 @@ def check_point_fan(write_scene, n_az: int, n_el: int) -> None:
     assert np.isfinite(f.rdm_db).all()
 
 
+@pytest.mark.slow
 def test_thousand_point_targets_simulate(write_scene):
-    """1 000 targets once aborted inside Dr.Jit (one RCS call for all: ~100 GB of buffers)."""
+    """1 000 targets once aborted inside Dr.Jit (one RCS call for all: ~100 GB of buffers). Minutes on
+    2 cores: the default run checks the batching on a smaller fan below."""
     check_point_fan(write_scene, 50, 20)
+
+
+def test_point_targets_are_solved_in_batches_each_at_its_range_and_rcs(write_scene, monkeypatch):
+    """The batching that lets 1 000 targets run (RCS_BATCH targets per solver call), on 12 targets in
+    batches of 5: three calls, the last one partial, every target once at its own range and power."""
+    import simtest.world.radio_scene as rs
+
+    calls = []
+    solve = rs.RadioScene._convert
+
+    def counting(self, paths, targets=None):
+        calls.append(None if targets is None else len(targets))
+        return solve(self, paths, targets)
+
+    monkeypatch.setattr(rs, "RCS_BATCH", 5)
+    monkeypatch.setattr(rs.RadioScene, "_convert", counting)
+    check_point_fan(write_scene, 4, 3)
+    assert [c for c in calls if c is not None] == [5, 5, 2]
 
 
 def test_separated_point_targets_come_back_in_their_bins(write_scene):
