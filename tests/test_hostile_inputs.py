@@ -259,3 +259,83 @@ def test_a_store_map_of_absurd_values_is_refused_by_the_methods(tiny_radar_store
                  ["enhance", str(store), "-q", "-o", str(tmp_path / "gen")]):
         err = one_error(mmemp_main, argv, capsys)
         assert f"{store}: radar frame 1: array radar/rdm_db holds " in err and "outside -3100 to 1000 dB" in err, err
+
+
+# -- points of another store ------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def ca_points(tiny_radar_store, tmp_path_factory) -> Path:
+    """CA-CFAR points of the intact tiny store, written outside it."""
+    from mmemp.cli import main as mmemp_main
+
+    out = tmp_path_factory.mktemp("hostile_points") / "ca"
+    assert mmemp_main(["baseline", str(tiny_radar_store), "--method", "ca-cfar", "-q", "-o", str(out)]) == 0
+    return out
+
+
+def _points_claiming(points: Path, dst: Path, **store) -> Path:
+    import json
+    import shutil
+
+    shutil.copytree(points, dst)
+    doc = json.loads((dst / "points.json").read_text())
+    doc["store"].update(store)
+    for key in [k for k, v in store.items() if v is None]:
+        del doc["store"][key]
+    (dst / "points.json").write_text(json.dumps(doc))
+    return dst
+
+
+def test_points_record_the_identity_of_their_sequence(tiny_radar_store, ca_points):
+    import json
+
+    ident = json.loads((ca_points / "points.json").read_text())["store"]
+    manifest = json.loads((tiny_radar_store / "manifest.json").read_text())
+    assert {k: ident[k] for k in ("scene_sha256", "seed", "n_frames", "scene", "preset")} == {
+        "scene_sha256": manifest["scene_sha256"], "seed": manifest["seed"], "n_frames": 2, "scene": "test",
+        "preset": manifest["preset"]["name"]}
+
+
+@pytest.mark.parametrize("claim, says", [
+    ({"n_frames": 3}, "[store.n_frames] points were made from another sequence (n_frames 3, "),
+    ({"scene": "other_scene"}, "[store.scene] points were made from another sequence (scene other_scene, "),
+    ({"preset": "cascade"}, "[store.preset] points were made from another sequence (preset cascade, "),
+    ({"scene_sha256": "ab" * 32}, "[store.scene_sha256] points were made from another sequence"),
+])
+def test_points_naming_another_store_are_refused_by_evaluate_and_refine(tiny_radar_store, ca_points, tmp_path,
+                                                                          capsys, claim, says):
+    from mmemp.cli import main as mmemp_main
+
+    pdir = _points_claiming(ca_points, tmp_path / "p", **claim)
+    err = one_error(mmemp_main, ["evaluate", str(tiny_radar_store), "--points", str(pdir), "-q"], capsys)
+    assert err.startswith(f"error: {pdir / 'points.json'}: ") and says in err and str(tiny_radar_store) in err, err
+    assert not (pdir / "metrics.json").exists()
+    err = one_error(mmemp_main, ["refine", str(tiny_radar_store), "--points", str(pdir), "--rule", "percentile",
+                                 "-o", str(tmp_path / "r")], capsys)
+    assert says in err, err
+    assert not (tmp_path / "r" / "points.json").exists()
+
+
+@pytest.mark.parametrize("claim", [
+    {"path": "/elsewhere/store"},       # the store was moved or copied: the same sequence
+    {"scene": None, "preset": None},    # written before the names were recorded: compared on what it has
+])
+def test_points_of_the_same_sequence_are_still_scored(tiny_radar_store, ca_points, tmp_path, capsys, claim):
+    from mmemp.cli import main as mmemp_main
+
+    pdir = _points_claiming(ca_points, tmp_path / "p", **claim)
+    assert mmemp_main(["evaluate", str(tiny_radar_store), "--points", str(pdir), "-q"]) == 0
+    assert (pdir / "metrics.json").is_file()
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("claim, says", [
+    ({"n_frames": "2"}, "[store.n_frames] expected the store's radar frame count"),
+    ({"preset": 7}, "[store.preset] expected the store's preset name"),
+])
+def test_points_identity_of_the_wrong_type_is_one_line(tiny_radar_store, ca_points, tmp_path, capsys, claim, says):
+    from mmemp.cli import main as mmemp_main
+
+    pdir = _points_claiming(ca_points, tmp_path / "p", **claim)
+    err = one_error(mmemp_main, ["evaluate", str(tiny_radar_store), "--points", str(pdir), "-q"], capsys)
+    assert says in err, err

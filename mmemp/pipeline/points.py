@@ -57,11 +57,17 @@ def read_format_json(path: Path, what: str, fmt: str) -> dict:
     return doc
 
 
+#: the entries of a store identity that name its sequence, compared by :meth:`PointsDirectory.check_store` (the
+#: path is where the store was, which a copy or move changes; no float digest is among them, since the store's
+#: array digests may differ between machines for one scene and seed)
+IDENTITY_KEYS = ("scene_sha256", "seed", "n_frames", "scene", "preset")
+
+
 def store_identity(reader: SequenceReader) -> dict[str, Any]:
-    """What ties a points directory to its sequence: path, scene hash, seed, frame count."""
+    """What ties a points directory to its sequence: path, scene hash, seed, frame count, scene and preset names."""
     m = reader.manifest
     return {"path": str(Path(reader.root).resolve()), "scene_sha256": m.get("scene_sha256"), "seed": m.get("seed"),
-            "n_frames": reader.n_frames}
+            "n_frames": reader.n_frames, "scene": m.get("scene"), "preset": reader.preset.name}
 
 
 class PointsWriter:
@@ -140,6 +146,11 @@ def _check_index(doc: dict[str, Any], path: Path) -> None:
         raise bad("store.scene_sha256", "the SHA-256 of the scene file", store.get("scene_sha256"))
     if not _is_int(store.get("seed")):
         raise bad("store.seed", "the store's integer seed", store.get("seed"))
+    if "n_frames" in store and not (_is_int(store["n_frames"]) and store["n_frames"] >= 0):
+        raise bad("store.n_frames", "the store's radar frame count (integer >= 0)", store["n_frames"])
+    for key in ("scene", "preset"):  # absent from directories written before they were recorded
+        if key in store and not isinstance(store[key], str):
+            raise bad(f"store.{key}", f"the store's {key} name", store[key])
     if not isinstance(doc.get("method"), str):
         raise bad("method", "the name of the method that made the points", doc.get("method"))
     if not isinstance(doc.get("parameters", {}), dict):
@@ -215,12 +226,14 @@ class PointsDirectory:
         return cloud, marks
 
     def check_store(self, reader: SequenceReader) -> None:
-        """Refuse a store other than the one these points were made from (scene hash and seed)."""
+        """Refuse a store other than the one these points were made from (every entry of :data:`IDENTITY_KEYS`
+        the points recorded: scene hash, seed, frame count, scene and preset names)."""
         mine, theirs = self.doc["store"], store_identity(reader)
-        for key in ("scene_sha256", "seed"):
-            if mine[key] != theirs[key]:
-                raise PointsError(f"{self.directory}: points were made from another sequence ({key} "
-                                  f"{str(mine[key])[:12]}, this store has {str(theirs[key])[:12]})")
+        for key in IDENTITY_KEYS:
+            if key in mine and mine[key] != theirs[key]:
+                raise PointsError(f"{self.directory / 'points.json'}: [store.{key}] points were made from another "
+                                  f"sequence ({key} {str(mine[key])[:16]}, {reader.root} has "
+                                  f"{str(theirs[key])[:16]}); score them against their own store, or {_REMAKE}")
         missing = sorted(set(self.frames) - set(reader.complete_frames()))
         if missing:
             raise PointsError(f"{self.directory}: frames {missing[:5]} are not complete radar frames of "
