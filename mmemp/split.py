@@ -11,13 +11,28 @@ file: one :class:`SplitError` line naming the file and the key) and gives each s
   store manifest (:attr:`simtest.scenario.loader.Scenario.sha256`, the hash of the scene file's
   bytes). A plain sequence's seed override is not part of it (the manifest records the seed
   apart), so two seeds of one file share a scene hash;
-* its **geometry hash**: sha256 over the static ``[[objects]]`` (zero velocity) as the scene
-  loader parsed them: shape, pose, size, material and scattering parameters, mesh bytes; names,
-  object order, moving objects, ``[[actors]]``, ``[traffic]``, the ego and the sensors are left
-  out. Two sequences with one geometry hash drive through the same static world.
+* its **static-world hash** (:attr:`Sequence.static_world_hash`, also ``geometry_hash``): sha256 over the
+  static ``[[objects]]`` (zero velocity) and the shapes its ``[[include]]`` tables bring in, as the scene
+  loader parsed them: shape, pose, size, material and scattering parameters, mesh bytes, the included
+  shape's node and transform; the scene's name and seed, object names and order, moving objects,
+  ``[[actors]]``, ``[traffic]``, the ego and the sensors are left out. Two sequences with one static-world
+  hash drive through the same static world. Scene hashes of ego drives always differ (``ego_variant``
+  writes the sequence name into the file), so the leak check never relies on them for geometry;
+* its geometry **family** (:attr:`Sequence.family`): the base template its static world comes from. An
+  entry may name it (``family = "..."``); otherwise a scene file written as a procedural variant of a
+  template (its first line ``# Variant K of scenes/BASE.toml ...``, the generator study's variants) is
+  of family ``BASE``, and any other scene file is its own family (its file stem). Procedural variants of
+  one template are one family: they share streets, facades and materials, moved.
 
-Used by the studies' data steps (:func:`mmemp.studies.common.split_stores`) and ``tests/test_split.py`` (no test scene
-in train or validation; the geometries flagged ``unseen`` in no train or validation sequence).
+**Seen and unseen.** A test sequence is scored with the models of the studies in :data:`SCORED_WITH` (its
+own study's and the shipped networks'); it is ``unseen`` (:meth:`Split.geometry_status`) when no train or
+validation sequence of those studies shares its family or its static-world hash, ``seen`` otherwise. The
+``unseen`` flag of an entry is a declaration; :meth:`Split.leaks` reports every test sequence declared
+unseen that is seen.
+
+Used by the studies' data steps (:func:`mmemp.studies.common.split_stores`), the reports' seen / unseen
+category and ``tests/test_split.py`` (no test scene in train or validation; the sequences declared ``unseen``
+share neither family nor static world with a train or validation sequence they are scored against).
 """
 
 from __future__ import annotations
@@ -37,7 +52,8 @@ from typing import Any
 
 from mmemp.errors import MmempError
 
-__all__ = ["DEFAULT_SPLIT", "EgoDrive", "Sequence", "Split", "SplitError", "Subset", "Use", "load_split"]
+__all__ = ["DEFAULT_SPLIT", "SCORED_WITH", "EgoDrive", "Sequence", "Split", "SplitError", "Subset", "Use", "family_of",
+           "load_split"]
 
 DEFAULT_SPLIT = Path(__file__).resolve().parents[1] / "scenes" / "splits" / "frozen.toml"
 
@@ -61,6 +77,32 @@ class Use(enum.Enum):
     PER_OBJECT = "per_object"  # Algorithm 1's per-object neighbourhoods (camera drives)
     GENERATOR = "generator"    # the RDM -> point-cloud network
     MAIN = "main"              # scripts/demo.sh
+
+
+#: the studies whose train / validation drives fitted a model a test drive of this study is scored with: its own,
+#: and the shipped networks' (the flow network, the ghost classifier and generator_rdm.pt were trained on the
+#: refinement drives; the per-object and main drives are refined and enhanced with them)
+SCORED_WITH: dict[Use, frozenset[Use]] = {
+    Use.REFINE: frozenset({Use.REFINE}),
+    Use.GENERATOR: frozenset({Use.GENERATOR, Use.REFINE}),
+    Use.PER_OBJECT: frozenset({Use.PER_OBJECT, Use.REFINE, Use.GENERATOR}),
+    Use.MAIN: frozenset({Use.REFINE, Use.GENERATOR}),
+}
+
+_VARIANT_HEADER = re.compile(r"#\s*Variant\s+\d+\s+of\s+(?:\S*/)?([A-Za-z0-9_-]+)\.toml\b")
+
+
+def family_of(scene: str | Path) -> str:
+    """The geometry family of a scene file: ``BASE`` for a procedural variant (first line ``# Variant K of
+    scenes/BASE.toml``), else the file's stem."""
+    path = Path(scene)
+    try:
+        with path.open(encoding="utf-8") as fh:
+            first = fh.readline()
+    except OSError:
+        first = ""
+    m = _VARIANT_HEADER.match(first.strip())
+    return m.group(1) if m else path.stem
 
 
 @dataclass(frozen=True)
@@ -89,6 +131,7 @@ class Sequence:
     frames: int | None
     unseen: bool
     ego: EgoDrive | None
+    family: str = ""
 
     @property
     def split(self) -> str:
@@ -145,13 +188,19 @@ class Sequence:
         return self._built[1]
 
     @property
+    def static_world_hash(self) -> str:
+        """sha256 hex of the static objects and included shapes (see the module docstring)."""
+        return self._built[2]
+
+    @property
     def geometry_hash(self) -> str:
-        """sha256 hex of the static objects (see the module docstring)."""
+        """The static-world hash (its older name)."""
         return self._built[2]
 
 
 def _geometry_hash(objects) -> str:
-    """sha256 over the static objects, independent of their names and order."""
+    """sha256 over the static objects (included shapes with their node and transform), independent of names and
+    order."""
 
     def r(v):
         return [round(float(x), 6) for x in v]
@@ -163,7 +212,8 @@ def _geometry_hash(objects) -> str:
         mesh = hashlib.sha256(o.mesh_file.read_bytes()).hexdigest() if o.mesh_file is not None else ""
         rows.append(json.dumps([o.shape.value, r(o.position_m), r(o.rpy_rad), r(o.size_m), r([o.radius_m]),
                                 r([o.height_m]), mesh, r([o.scale]), r([o.rcs_m2]), o.material,
-                                r([o.scattering_coefficient]), r([o.thickness_m])]))
+                                r([o.scattering_coefficient]), r([o.thickness_m]), getattr(o, "mesh_part", ""),
+                                r(getattr(o, "mesh_transform", ()) or ())]))
     return hashlib.sha256("\n".join(sorted(rows)).encode()).hexdigest()
 
 
@@ -189,19 +239,42 @@ class Split:
                 return s
         raise SplitError(f"{self.source}: no sequence named '{name}'")
 
+    def fitted_against(self, seq: Sequence) -> list[Sequence]:
+        """The train and validation sequences of every study whose models ``seq`` is scored with
+        (:data:`SCORED_WITH` of each of its studies)."""
+        studies = frozenset().union(*(SCORED_WITH[u] for u in seq.uses))
+        return [s for s in self.all if s.subset is not Subset.TEST and s.uses & studies]
+
+    def geometry_status(self, seq: Sequence | str) -> dict[str, Any]:
+        """A test sequence's geometry category: ``{"category": "seen" | "unseen", "declared": "seen" | "unseen",
+        "family", "same_family": [...], "same_static_world": [...]}`` (the train / validation sequences it is scored
+        against that share its family, or its static world)."""
+        t = self.get(seq) if isinstance(seq, str) else seq
+        fit = self.fitted_against(t)
+        fam = [s.name for s in fit if s.family == t.family]
+        world = [s.name for s in fit if s.static_world_hash == t.static_world_hash]
+        return {"category": "seen" if fam or world else "unseen", "declared": "unseen" if t.unseen else "seen",
+                "family": t.family, "same_family": fam, "same_static_world": world}
+
     def leaks(self) -> list[str]:
-        """What breaks the split: a test sequence whose scene hash is in train or validation, or a
-        test sequence flagged ``unseen`` whose geometry hash is. Empty when the split is sound."""
+        """What breaks the split: a test sequence whose scene hash is in train or validation, or a test sequence
+        declared ``unseen`` that shares its family or its static world with a train or validation sequence it is
+        scored against (:meth:`geometry_status`). Empty when the split is sound."""
         fit = self.sequences("train") + self.sequences("validation")
         scenes = {s.scene_hash: s.name for s in fit}
-        geoms = {s.geometry_hash: s.name for s in fit}
         out = []
         for t in self.sequences("test"):
             if t.scene_hash in scenes:
                 out.append(f"test sequence '{t.name}' has the scene of '{scenes[t.scene_hash]}'")
-            if t.unseen and t.geometry_hash in geoms:
-                out.append(f"test sequence '{t.name}' is flagged unseen but '{geoms[t.geometry_hash]}' "
-                           "has its geometry")
+            if not t.unseen:
+                continue
+            st = self.geometry_status(t)
+            if st["same_static_world"]:
+                out.append(f"test sequence '{t.name}' is flagged unseen but "
+                           f"{', '.join(repr(n) for n in st['same_static_world'])} has its static world")
+            if st["same_family"]:
+                out.append(f"test sequence '{t.name}' is flagged unseen but "
+                           f"{', '.join(repr(n) for n in st['same_family'])} is of its geometry family '{t.family}'")
         return out
 
 
@@ -261,6 +334,9 @@ def _read_sequence(t, base: Path) -> Sequence:
     seed = t.int("seed", None, min=0) if t.has("seed") else None
     frames = t.int("frames", None, min=1) if t.has("frames") else None
     unseen = t.bool("unseen", False)
+    family = t.str("family") if t.has("family") else family_of(scene)
+    if not _NAME.fullmatch(family):
+        t.fail(f"'{family}' is not a family name; use 1 to 64 letters, digits, '_' or '-'", "family")
     if unseen and subset is not Subset.TEST:
         t.fail("only a test sequence can be flagged unseen; remove the key or make it split = \"test\"", "unseen")
     ego = None
@@ -277,4 +353,4 @@ def _read_sequence(t, base: Path) -> Sequence:
         e.done()
     t.done()
     return Sequence(name=name, subset=subset, uses=frozenset(Use(u) for u in raw_uses), scene=scene, seed=seed,
-                    frames=frames, unseen=unseen, ego=ego)
+                    frames=frames, unseen=unseen, ego=ego, family=family)

@@ -178,3 +178,103 @@ def test_missing_scene_file(tmp_path):
                                      'uses = ["main"]\nscene = "nope.toml"\n')
     with pytest.raises(SplitError, match=r"\[sequence\[0\]\.scene\] scene file 'nope.toml' not found"):
         load_split(tmp_path / "s.toml")
+
+
+def test_unseen_ego_drive_sharing_a_training_static_world_is_a_leak(tmp_path):
+    """Scene hashes of ego drives always differ (the sequence name is written into the file); a test drive on a
+    copy of a training drive's scene file, declared unseen, still drives through the same static world."""
+    import shutil
+
+    shutil.copyfile(ROOT / "scenes" / "street_canyon.toml", tmp_path / "canyon_copy.toml")
+    sc = ROOT / "scenes" / "street_canyon.toml"
+    body = f'''
+[split]
+name = "t"
+[[sequence]]
+name = "sc_train"
+split = "train"
+uses = ["refine"]
+scene = "{sc}"
+seed = 21
+frames = 4
+ego = {{ speed_mps = 8.0, radar_mount_m = [2.0, 0.0, 0.8], start_xy_m = [-2.0, 0.0] }}
+[[sequence]]
+name = "sc_test"
+split = "test"
+uses = ["refine"]
+scene = "canyon_copy.toml"
+seed = 7
+frames = 4
+ego = {{ speed_mps = 5.0, curve_m = 1.0 }}
+unseen = true
+'''
+    (tmp_path / "s.toml").write_text(body)
+    sp = load_split(tmp_path / "s.toml")
+    a, t = sp.get("sc_train"), sp.get("sc_test")
+    assert a.scene_hash != t.scene_hash and a.family != t.family  # neither the old check nor the family sees it
+    assert a.static_world_hash == t.static_world_hash
+    st = sp.geometry_status(t)
+    assert st["category"] == "seen" and st["declared"] == "unseen" and st["same_static_world"] == ["sc_train"]
+    (leak,) = sp.leaks()
+    assert "'sc_test'" in leak and "sc_train" in leak and "static world" in leak
+    # declared seen, it is no leak, and its category says seen
+    (tmp_path / "s.toml").write_text(body.replace("unseen = true\n", ""))
+    sp = load_split(tmp_path / "s.toml")
+    assert sp.leaks() == [] and sp.geometry_status("sc_test")["category"] == "seen"
+
+
+def test_procedural_variants_are_one_family(tmp_path):
+    """A generator variant (objects moved: another static world) is of its template's family: a test drive on the
+    template declared unseen is a leak by family; a refinement-only test drive is not scored with the generator's
+    training drives."""
+    from mmemp.split import family_of
+
+    variant = ROOT / "reports" / "generator" / "scenes" / "street_canyon_v0.toml"
+    sc = ROOT / "scenes" / "street_canyon.toml"
+    assert family_of(variant) == "street_canyon" == family_of(sc)
+    assert family_of(ROOT / "scenes" / "car_park.toml") == "car_park"
+    (tmp_path / "s.toml").write_text(f'''
+[split]
+name = "t"
+[[sequence]]
+name = "v0"
+split = "train"
+uses = ["generator"]
+scene = "{variant}"
+[[sequence]]
+name = "gen_test"
+split = "test"
+uses = ["generator"]
+scene = "{sc}"
+seed = 7
+unseen = true
+[[sequence]]
+name = "refine_test"
+split = "test"
+uses = ["refine"]
+scene = "{sc}"
+seed = 7
+frames = 4
+ego = {{ speed_mps = 5.0 }}
+unseen = true
+''')
+    sp = load_split(tmp_path / "s.toml")
+    assert sp.get("v0").static_world_hash != sp.get("gen_test").static_world_hash
+    st = sp.geometry_status("gen_test")
+    assert st["category"] == "seen" and st["same_family"] == ["v0"] and st["same_static_world"] == []
+    assert sp.geometry_status("refine_test")["category"] == "unseen"
+    (leak,) = sp.leaks()
+    assert "'gen_test'" in leak and "family 'street_canyon'" in leak
+
+
+def test_declared_categories_of_the_frozen_split(split):
+    """Every test drive's declared category is the one its family and static world give; the generator's shipped
+    street canyon and crossing share their static world with the refinement train drives behind the shipped
+    networks, so they are seen; the car park and the tunnel are the unseen geometries."""
+    cats = {t.name: split.geometry_status(t) for t in split.sequences("test")}
+    for name, st in cats.items():
+        assert st["declared"] == st["category"], name
+    assert {n for n, st in cats.items() if st["category"] == "unseen"} == {"tu_v12", "cp_v5", "car_park_s17"}
+    for name, train in (("street_canyon_s7", "sc_t8"), ("urban_crossing_s11", "uc_t8")):
+        assert train in cats[name]["same_static_world"], name
+        assert any(n.endswith(("_v0", "_v1", "_v2")) for n in cats[name]["same_family"]), name

@@ -244,6 +244,9 @@ def rejudge(results: dict, table) -> dict:
                         "code_version": code_version(),
                         "superseded": "summary[POSE].tests: per-frame Wilcoxon over radar frames, frames not "
                                       "independent"}
+    from mmemp.studies.common import geometry_categories
+
+    results["geometry"] = geometry_categories(results["stores"])
     results.setdefault("provenance", provenance(results["seeds"], None,
                                                 seeds_are="draws of the VI stand-in's pose drift"))
     return results

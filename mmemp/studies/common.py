@@ -33,9 +33,9 @@ from typing import Any
 from mmemp.studies.recipe import Recipe, RecipeError
 
 __all__ = ["PAPER_TABLE_I", "STATS_SEED", "campaign_stores", "claims_table", "code_version", "fmt_ci",
-           "fmt_mean_std", "fmt_p", "generator_run", "index_stores", "judge_claims", "log", "mean_std",
-           "moving_coverage", "paired_test", "protocol_header", "provenance", "split_stores", "store_complete",
-           "timed", "write_report_files"]
+           "fmt_mean_std", "fmt_p", "generator_run", "geometry_categories", "index_stores", "judge_claims", "log",
+           "mean_std", "moving_coverage", "paired_test", "protocol_header", "provenance", "split_stores",
+           "store_complete", "timed", "write_report_files"]
 
 
 #: Table I of the paper: (DVIR, point refinement) -> RPCDL %, Chamfer m, modified Hausdorff m
@@ -339,6 +339,25 @@ def provenance(seeds: Sequence[int], stores: dict[str, Path] | None = None, *,
         fps = {name: fingerprint(path) for name, path in stores.items()}
     return {"code_version": code_version(), "seeds": [int(s) for s in seeds], "seeds_are": seeds_are,
             "fingerprints": fps}
+
+
+def geometry_categories(names: Sequence[str], split_file: str | Path | None = None) -> dict[str, Any]:
+    """Each test drive's declared geometry category (:meth:`mmemp.split.Split.geometry_status`: ``seen`` when a
+    train or validation drive of a study whose model it is scored with, shipped networks included, shares its
+    family or static world); a name the split does not hold is None."""
+    from mmemp.split import DEFAULT_SPLIT, SplitError, load_split
+
+    path = Path(split_file) if split_file else DEFAULT_SPLIT
+    split = load_split(path if path.is_absolute() else Path(__file__).resolve().parents[2] / path)
+    out: dict[str, Any] = {}
+    for n in names:
+        try:
+            st = split.geometry_status(n)
+        except SplitError:
+            out[n] = None
+            continue
+        out[n] = {**st, "same_family": sorted(st["same_family"]), "same_static_world": sorted(st["same_static_world"])}
+    return out
 
 
 def claims_table(claims: Sequence[dict[str, Any]], *, label: str = "claim", scale: float = 1.0,

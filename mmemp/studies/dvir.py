@@ -349,6 +349,9 @@ def rejudge(results: dict, table) -> dict:
     results["claims"] = [{**r, "pose": pose} for (_, _, pose), r in zip(plan, judge_claims(table, claims))]
     results["stats"] = {"unit": "drive", "seeds": "one pose-drift draw; the preliminary study's feature draws are "
                         "not replicates of a method (mmemp.stats)", "code_version": code_version()}
+    from mmemp.studies.common import geometry_categories
+
+    results["geometry"] = geometry_categories(["urban_crossing_s11" if _drive(results) == "uc" else _drive(results)])
     results.setdefault("provenance", provenance([results.get("pose_seed", 0)], None,
                                                 seeds_are="the VI stand-in's pose drift draw"))
     return results

@@ -361,7 +361,14 @@ def _fixed_lines(doc: dict[str, Any]) -> list[str]:
              + "One run: no ±. 'ghost %': share of the points that are multipath ghosts (not noise); 'empty "
              "frames': frames without a point.", ""]
     for store, entry in fz["fixed_operating_point"].items():
-        tag = " — geometry unseen in training" if store in fz.get("unseen", []) else ""
+        geo = (fz.get("geometry") or {}).get(store)
+        if geo:
+            shared = geo["same_static_world"] or geo["same_family"]
+            tag = (" — geometry unseen" if geo["category"] == "unseen" else
+                   f" — seen geometry (family `{geo['family']}`; static world of {', '.join(shared[:4])}"
+                   f"{' ...' if len(shared) > 4 else ''})")
+        else:
+            tag = " — geometry unseen in training" if store in fz.get("unseen", []) else ""
         lines += [f"### {store}{tag}", "",
                   "| method | threshold | points/frame | clutter/frame | RPCDL % | RPCDL moving % | CD m | MHD m "
                   "| ghost % | empty frames |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -606,6 +613,9 @@ def rejudge(results: dict[str, Any], table) -> dict[str, Any]:
     fz["claims"] = [{**r, "reference": ref} for (_, ref, _), r in zip(plan, judge_claims(table, claims))]
     results["stats"] = {"unit": "drive (test store)", "seeds": "replicates: training seeds of a group (mmemp.stats)",
                         "code_version": code_version()}
+    from mmemp.studies.common import geometry_categories
+
+    fz["geometry"] = geometry_categories(list(fz["runs"]))
     results.setdefault("provenance", provenance(fz.get("seeds", []), None))
     return results
 

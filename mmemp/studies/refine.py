@@ -622,5 +622,8 @@ def rejudge(summary: dict, table) -> dict:
     summary["claims"] = judge_claims(table, claims)
     summary["stats"] = {"unit": "drive (test sequence)", "seeds": "replicates: the ghost classifier's training seeds "
                         "(mmemp.stats)", "code_version": code_version()}
+    from mmemp.studies.common import geometry_categories
+
+    summary["geometry"] = geometry_categories(list(summary["sequences"]), summary["protocol"].get("split_file"))
     summary.setdefault("provenance", provenance(summary["protocol"]["seeds"], None))
     return summary
