@@ -188,7 +188,6 @@ def sweep_sequence(data: str | Path, model: str | Path | None, thresholds: Seque
         mmemp.pipeline.SweepResult.
     """
     from mmemp.pipeline import SequenceMetrics, SweepResult, save_evaluation
-    from mmemp.pipeline.baseline import frame_power
     from mmemp.pipeline.evaluate import check_delta, evaluate_frame, truth_threshold
     from mmemp.pipeline.points import PointsWriter, progress_bar
     from mmemp.pipeline.truth import label_points, truth_noise_power_w, visible_truth
@@ -196,6 +195,9 @@ def sweep_sequence(data: str | Path, model: str | Path | None, thresholds: Seque
     check_delta(delta_m)
     reader, frames, enh = _open(data, model, None, device)
     snr = truth_threshold(reader, truth_snr_db)
+    # class labels (noise / ghost / real) from the truth floor, as CFAR's sweep labels them; the map's own
+    # noise estimate stays inside the methods
+    noise_w = truth_noise_power_w(reader.preset)
     out = Path(out_dir) if out_dir is not None else Path(data) / "points" / "generator_sweep"
     out.mkdir(parents=True, exist_ok=True)
     tags = [f"generator_p{t:g}" for t in thresholds]
@@ -205,10 +207,9 @@ def sweep_sequence(data: str | Path, model: str | Path | None, thresholds: Seque
         cube, rdm, cells = reader.rd_cube(i), reader.rdm_db(i), reader.cells(i)
         prob = enh.probability(enh.features_of(rdm, cube))
         truth = visible_truth(reader, i, snr)["xyz_m"]
-        _, noise_w = frame_power(reader, i)
         t_s = reader.time_s(i)
         for k, t in enumerate(thresholds):
-            cloud = label_points(enh.cloud(cube, rdm, prob, t), cells, truth_noise_power_w(reader.preset))
+            cloud = label_points(enh.cloud(cube, rdm, prob, t), cells, noise_w)
             writers[k].add(i, cloud, t_s)
             evals[k].append(evaluate_frame(cloud, truth, index=i, time_s=t_s, delta_m=delta_m, cells=cells,
                                            noise_power_w=noise_w))
