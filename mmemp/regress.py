@@ -550,6 +550,53 @@ def build_project_stores(root: str | Path, progress: bool = False) -> dict[str, 
             for name, case in PROJECT_CASES.items()}
 
 
+def baselines_id(baselines: str | Path = PROJECT_BASELINES) -> str:
+    """A short hash of every committed gate figure and store digest under ``baselines/``.
+
+    It changes whenever a re-recording moves a digest or a figure, and ``CHANGELOG.md`` must name
+    it (``tests/test_ci_gate.py``): a re-recording without an entry fails the suite. Only the files'
+    values enter (never recomputed), so the id is the same on every machine.
+    """
+    baselines = Path(baselines)
+    h = hashlib.sha256()
+    for name, case in PROJECT_CASES.items():
+        d = _case_dir(baselines, case)
+        store = _read_json(d / "store.json")
+        h.update(json.dumps([name, store.get("truth_digest"), {k: store.get(k) for k in STORE_FIGURES}],
+                            sort_keys=True).encode())
+        for method in case.methods:
+            h.update(json.dumps([method, _read_json(d / f"{method}.json").get("figures")], sort_keys=True).encode())
+    return h.hexdigest()[:12]
+
+
+def changelog_entry(before: str | Path | None, after: str | Path = PROJECT_BASELINES) -> str:
+    """A draft CHANGELOG.md entry: the store digests and every gate figure that moved, before -> after."""
+    import datetime
+
+    after = Path(after)
+    lines = [f"## {datetime.date.today().isoformat()}: WHY THE FIGURES MOVED (one sentence)", "",
+             f"baselines id: {baselines_id(after)}", ""]
+    rows = []
+    for name, case in PROJECT_CASES.items():
+        new = _read_json(_case_dir(after, case) / "store.json")
+        old_path = _case_dir(Path(before), case) / "store.json" if before else None
+        old = json.loads(old_path.read_text()) if old_path and old_path.exists() else {}
+        lines.append(f"- {name} store: truth digest {str(old.get('truth_digest'))[:12]} -> "
+                     f"{new['truth_digest'][:12]}")
+        for method in case.methods:
+            fig_new = _read_json(_case_dir(after, case) / f"{method}.json")["figures"]
+            p = _case_dir(Path(before), case) / f"{method}.json" if before else None
+            fig_old = json.loads(p.read_text())["figures"] if p and p.exists() else {}
+            for k, v in fig_new.items():
+                o = fig_old.get(k)
+                if o != v:
+                    rows.append(f"| {name} | {method} | {k} | {'-' if o is None else f'{o:.4g}'} | "
+                                f"{'-' if v is None else f'{v:.4g}'} |")
+    if rows:
+        lines += ["", "| case | method | figure | before | after |", "|---|---|---|---|---|", *rows]
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m mmemp.regress --check-project | --update-project-baselines [--store DIR]``."""
     import argparse
@@ -561,10 +608,20 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--check-project", action="store_true", help="compare with ci/baselines (exit 1 on a regression)")
     mode.add_argument("--update-project-baselines", action="store_true",
                       help="re-record ci/baselines (add the CHANGELOG.md entry the tests ask for)")
+    mode.add_argument("--changelog-entry", metavar="BEFORE_DIR", nargs="?", const="",
+                      help="print a draft CHANGELOG.md entry: the figures of BEFORE_DIR (the baselines before a "
+                           "re-recording) against --baselines")
     ap.add_argument("--store", help="where to generate the CI stores, one folder per case (default: a temporary "
                                     "directory)")
     ap.add_argument("--baselines", default=str(PROJECT_BASELINES), help="baselines directory (default ci/baselines)")
     args = ap.parse_args(argv)
+    if args.changelog_entry is not None:
+        try:
+            print(changelog_entry(args.changelog_entry or None, args.baselines), end="")
+        except MmempError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        return 0
     try:
         with tempfile.TemporaryDirectory(prefix="mmemp_ci_") as tmp:
             root = Path(args.store) if args.store else Path(tmp) / "stores"

@@ -1,10 +1,16 @@
 #!/usr/bin/env bash
-# Re-record the project's regression baselines (ci/baselines/): generate the CI store from
-# ci/scene.toml, run the shipped pipeline (CA-CFAR, OS-CFAR, generator, refinement) with its
-# defaults and write the figures. Commit the result with a message that says why they moved.
+# Re-record the project's regression baselines (ci/baselines/CASE/): generate the gate's stores from
+# ci/scene.toml and ci/cascade.toml, run the shipped methods with their defaults and write the figures,
+# then print a draft CHANGELOG.md entry (store digests and every figure that moved, before -> after).
+# Add the entry to CHANGELOG.md with the reason: the test suite fails while the baselines' id is not in it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
+before=$(mktemp -d)
+trap 'rm -rf "$before"' EXIT
+cp -r ci/baselines/. "$before/"
 "$PY" -m mmemp.regress --update-project-baselines "$@"
-git --no-pager diff --stat -- ci/baselines || true
-echo "Check the diff above, then commit ci/baselines with the reason the figures moved."
+echo
+echo "Draft CHANGELOG.md entry (write why the figures moved):"
+echo
+"$PY" -m mmemp.regress --changelog-entry "$before"

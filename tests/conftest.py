@@ -67,3 +67,19 @@ def generated_store(tmp_path_factory, name: str, scene: str) -> Path:
     d = tmp_path_factory.mktemp(name)
     (d / "scene.toml").write_text(scene)
     return generate(load_scene(d / "scene.toml"), d / "store", progress=False)
+
+
+@pytest.fixture(scope="session")
+def gate_stores(tmp_path_factory) -> dict[str, Path]:
+    """The project gate's stores (mmemp.regress.PROJECT_CASES), simulated once per session; read only."""
+    from mmemp.regress import build_project_stores
+
+    return build_project_stores(tmp_path_factory.mktemp("gate") / "stores")
+
+
+@pytest.fixture(scope="session")
+def gate_figures(gate_stores) -> dict[str, dict[str, dict]]:
+    """Every shipped method's figures on each gate store, run once per session (points under STORE/points)."""
+    from mmemp.regress import PROJECT_CASES, project_figures
+
+    return {name: project_figures(PROJECT_CASES[name], store) for name, store in gate_stores.items()}

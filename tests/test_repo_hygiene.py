@@ -34,3 +34,23 @@ def test_no_file_under_reports_is_ignored_except_the_main_jobs_output():
                          cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
     stray = [p for p in out if not p.startswith("reports/urban_crossing/") and "__pycache__" not in p]
     assert not stray, f"ignored files under reports/ (they would never be committed): {stray[:10]}"
+
+
+def test_every_dependency_is_pinned_in_the_lock_and_torch_is_not():
+    import re
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    deps = project["dependencies"] + project["optional-dependencies"]["test"]
+    lock = {}
+    for line in (ROOT / "requirements.lock").read_text().splitlines():
+        m = re.match(r"^([A-Za-z0-9_.\-]+)==(\S+)", line)
+        if m:
+            lock[re.sub(r"[-_.]+", "-", m.group(1).lower())] = m.group(2)
+    for dep in deps:
+        name = re.sub(r"[-_.]+", "-", re.match(r"^[A-Za-z0-9_.\-]+", dep).group(0).lower())
+        assert name in lock, f"{dep} is not pinned in requirements.lock (refresh it: docs/design.md, Installs)"
+        pinned = re.search(r"==\s*([^,;\s]+)", dep)
+        if pinned:
+            assert lock[name] == pinned.group(1), f"{dep}: the lock pins {lock[name]}"
+    assert "torch" not in lock and not any(k.startswith("nvidia-") for k in lock)
