@@ -382,7 +382,13 @@ def real_rows() -> list[tuple[str, str, str]]:
                      f"({cb['range_profile_bins_within_2db']} without; worst {ca['range_profile_max_abs_diff_db']:.1f} "
                      f"dB at bin {ca['range_profile_worst_bin']}; goal: all within 2 dB); floor "
                      f"interquartile range {ca['floor_iqr_diff_db']:+.2f} dB from the real one "
-                     f"({cb['floor_iqr_diff_db']:+.2f} dB without; goal ±0.5 dB)",
+                     f"({cb['floor_iqr_diff_db']:+.2f} dB without; goal ±0.5 dB)"
+                     + (f"; floor-region Doppler profile within ±2 dB in {ca['doppler_profile_bins_within_2db']} of 64 "
+                        f"bins, peak at bin {ca['doppler_peak_bin_sim']:+d} simulated against "
+                        f"{ca['doppler_peak_bin_real']:+d} real (axis mirrored: {ca['doppler_axis_mirrored']}; with "
+                        f"the simulated axis flipped {ca['doppler_mirrored_bins_within_2db']} bins within 2 dB and a "
+                        f"{ca['doppler_mirrored_peak_offset_bins']:+d}-bin peak offset)"
+                        if "doppler_peak_bin_real" in ca else ""),
                      "[`reports/real/`](reports/real/README.md)"))
     if e:
         fr = e["frames"]
@@ -398,7 +404,11 @@ def real_rows() -> list[tuple[str, str, str]]:
                      f"F1 {f1('generator'):.2f} against the released labels (CA-CFAR {f1('ca_cfar'):.2f}), which are "
                      f"only a > 100 dB threshold of the map; {100 * mean('generator', 'near_range_share'):.0f} % of "
                      "its cells lie in the first 8 range bins, the coupling band a simulator without coupling never "
-                     "showed it",
+                     "showed it" + "".join(
+                         f"; on frames {h['scored_frames'][0]}-{h['scored_frames'][-1]} the median + {h['k_db']:g} dB "
+                         f"threshold (k chosen on the other half) scores F1 {h['f1_scored']:.2f}, the generator "
+                         f"{h['generator_f1_scored']:.2f}, CA-CFAR {h['ca_cfar_f1_scored']:.2f}"
+                         for h in e.get("threshold_baseline", {}).get("halves", [])),
                      "[`reports/real/enhance/`](reports/real/enhance/README.md)"))
     return rows
 

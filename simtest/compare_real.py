@@ -109,14 +109,41 @@ def compare(sim: dict, real: dict) -> dict:
     return {
         "range_profile_max_abs_diff_db": float(abs(d[worst])), "range_profile_worst_bin": worst,
         "range_profile_bins_within_2db": int((np.abs(d) <= 2.0).sum()),
-        "doppler_profile_max_abs_diff_db": float(np.max(np.abs(
-            np.asarray(sim["doppler_profile_db"]) - np.asarray(real["doppler_profile_db"])))),
+        **doppler_comparison(np.asarray(sim["doppler_profile_db"]), np.asarray(real["doppler_profile_db"])),
         "floor_iqr_diff_db": sim["floor_iqr_db"] - real["floor_iqr_db"],
         "fraction_above_diff": {k: sim["fraction_above"][k] - real["fraction_above"][k]
                                 for k in real["fraction_above"]},
         "goal_range_profile_2db": bool(np.all(np.abs(d) <= 2.0)),
         "goal_floor_iqr_0p5db": bool(abs(sim["floor_iqr_db"] - real["floor_iqr_db"]) <= 0.5),
     }
+
+
+def mirror_doppler(profile: np.ndarray) -> np.ndarray:
+    """A Doppler profile with its axis reversed about zero Doppler (bin D // 2): signed bin k -> -k (the bin -D/2
+    maps to itself)."""
+    p = np.asarray(profile)
+    D = p.shape[-1]
+    return p[..., (D - np.arange(D)) % D]
+
+
+def doppler_comparison(sim: np.ndarray, real: np.ndarray) -> dict:
+    """The Doppler profile scored as the range profile is (bins within 2 dB, the worst bin), and what no such count
+    sees: where each profile peaks (signed bins from zero Doppler), the offset between the peaks, and whether the
+    simulated axis reversed about zero fits the real one better (``doppler_axis_mirrored``: the peaks lie on
+    opposite sides of zero and the reversed profile has more bins within 2 dB)."""
+    D = len(real)
+    d = sim - real
+    worst = int(np.argmax(np.abs(d)))
+    dm = mirror_doppler(sim) - real
+    peak_s, peak_r = int(np.argmax(sim)) - D // 2, int(np.argmax(real)) - D // 2
+    within, within_m = int((np.abs(d) <= 2.0).sum()), int((np.abs(dm) <= 2.0).sum())
+    return {"doppler_profile_max_abs_diff_db": float(abs(d[worst])), "doppler_profile_worst_bin": worst - D // 2,
+            "doppler_profile_bins_within_2db": within, "doppler_peak_bin_sim": peak_s, "doppler_peak_bin_real": peak_r,
+            "doppler_peak_offset_bins": peak_s - peak_r,
+            "doppler_mirrored_bins_within_2db": within_m,
+            "doppler_mirrored_peak_offset_bins": -peak_s - peak_r,
+            "doppler_axis_mirrored": bool(peak_s * peak_r < 0 and within_m > within),
+            "goal_doppler_profile_2db": bool(np.all(np.abs(d) <= 2.0))}
 
 
 def plot(sim: dict, real: dict, path: Path, title: str) -> None:

@@ -8,8 +8,12 @@ with per frame the cell counts, where the cells lie (the share in the first 8 ra
 coupling sits, and within +-2 Doppler bins of zero) and both detectors' cell scores against the labels.
 
 What can be concluded is limited, and the README says so: mmEMP's released labels are a threshold of
-the map itself (``> 100 dB``), so agreement with them is agreement with a fixed threshold, not detection
-of real objects; the frames have no truth for objects or ghosts.
+the map itself (``> 100 dB``; :func:`label_is_threshold` checks it on every frame), so agreement with them is
+agreement with a fixed threshold, not detection of real objects; the frames have no truth for objects or ghosts.
+So the JSON puts the trivial baseline beside the generator and CA-CFAR (:func:`threshold_baselines`): mark the
+cells above the frame's median + k dB, with k chosen on one half of the frames (best mean F1 against the labels)
+and scored on the other half, and the reverse. Without CELLS, ``python -m mmemp.datasets.figures FOLDER -o OUT``
+adds these to an existing ``OUT/real_frames.json`` (the generator is not run again).
 """
 
 from __future__ import annotations
@@ -23,6 +27,45 @@ import numpy as np
 
 NEAR_RANGE_BINS = 8
 ZERO_DOPPLER_BINS = 2
+#: the offsets k [dB] over the frame's median the threshold baseline chooses from
+K_GRID_DB = tuple(float(k) for k in np.arange(0.0, 20.01, 0.5))
+#: mmEMP's released labels: cells of the map above this level [dB]
+MMEMP_LABEL_DB = 100.0
+
+
+def label_is_threshold(rdm_db: np.ndarray, label: np.ndarray, level_db: float = MMEMP_LABEL_DB) -> bool:
+    """Whether a frame's label matrix is exactly ``rdm_db > level_db``."""
+    return bool(np.array_equal(np.asarray(label, bool), np.asarray(rdm_db) > level_db))
+
+
+def _mean_f1(frames: list, k: float) -> float:
+    from mmemp.datasets.cells import cell_scores
+
+    return float(np.mean([cell_scores(f.rdm_db > np.median(f.rdm_db) + k, np.asarray(f.label, bool))["f1"] or 0.0
+                          for f in frames]))
+
+
+def threshold_baselines(frames: list, per_frame: dict[str, dict] | None = None) -> dict:
+    """The median + k dB threshold, k chosen on one half of the labelled frames (first half / second half, by name)
+    and scored on the other, both ways; beside it the mean F1 of the other detectors (``per_frame``: method -> frame
+    name -> F1) on the same scored half."""
+    frames = [f for f in sorted(frames, key=lambda f: f.name) if f.label is not None]
+    if len(frames) < 2:
+        return {"halves": [], "note": "fewer than two labelled frames: no split into halves"}
+    h = len(frames) // 2
+    halves = []
+    for fit, score in ((frames[:h], frames[h:]), (frames[h:], frames[:h])):
+        f1_fit = [_mean_f1(fit, k) for k in K_GRID_DB]
+        k = K_GRID_DB[int(np.argmax(f1_fit))]
+        row = {"fit_frames": [f.name for f in fit], "scored_frames": [f.name for f in score], "k_db": k,
+               "f1_fit": max(f1_fit), "f1_scored": _mean_f1(score, k)}
+        for method, f1s in (per_frame or {}).items():
+            vals = [f1s.get(f.name) for f in score]
+            row[f"{method}_f1_scored"] = float(np.mean(vals)) if all(v is not None for v in vals) else None
+        halves.append(row)
+    return {"rule": "cells above the frame's median + k dB; k on a grid of 0-20 dB in 0.5 dB steps, chosen by the "
+                    "mean F1 against the labels on the fit half, scored on the other half",
+            "halves": halves, "labels_are_threshold_100db": [label_is_threshold(f.rdm_db, f.label) for f in frames]}
 
 
 def cfar_cells(rdm_db: np.ndarray, n_channels: int = 1) -> np.ndarray:
@@ -98,19 +141,44 @@ def real_frames_report(folder: str | Path, cells: str | Path, out: str | Path) -
            "cells_method": meta.get("method"),
            "cells_parameters": meta.get("parameters"), "frames": rows,
            "labels_note": MMEMP_LABEL_NOTE if reader.layout == "mmemp" else None}
+    doc["threshold_baseline"] = threshold_baselines([reader.frame(i) for i in reader.frames()], _f1s(rows))
     (out / "real_frames.json").write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    return doc
+
+
+def _f1s(rows: list[dict]) -> dict[str, dict]:
+    return {m: {r["name"]: r[m].get("against_labels", {}).get("f1") for r in rows} for m in ("generator", "ca_cfar")}
+
+
+def add_threshold_baselines(folder: str | Path, out: str | Path) -> dict:
+    """Add :func:`threshold_baselines` to an existing ``OUT/real_frames.json`` (its generator and CA-CFAR rows kept)."""
+    from mmemp.datasets import open_folder
+    from mmemp.errors import MmempError
+
+    path = Path(out) / "real_frames.json"
+    if not path.is_file():
+        raise MmempError(f"{path}: no real_frames.json to add the threshold baselines to; give the CELLS directory")
+    doc = json.loads(path.read_text())
+    reader = open_folder(folder)
+    doc["threshold_baseline"] = threshold_baselines([reader.frame(i) for i in reader.frames()], _f1s(doc["frames"]))
+    path.write_text(json.dumps(doc, indent=1, default=float) + "\n")
     return doc
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mmemp.datasets.figures", description=__doc__.splitlines()[0])
     ap.add_argument("folder", help="frame folder (e.g. ../shared/data/mmemp-real)")
-    ap.add_argument("cells", help="cells directory of `mmemp enhance FOLDER -o CELLS`")
+    ap.add_argument("cells", nargs="?", help="cells directory of `mmemp enhance FOLDER -o CELLS` (omitted: add the "
+                                             "threshold baselines to OUT/real_frames.json)")
     ap.add_argument("-o", "--output", required=True, help="report directory")
     args = ap.parse_args(argv)
     from mmemp.errors import MmempError
 
     try:
+        if args.cells is None:
+            doc = add_threshold_baselines(args.folder, args.output)
+            print(f"added the threshold baselines to {args.output}/real_frames.json")
+            return 0
         doc = real_frames_report(args.folder, args.cells, args.output)
     except MmempError as exc:
         print(f"error: {exc}", file=sys.stderr)
