@@ -339,3 +339,119 @@ def test_points_identity_of_the_wrong_type_is_one_line(tiny_radar_store, ca_poin
     pdir = _points_claiming(ca_points, tmp_path / "p", **claim)
     err = one_error(mmemp_main, ["evaluate", str(tiny_radar_store), "--points", str(pdir), "-q"], capsys)
     assert says in err, err
+
+
+# -- simtest verify ---------------------------------------------------------------------------------------------
+
+@pytest.fixture
+def store(tiny_radar_store, tmp_path) -> Path:
+    import shutil
+
+    dst = tmp_path / "store"
+    shutil.copytree(tiny_radar_store, dst)
+    return dst
+
+
+def verify_lines(store: Path, capsys) -> list[str]:
+    """``simtest verify``: exit 2, every stderr line an ``error:`` line."""
+    assert simtest_main(["verify", str(store)]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert lines and all(line.startswith("error: ") for line in lines), lines
+    return lines
+
+
+def test_a_zeroed_combined_digest_of_a_record_is_listed(store, capsys):
+    import json
+
+    for rec_path in (store / "frames" / "radar" / "000001.json", store / "frames" / "truth.json"):
+        rec = json.loads(rec_path.read_text())
+        rec["digest"] = "0" * 64
+        rec_path.write_text(json.dumps(rec))
+    lines = verify_lines(store, capsys)
+    assert len(lines) == 2, lines
+    assert "frames/radar/000001.json: radar frame 1: [digest] does not match its arrays" in lines[0]
+    assert "frames/truth.json: stream truth: [digest] does not match its arrays" in lines[1]
+
+
+def test_stray_entries_of_the_store_root_are_listed_and_its_outputs_accepted(store, tmp_path, capsys):
+    from mmemp.cli import main as mmemp_main
+
+    # what the commands write into a store by default, and a points directory written there with -o
+    assert mmemp_main(["baseline", str(store), "--method", "ca-cfar", "-q"]) == 0
+    assert mmemp_main(["baseline", str(store), "--method", "ca-cfar", "-q", "-o", str(store / "my_points")]) == 0
+    assert simtest_main(["preview", str(store)]) == 0
+    (store / "report").mkdir()
+    (store / "report" / "README.md").write_text("# report\n")
+    (store / "test.mcap").write_bytes(b"\x89MCAP0\r\n")
+    assert simtest_main(["verify", str(store)]) == 0, capsys.readouterr().err
+    assert capsys.readouterr().out.strip().endswith(": ok")
+    (store / "README.txt").write_text("notes\n")
+    (store / "old_copy").mkdir()
+    (store / "old_copy" / "x.bin").write_bytes(b"x")
+    (store / "manifest.json.tmp").write_text("{}")
+    lines = verify_lines(store, capsys)
+    assert len(lines) == 3, lines
+    assert any(f"{store / 'README.txt'}: stray file" in line for line in lines), lines
+    assert any(f"{store / 'old_copy'}: stray directory" in line for line in lines), lines
+    assert any(f"{store / 'manifest.json.tmp'}: left by an interrupted write" in line for line in lines), lines
+
+
+@pytest.mark.parametrize("name, says", [
+    ("c/7/0/0", "not one of its chunks"),       # a chunk of a frame the array does not have
+    ("c/0/1/0", "not one of its chunks"),       # outside the grid on the range axis
+    ("c/2", "not one of its chunks"),           # a chunk key of the wrong rank
+    ("c/0/0x", "not one of its chunks"),
+    ("notes.txt", "not one of its chunks"),
+])
+def test_a_stray_chunk_inside_an_array_is_listed(store, capsys, name, says):
+    stray = store / "data.zarr" / "radar" / "rdm_db" / name
+    stray.parent.mkdir(parents=True, exist_ok=True)
+    stray.write_bytes(b"\x00" * 16)
+    lines = verify_lines(store, capsys)
+    assert len(lines) == 1 and f"{stray}: stray file in array radar/rdm_db ({says})" in lines[0], lines
+
+
+@pytest.mark.parametrize("where, body, says", [
+    ("radar/junk", '{"zarr_format": 3, "node_type": ', "stray array or group, with a damaged zarr.json"),
+    ("truth/extra", None, "stray array (in no record of the store)"),
+    ("imu_old", '{"zarr_format": 3, "node_type": "group", "attributes": {}}', "stray group"),
+    ("radar/empty_dir", "", "stray directory in data.zarr (no zarr.json"),
+])
+def test_a_stray_array_folder_in_data_zarr_is_listed(store, capsys, where, body, says):
+    import shutil
+
+    target = store / "data.zarr" / where
+    if body is None:  # a valid array, copied from the store under another name
+        shutil.copytree(store / "data.zarr" / "truth" / "cells" / "energy_real_w", target)
+    elif body == "":
+        target.mkdir()
+    else:
+        target.mkdir()
+        (target / "zarr.json").write_text(body)
+    lines = verify_lines(store, capsys)
+    assert len(lines) == 1 and lines[0].startswith(f"error: {target}: {says}"), lines
+
+
+def test_verify_lists_every_problem_of_a_store_at_once(store, capsys):
+    import json
+
+    (store / "README.txt").write_text("notes\n")
+    (store / "data.zarr" / "radar" / "rdm_db" / "c" / "9").mkdir()
+    (store / "data.zarr" / "radar" / "rdm_db" / "c" / "9" / "0").write_bytes(b"")
+    (store / "data.zarr" / "radar" / "junk").mkdir()
+    (store / "data.zarr" / "radar" / "junk" / "zarr.json").write_text("{")
+    rec_path = store / "frames" / "radar" / "000000.json"
+    rec = json.loads(rec_path.read_text())
+    rec["digest"] = "0" * 64
+    rec_path.write_text(json.dumps(rec))
+    lines = verify_lines(store, capsys)
+    assert len(lines) == 4, lines
+    for needle in ("README.txt: stray file", "rdm_db/c/9/0: stray file in array", "junk: stray array or group",
+                   "000000.json: radar frame 0: [digest] does not match"):
+        assert sum(needle in line for line in lines) == 1, (needle, lines)
+
+
+def test_verify_names_a_store_map_of_absurd_values(tiny_radar_store, tmp_path, capsys):
+    store = _store_with(tiny_radar_store, tmp_path, 0, 3e38)
+    lines = verify_lines(store, capsys)
+    assert len(lines) == 1 and "radar frame 0: array radar/rdm_db holds " in lines[0], lines

@@ -33,9 +33,11 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import hashlib
+import itertools
 import json
 import platform
 import re
+import warnings
 from collections.abc import Iterator
 from dataclasses import asdict, fields
 from importlib import metadata
@@ -51,6 +53,7 @@ from simtest.store.manifest import (
     FORMAT,
     FORMAT_VERSION,
     MANIFEST,
+    MANIFEST_DIGEST,
     atomic_write_bytes,
     read_manifest,
     write_manifest,
@@ -569,6 +572,123 @@ def _stray_files(reader: SequenceReader) -> list[str]:
     return out
 
 
+#: what the store root holds: the store's own entries, and what the simulator's and mmEMP's commands write there by
+#: default (points directories, label matrices, reconstructions, odometry, reports, previews, MCAP and Rerun exports)
+_ROOT_ENTRIES = frozenset({MANIFEST, MANIFEST_DIGEST, "frames", "data.zarr"})
+_OUTPUT_DIRS = frozenset({"points", "labels", "recon", "odometry", "report"})
+_OUTPUT_SUFFIXES = (".png", ".mcap", ".rrd")
+#: index files of an output directory written with ``-o`` inside the store (points or cells directories, reports)
+_OUTPUT_INDEXES = ("points.json", "cells.json", "README.md")
+
+
+def _root_strays(root: Path) -> list[str]:
+    """Entries of the store root that are neither the store's own nor an output the commands write into it."""
+    out = []
+    for entry in sorted(root.iterdir()):
+        name = entry.name
+        if name in _ROOT_ENTRIES:
+            continue
+        if name.endswith(".tmp"):
+            out.append(f"{entry}: left by an interrupted write; rerun the generating command with --resume, or "
+                       "remove it")
+        elif entry.is_dir() and not entry.is_symlink():
+            if name not in _OUTPUT_DIRS and not any((entry / f).is_file() for f in _OUTPUT_INDEXES):
+                out.append(f"{entry}: stray directory (not part of the store, nor an output written into it); "
+                           "remove it or move it out of the store")
+        elif not (entry.is_file() and name.endswith(_OUTPUT_SUFFIXES)):
+            out.append(f"{entry}: stray file (not part of the store, nor an output written into it); remove it or "
+                       "move it out of the store")
+    return out
+
+
+def _chunk_files(meta: dict) -> set[str] | None:
+    """Relative paths of every chunk file an array of Zarr v3 metadata ``meta`` may hold; None when unknown."""
+    try:
+        shape = [int(n) for n in meta["shape"]]
+        chunks = [int(n) for n in meta["chunk_grid"]["configuration"]["chunk_shape"]]
+        enc = meta.get("chunk_key_encoding", {"name": "default"})
+        sep = (enc.get("configuration") or {}).get("separator", "/")
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+    if enc.get("name") != "default" or sep not in ("/", ".") or len(chunks) != len(shape) or min(chunks, default=1) < 1:
+        return None
+    grid = [-(-n // c) for n, c in zip(shape, chunks)]
+    if np.prod(grid, dtype=np.float64) > 10_000_000:
+        return None
+    return {sep.join(["c", *map(str, k)]) for k in itertools.product(*(range(g) for g in grid))}
+
+
+def _zarr_strays(reader: SequenceReader, expected: set[str]) -> list[str]:
+    """Folders and files under ``data.zarr/`` that no record or declared array accounts for.
+
+    ``expected``: the array paths the store may hold. An expected array's damaged ``zarr.json`` is left to the
+    readers of its frames, which name it; anything else with one is listed here, as is any chunk file outside its
+    array's chunk grid and any file or folder that is neither a Zarr node nor a chunk.
+    """
+    base = reader.root / "data.zarr"
+    groups = {""} | {"/".join(a.split("/")[:k]) for a in expected for k in range(1, a.count("/") + 1)}
+    out: list[str] = []
+
+    def walk(d: Path, rel: str) -> None:
+        meta_path = d / "zarr.json"
+        try:
+            meta = json.loads(meta_path.read_text())
+            kind = meta.get("node_type") if isinstance(meta, dict) else None
+        except FileNotFoundError:
+            out.append(f"{d}: stray directory in data.zarr (no zarr.json: not an array or group of the store); "
+                       "remove it")
+            return
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            kind = "damaged"
+        if rel in expected:  # its readers name damaged metadata and chunks of frames
+            if kind == "array" and (allowed := _chunk_files(meta)) is not None:
+                for f in sorted(x for x in d.rglob("*") if not x.is_dir()):
+                    key = f.relative_to(d).as_posix()
+                    if key != "zarr.json" and key not in allowed:
+                        out.append(f"{f}: stray file in array {rel} (not one of its chunks); remove it")
+            return
+        if kind != "group" or rel not in groups:
+            what = {"array": "array (in no record of the store)", "group": "group (holding no array of the store)",
+                    "damaged": "array or group, with a damaged zarr.json"}.get(str(kind), "folder, not a Zarr node")
+            out.append(f"{d}: stray {what} in data.zarr; remove it")
+            return
+        for child in sorted(d.iterdir()):
+            if child.is_dir() and not child.is_symlink():
+                walk(child, f"{rel}/{child.name}" if rel else child.name)
+            elif child.name != "zarr.json":
+                out.append(f"{child}: stray file in data.zarr group {rel or '/'}; remove it")
+
+    if base.is_dir():
+        walk(base, "")
+    return out
+
+
+def _expected_arrays(reader: SequenceReader) -> set[str]:
+    """Array paths a store may hold: those its records list, the per-frame arrays it declares, and the ragged
+    arrays of a frame whose record is not written yet (an interrupted frame)."""
+    expected = set()
+    for stream, count in reader.streams.items():
+        if count is None:
+            if reader._record_path(stream, None).exists():
+                with contextlib.suppress(StoreError):
+                    expected |= set(reader.record(None, stream)["arrays"])
+            continue
+        for i in reader.complete_frames(stream):
+            with contextlib.suppress(StoreError):
+                rec = reader.record(i, stream)
+                expected |= set(rec["arrays"]) | set(rec["ragged"])
+        expected |= set(_frame_arrays(reader, stream))
+    paths = reader.root / "data.zarr" / "truth" / "paths"
+    count = reader.streams.get("radar")
+    if paths.is_dir() and isinstance(count, int):
+        done = set(reader.complete_frames("radar"))
+        for d in paths.iterdir():
+            m = re.fullmatch(r"f(\d{6})", d.name)
+            if m and int(m.group(1)) < count and int(m.group(1)) not in done and d.is_dir():
+                expected |= {f"truth/paths/{d.name}/{a.name}" for a in d.iterdir() if a.is_dir()}
+    return expected
+
+
 def _frame_arrays(reader: SequenceReader, stream: str) -> list[str]:
     """Paths of the per-frame arrays of ``stream`` present in the Zarr group."""
     out = []
@@ -576,7 +696,9 @@ def _frame_arrays(reader: SequenceReader, stream: str) -> list[str]:
         if owner != stream:
             continue
         try:
-            out += [f"{group}/{name}" for name in reader.group[group].array_keys()]
+            with warnings.catch_warnings():  # a folder that is no Zarr node: verify names it (_zarr_strays)
+                warnings.simplefilter("ignore")
+                out += [f"{group}/{name}" for name in reader.group[group].array_keys()]
         except Exception:  # absent group, or damaged metadata, which reading each array reports
             pass
     return sorted(out)
@@ -585,30 +707,30 @@ def _frame_arrays(reader: SequenceReader, stream: str) -> list[str]:
 def verify_sequence(root: str | Path) -> list[str]:
     """Check a store; returns a list of problems, one line each (empty when the store is intact).
 
-    Checked: the manifest (digest and structure), stray files under ``frames/``, every record,
-    that every per-frame array is in its frames' records, and the digest of every array of every
-    complete frame and stream.
+    Checked: the manifest (digest and structure), stray entries in the store root (anything but the
+    store's own and the outputs the commands write there), under ``frames/`` and under ``data.zarr/``
+    (arrays and groups in no record, broken ``zarr.json`` of such folders, chunk files outside their
+    array's grid), every record, that every per-frame array is in its frames' records, the digest of
+    every array of every complete frame and stream, each record's combined ``digest`` over its
+    arrays, and that every radar map is one in dB (finite, within :data:`RDM_DB_RANGE`).
     """
     try:
         reader = SequenceReader(root, verify=True)
     except StoreError as exc:
         return [str(exc)]
-    problems = _stray_files(reader)
+    problems = _root_strays(reader.root) + _stray_files(reader)
+    problems += _zarr_strays(reader, _expected_arrays(reader))
     for stream, count in reader.streams.items():
         if count is None:  # made in one piece
             if not reader._record_path(stream, None).exists():
                 problems.append(f"{stream}: not written; rerun the command with --resume")
                 continue
             try:
-                paths = reader.record(None, stream)["arrays"]
+                rec = reader.record(None, stream)
             except StoreError as exc:
                 problems.append(str(exc))
                 continue
-            for path in paths:
-                try:
-                    reader.array(path)
-                except StoreError as exc:
-                    problems.append(str(exc))
+            problems += _check_arrays(reader, rec, stream, None)
             continue
         done = reader.complete_frames(stream)
         missing = sorted(set(range(count)) - set(done))
@@ -625,9 +747,26 @@ def verify_sequence(root: str | Path) -> list[str]:
             for path in sorted(set(expected) - set(rec["arrays"])):
                 problems.append(f"{reader._record_path(stream, i)}: {stream} frame {i}: array {path} is not in "
                                 "its record; regenerate the sequence")
-            for path in rec["arrays"] + rec["ragged"]:
-                try:
-                    reader.array(path, i if path in rec["arrays"] else ...)
-                except StoreError as exc:
-                    problems.append(str(exc))
+            problems += _check_arrays(reader, rec, stream, i)
+    return problems
+
+
+def _check_arrays(reader: SequenceReader, rec: dict, stream: str, index: int | None) -> list[str]:
+    """Problems of the arrays of one record: each against its digest, all of them against the record's combined
+    ``digest`` (in record order, as the writer made it), and a radar map's values."""
+    problems, joint = [], hashlib.sha256()
+    for path in rec["arrays"] + rec["ragged"]:
+        try:
+            value = reader.array(path, index if index is not None and path in rec["arrays"] else ...)
+        except StoreError as exc:
+            problems.append(str(exc))
+            continue
+        joint.update(_array_bytes(value))
+        if path == "radar/rdm_db" and (problem := _rdm_problem(value)):
+            problems.append(f"{reader.root}: radar frame {index}: array radar/rdm_db {problem}; regenerate the "
+                            "sequence")
+    if not problems and joint.hexdigest() != rec["digest"]:
+        what = f"{stream} frame {index}" if index is not None else f"stream {stream}"
+        problems.append(f"{reader._record_path(stream, index)}: {what}: [digest] does not match its arrays (the "
+                        f"record was edited); {reader._fix(stream, index)}")
     return problems
