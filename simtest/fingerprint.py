@@ -12,12 +12,12 @@ touched), cells per dominant object, path power and its power-weighted range and
 cell energies (real, multipath), the RD cube's energy, RDM quantiles, and the truth-stream poses.
 Each is compared within a tolerance set from what another build measurably does to it
 (``python benchmarks/fingerprint_spread.py``: the CI store of ``ci/scene.toml`` under Dr.Jit vector
-width 4 against the host's, the largest change over its 8 frames in brackets), with a factor of
-about 10 to spare:
+width 4 against the host's, the largest change over its 8 frames in brackets). The worst figure
+uses 0.35 of its tolerance (paths per bounce count: 13 paths in one bin), the others 0.18 or less:
 
 * counts, ``rel_count`` 1 % (at least 3): a ray that grazes an edge hits or misses by float32
-  rounding, and a diffuse ray sampled near a shadow boundary finds a path or not (0.1 %: 8851 against
-  8860 paths in frame 0; cells per dominant object 0.05 %);
+  rounding, and a diffuse ray sampled near a shadow boundary finds a path or not (up to 16 paths of
+  ~9000, 0.2 %; cells per dominant object 1 cell);
 * path power and cell energies, ``rel_energy`` 1e-5: float32 products of a few tens of factors per
   path, summed in float64 (2.2e-7);
 * power-weighted mean range and radial velocity, ``rel_moment`` 1e-5 (2.1e-8);
