@@ -16,8 +16,10 @@ one line; ``tests/test_scene_fuzz.py`` checks this on generated mutations of the
 scenes. Checked at load, not at simulation time: names (:data:`simtest.config.NAME_RE`,
 unique, not one of the simulator's device names), materials of objects and actors at the
 carrier, IMU presets, camera settings, waypoint paths, highway-env settings, that no
-box, cylinder or point-target occluder contains a fixed or constant-velocity radar, and
-that no path runs through an included building.
+box, cylinder or point-target occluder contains a fixed or constant-velocity radar, that no
+path runs through an included building, and that a solver with meshes to trace follows
+specular or diffuse reflections. A pedestrian given a ``material`` or ``scattering_coefficient``
+is legal but warned of: it returns as a point scatterer of its ``rcs_m2``.
 """
 
 from __future__ import annotations
