@@ -54,3 +54,14 @@ def test_every_dependency_is_pinned_in_the_lock_and_torch_is_not():
         if pinned:
             assert lock[name] == pinned.group(1), f"{dep}: the lock pins {lock[name]}"
     assert "torch" not in lock and not any(k.startswith("nvidia-") for k in lock)
+
+
+def test_readme_is_a_front_door_and_every_design_page_is_indexed():
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.splitlines()) <= 170, "README.md is the front door: move detail into docs/"
+    for cmd in ("bash scripts/demo.sh", "bash scripts/test.sh", "mmemp regress", "mmemp study"):
+        assert cmd in readme
+    index = (ROOT / "docs" / "README.md").read_text()
+    pages = sorted(p.name for p in (ROOT / "docs").glob("*.md") if p.name != "README.md")
+    missing = [p for p in pages if f"]({p})" not in index]
+    assert not missing, f"docs/README.md does not link {missing}"
