@@ -39,8 +39,9 @@ def run_sequence(scene_file: str, out: str, threads: int = 1, backend: str = "ll
     ``threads``: Dr.Jit (LLVM backend) threads of this process, so that N tasks on C cores use
     about C threads in all instead of N x C. BLAS and OpenMP pools are held at one thread whatever
     ``threads`` is: their reductions round differently with another thread count, and a store
-    must not depend on how many workers made it (FINUFFT runs on one thread already,
-    ``simtest/radar/synthesis.py``). ``backend``: Dr.Jit's ``llvm`` (CPU) or ``cuda`` (the task's GPU);
+    must not depend on how many workers made it. The synthesis NUFFTs take ``threads`` too
+    (``SIMTEST_THREADS``): their bits do not depend on the thread count (``simtest/radar/synthesis.py``,
+    ``tests/test_synthesis.py``), so a worker uses its share of the cores and no more. ``backend``: Dr.Jit's ``llvm`` (CPU) or ``cuda`` (the task's GPU);
     stores made on another backend round differently, so their digests are not comparable.
     """
     from threadpoolctl import threadpool_limits
@@ -59,6 +60,7 @@ def run_sequence(scene_file: str, out: str, threads: int = 1, backend: str = "ll
         import drjit
 
         drjit.set_thread_count(max(1, int(threads)))
+        os.environ["SIMTEST_THREADS"] = str(max(1, int(threads)))
         with threadpool_limits(limits=1):
             scenario = load_scene(scene_file)
             generate(scenario, out, resume=Path(out).exists(), progress=False)
