@@ -8,7 +8,7 @@ from simtest.errors import ScenarioError
 from simtest.frames import make_pose, rotation_from_rpy
 from simtest.scenario import ActorConfig, MotionConfig, MotionKind, Scenario, Shape
 from simtest.world.actors import actor_mesh, torso_point
-from simtest.world.model import (
+from simtest.world.objects import (
     ConstantVelocityMotion,
     Motion,
     RadioModel,
