@@ -32,8 +32,18 @@ its unfolded velocity is reported. It is on by default where a wrong fold costs 
 Speed: all snapshots and hypotheses go through one batched azimuth FFT in single precision.
 For one row, or two rows half a wavelength apart (``default``), the maximum over elevation
 has a closed form per azimuth bin (``FftBeamformer._profile``), so no elevation grid is
-formed; other arrays (``cascade``) take the elevation DFT as one matrix product. 200
-detections with three folds: ~2 ms (``python benchmarks/baselines.py``).
+formed; 200 detections with three folds: ~2 ms (``python benchmarks/baselines.py``). Other
+arrays (``cascade``) search the grid without forming it: rows fed by a single TX (the
+cascade's three raised rows) take every hypothesis' compensation as one phase, so they are
+transformed once per detection instead of once per hypothesis; ``(sum_r |F_r(u_y)|)^2`` bounds
+the power at every elevation of an azimuth bin, and the exact power (the elevation sum, row by
+row in single precision) is formed only on the bins whose bound reaches the power found at the
+bin of the largest bound -- ~9 of 512 per detection and hypothesis on the street-canyon frames.
+The result is the full grid's argmax and refinement; the sums' order differs from a matrix
+product's by float rounding (ray-traced street-canyon cascade frames, 15689 detections: every
+fold and grid peak the same, azimuth within 3e-5 deg, elevation 4e-5 deg, peak power 1e-6
+relative), and a detection's estimate no longer depends on the batch it came in. 1614
+detections x 192 channels x 5 folds: 600 -> 65 ms on one thread.
 """
 
 from __future__ import annotations
@@ -131,13 +141,9 @@ class FftBeamformer:
         self.max_velocity_mps = self.wavelength_m / (4 * self.n_tx * self.chirp_period_s)
         unique, inverse = np.unique(grid, axis=0, return_inverse=True)
         inverse = inverse.ravel()
-        # coincident virtual elements add coherently: [C, U] summing matrix, None when all distinct
-        self._combine = None
-        if len(unique) < self.n_virtual:
-            self._combine = np.zeros((self.n_virtual, len(unique)), dtype=np.complex64)
-            self._combine[np.arange(self.n_virtual), inverse] = 1.0
-        else:  # all distinct: scatter the channels in their own order
-            unique = grid
+        # coincident virtual elements add coherently (channel c goes to grid point inverse[c])
+        if len(unique) == self.n_virtual:  # all distinct: the channels in their own order
+            unique, inverse = grid, np.arange(self.n_virtual)
         self.grid_y, self.grid_z = unique[:, 0], unique[:, 1]
         n_y, n_z = int(grid[:, 0].max()) + 1, int(grid[:, 1].max()) + 1
         self.has_elevation = n_z > 1
@@ -159,6 +165,30 @@ class FftBeamformer:
         self._visible_limit = np.sqrt(np.clip(1.0 - u_y**2, 0.0, None)).astype(np.float32)  # [m_y]
         limit = math.sin(min(abs(fold_elevation_limit_rad), math.pi / 2))
         self._window_limit = np.minimum(self._visible_limit, np.float32(limit))
+        # channels -> (row, y) of the grid; coincident channels add in channel order, so a snapshot's
+        # beams do not depend on the batch it comes in
+        row_of_channel, y_of_channel = self._row_of_z[inverse], unique[inverse, 0]
+        self._scatter = _scatter_plan(np.arange(self.n_virtual), row_of_channel, y_of_channel)
+        # a row fed by one TX gets one phase from every hypothesis' TDM compensation: it is transformed
+        # once per detection and phased where it is used; rows of several TXs are transformed per hypothesis
+        tx_of_row = [np.unique(self.tx_index[row_of_channel == r]) for r in range(self._rows.size)]
+        self._phased_rows = np.array([r for r, t in enumerate(tx_of_row) if t.size == 1], dtype=np.int64)
+        self._coherent_rows = np.array([r for r, t in enumerate(tx_of_row) if t.size != 1], dtype=np.int64)
+        self._phased_tx = np.array([int(tx_of_row[r][0]) for r in self._phased_rows], dtype=np.int64)
+        # per group (coherent rows, phased rows): passes of (row in the group, grid y [k], channels [k])
+        self._groups = []
+        for rows in (self._coherent_rows, self._phased_rows):
+            renum = np.full(self._rows.size, -1)
+            renum[rows] = np.arange(rows.size)
+            channels = np.flatnonzero(np.isin(row_of_channel, rows))
+            passes = []
+            for ch, row, y in _scatter_plan(channels, renum[row_of_channel[channels]], y_of_channel[channels]):
+                for r in np.unique(row):
+                    order = np.argsort(y[row == r])
+                    yr, cr = y[row == r][order], ch[row == r][order]
+                    run = yr.size and np.array_equal(yr, np.arange(yr[0], yr[0] + yr.size))
+                    passes.append((int(r), slice(int(yr[0]), int(yr[0]) + yr.size) if run else yr, cr))
+            self._groups.append(passes)
         self.max_fold = int(max_fold)
         self.fold_elevation_limit_rad = float(min(abs(fold_elevation_limit_rad), math.pi / 2))
         self.fold_margin_db = float(fold_margin_db)
@@ -191,12 +221,8 @@ class FftBeamformer:
         """
         from scipy import fft
 
-        x = np.asarray(x, dtype=np.complex64)
-        if self._combine is not None:
-            x = x @ self._combine
-        g = np.zeros((self._rows.size, len(x), self.m_y), dtype=np.complex64)
-        g[self._row_of_z, :, self.grid_y] = x.T
-        return fft.ifft(g, axis=2, norm="forward")
+        return fft.ifft(_scatter(np.asarray(x, dtype=np.complex64), self._scatter, self._rows.size, self.m_y),
+                        axis=2, norm="forward")
 
     def _beam_power(self, f: np.ndarray) -> np.ndarray:
         """[R, B, m_y] row beams -> [m_z, B, m_y] float32 beam power on the grid, invisible region 0.
@@ -259,10 +285,136 @@ class FftBeamformer:
         """
         x = np.asarray(snapshots)
         v = np.asarray(velocity_mps, dtype=np.float64)
-        comp = tdm_compensation(v, self.fold_hypotheses, self.tx_index, wavelength_m=self.wavelength_m,
-                                chirp_period_s=self.chirp_period_s, n_tx=self.n_tx)
-        f = self._row_beams((x[:, None, :] * comp).reshape(len(x) * len(self.fold_hypotheses), -1))
-        return self._fold_scores(f).reshape(len(x), -1)
+        if self._closed_form:
+            comp = tdm_compensation(v, self.fold_hypotheses, self.tx_index, wavelength_m=self.wavelength_m,
+                                    chirp_period_s=self.chirp_period_s, n_tx=self.n_tx)
+            f = self._row_beams((x[:, None, :] * comp).reshape(len(x) * len(self.fold_hypotheses), -1))
+            return self._fold_scores(f).reshape(len(x), -1)
+        beams = self._split_beams(x, v)
+        bound = self._bound(beams)
+        return self._window_search(beams, bound)[0]
+
+    def _split_beams(self, x: np.ndarray, v: np.ndarray, work: dict | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Row beams of D snapshots [D, C] compensated with cell velocities v [D] and each hypothesis.
+
+        Returns ``(coherent [Rc, D H, m_y], phased [Rp, D, m_y], phase [Rp, D, H])``, complex64: the
+        beams of rows fed by several TXs per hypothesis (row ``r`` of ``_coherent_rows``), and those of
+        the single-TX rows (``_phased_rows``) uncompensated, the hypothesis' beam being ``phase * phased``.
+        The compensation depends on the TX slot only, so it is formed per slot, not per channel.
+        ``work`` keeps the grids between calls (no fresh pages per batch); the beams are overwritten
+        by the next call with the same ``work``.
+        """
+        from scipy import fft
+
+        n, n_hyp = len(x), len(self.fold_hypotheses)
+        comp = tdm_compensation(v, self.fold_hypotheses, np.arange(self.n_tx), wavelength_m=self.wavelength_m,
+                                chirp_period_s=self.chirp_period_s, n_tx=self.n_tx).astype(np.complex64)
+        x = np.asarray(x, dtype=np.complex64)
+        # channel c = tx n_rx + rx: the slot phase broadcast over each TX's channels
+        n_rx = self.n_virtual // self.n_tx
+        compensated = (x.reshape(n, 1, self.n_tx, n_rx) * comp[:, :, :, None]).reshape(n * n_hyp, self.n_virtual)
+        out = []
+        for name, passes, n_rows, values in (("coherent", self._groups[0], self._coherent_rows.size, compensated),
+                                             ("phased", self._groups[1], self._phased_rows.size, x)):
+            g = _workspace(work, name, (n_rows, len(values), self.m_y))
+            for j, (r, y, ch) in enumerate(passes):
+                vals = values[:, ch]
+                if isinstance(y, slice):
+                    g[r][:, y] = vals  # the first pass of a row that fills a run of bins
+                elif j < n_rows:  # the first pass of each row
+                    g[r][:, y] = vals
+                else:
+                    g[r][:, y] += vals
+            out.append(fft.ifft(g, axis=2, norm="forward") if n_rows else g)
+        phase = comp[:, :, self._phased_tx].transpose(2, 0, 1)
+        return out[0], out[1], phase
+
+    def _bound(self, beams: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        """[D, H, m_y] float32 upper bound ``(sum_r |F_r(u_y)|)^2`` of the beam power at every elevation."""
+        coherent, phased, _ = beams
+        n, n_hyp = phased.shape[1], len(self.fold_hypotheses)
+        mag = np.abs(coherent[0]).reshape(n, n_hyp, self.m_y) if coherent.shape[0] else np.zeros(
+            (n, n_hyp, self.m_y), dtype=np.float32)
+        for r in range(1, coherent.shape[0]):
+            mag += np.abs(coherent[r]).reshape(n, n_hyp, self.m_y)
+        if phased.shape[0]:
+            mag += np.abs(phased).sum(axis=0)[:, None, :]
+        mag *= mag
+        return mag
+
+    def _columns(self, beams: tuple[np.ndarray, np.ndarray, np.ndarray], det: np.ndarray, hyp: np.ndarray,
+                 ky: np.ndarray, elevation: slice = slice(None)) -> np.ndarray:
+        """[Z, P] float32 beam power over the elevation bins ``elevation`` (invisible region 0) of P columns.
+
+        Column p is azimuth bin ``ky[p]`` of detection ``det[p]`` under hypothesis ``hyp[p]``:
+        ``B(u) = sum_r F_r(u_y) exp(+j pi u_z z_r)`` summed row by row, element-wise, so a grid point's
+        value does not depend on which other columns are computed with it.
+        """
+        coherent, phased, phase = beams
+        f = np.empty((self._rows.size, len(det)), dtype=np.complex64)
+        f[self._coherent_rows] = coherent[:, det * len(self.fold_hypotheses) + hyp, ky]
+        f[self._phased_rows] = phased[:, det, ky] * phase[:, det, hyp]
+        dft = self._elev_dft[elevation]
+        b = dft[:, 0, None] * f[0]
+        for r in range(1, self._rows.size):
+            b += dft[:, r, None] * f[r]
+        p = b.real**2
+        p += b.imag**2
+        p *= self._visible[elevation][:, ky]
+        return p
+
+    def _window_search(self, beams, bound: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Fold-test scores [D, H] and the grid columns that can hold a peak.
+
+        The exact power is formed only on the azimuth bins whose bound reaches a power attained
+        within the elevation window (at the bin of the largest bound): the others cannot hold the
+        window's maximum, nor the visible region's (which is at least as large). Returns
+        ``(score [D, H], det [P], hyp [P], ky [P])``, the candidate columns in (det, hyp, ky) order
+        with every (det, hyp) among them.
+        """
+        n, n_hyp = bound.shape[:2]
+        det, hyp = np.divmod(np.arange(n * n_hyp), n_hyp)
+        flat = bound.reshape(n * n_hyp, -1)
+        top = flat.argmax(axis=1)
+        floor = self._columns(beams, det, hyp, top, self._window).max(axis=0)
+        keep = ~(flat * np.float32(1.0 + _BOUND_MARGIN) < floor[:, None])  # NaN stays in
+        keep[det, top] = True
+        pair, c_ky = np.divmod(np.flatnonzero(keep), self.m_y)
+        c_det, c_hyp = np.divmod(pair, n_hyp)
+        power = self._columns(beams, c_det, c_hyp, c_ky, self._window)
+        starts = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
+        score = np.maximum.reduceat(power.max(axis=0), starts).reshape(n, n_hyp)
+        return score, c_det, c_hyp, c_ky
+
+    def _sparse_estimate(self, x: np.ndarray, v: np.ndarray, work: dict | None = None) -> tuple[np.ndarray, ...]:
+        """Chosen hypothesis index [n], u_y [n], u_z [n], peak power [n] of a batch (arrays without a closed form).
+
+        The same as the full grid's ``argmax`` over (elevation, azimuth) (first of equal maxima in
+        row-major order) and its parabolic refinement, from the columns :meth:`_window_search` keeps.
+        """
+        n, n_hyp = len(x), len(self.fold_hypotheses)
+        beams = self._split_beams(x, v, work)
+        score, c_det, c_hyp, c_ky = self._window_search(beams, self._bound(beams))
+        h = (choose_fold(score, self.fold_hypotheses, self.fold_margin_db) if n_hyp > 1
+             else np.zeros(n, dtype=np.int64))
+        sel = c_hyp == h[c_det]
+        s_det, s_ky = c_det[sel], c_ky[sel]
+        p = self._columns(beams, s_det, h[s_det], s_ky)
+        col_max, col_kz = p.max(axis=0), p.argmax(axis=0)
+        starts = np.flatnonzero(np.r_[True, s_det[1:] != s_det[:-1]])
+        peak = np.maximum.reduceat(col_max, starts)[s_det]
+        at_peak = (col_max == peak) | (np.isnan(col_max) & np.isnan(peak))
+        flat = np.where(at_peak, col_kz * self.m_y + s_ky, np.iinfo(np.int64).max)
+        kz, ky = np.divmod(np.minimum.reduceat(flat, starts), self.m_y)
+        rows = np.arange(n)
+        # the columns either side of the peak's, for the refinement along both axes
+        three = self._columns(beams, np.repeat(rows, 3), np.repeat(h, 3),
+                              ((ky[:, None] + np.arange(-1, 2)) % self.m_y).ravel()).reshape(self.m_z, n, 3)
+        along_y = three[kz, rows]  # [n, 3]
+        u_y = self._u_y[ky] + _parabola(along_y, np.ones(n, dtype=np.int64)) * (2.0 / self.m_y)
+        u_z = self._u_z[kz] + _parabola(three[:, :, 1].T, kz) * (2.0 / self.m_z)
+        return h, u_y, u_z, along_y[:, 1]
 
     def __call__(
         self, snapshots: np.ndarray, velocity_mps: np.ndarray, chunk: int | None = None, *,
@@ -293,22 +445,26 @@ class FftBeamformer:
             return AngleEstimates(azimuth_rad=est.azimuth_rad, elevation_rad=est.elevation_rad,
                                   radial_velocity_mps=est.radial_velocity_mps, fold=given, beam_power=est.beam_power)
         n_det, n_hyp = len(x), len(self.fold_hypotheses)
-        chunk = chunk or max(1, (1 << 22) // (self.m_z * self.m_y * n_hyp))
+        chunk = chunk or max(1, (1 << 22) // (self.m_z * self.m_y * n_hyp if self._closed_form else
+                                              16 * self.m_y * n_hyp))
         az = np.empty(n_det)
         el = np.empty(n_det)
         fold = np.zeros(n_det, dtype=np.int64)
         power = np.empty(n_det)
+        work: dict = {}  # grids reused across batches
         for s in range(0, n_det, chunk):
             xs, vs = x[s : s + chunk], v[s : s + chunk]
             n = len(xs)
             rows = np.arange(n)
-            comp = tdm_compensation(vs, self.fold_hypotheses, self.tx_index, wavelength_m=self.wavelength_m,
-                                    chirp_period_s=self.chirp_period_s, n_tx=self.n_tx)  # [n, H, C]
-            f = self._row_beams((xs[:, None, :] * comp).reshape(n * n_hyp, -1))  # [R, n H, m_y]
-            h = (choose_fold(self._fold_scores(f).reshape(n, n_hyp), self.fold_hypotheses, self.fold_margin_db)
-                 if n_hyp > 1 else np.zeros(n, dtype=np.int64))
-            f = f.reshape(self._rows.size, n, n_hyp, self.m_y)[:, rows, h, :]  # [R, n, m_y] chosen fold
-            if self._closed_form:
+            if not self._closed_form:
+                h, u_y, u_z, peak = self._sparse_estimate(xs, vs, work)
+            else:
+                comp = tdm_compensation(vs, self.fold_hypotheses, self.tx_index, wavelength_m=self.wavelength_m,
+                                        chirp_period_s=self.chirp_period_s, n_tx=self.n_tx)  # [n, H, C]
+                f = self._row_beams((xs[:, None, :] * comp).reshape(n * n_hyp, -1))  # [R, n H, m_y]
+                h = (choose_fold(self._fold_scores(f).reshape(n, n_hyp), self.fold_hypotheses, self.fold_margin_db)
+                     if n_hyp > 1 else np.zeros(n, dtype=np.int64))
+                f = f.reshape(self._rows.size, n, n_hyp, self.m_y)[:, rows, h, :]  # [R, n, m_y] chosen fold
                 p, uz_at = self._profile(f, self._visible_limit)  # [n, m_y]
                 ky = p.argmax(axis=1)
                 delta = _parabola(p, ky)
@@ -319,12 +475,6 @@ class FftBeamformer:
                 du = np.mod(u1 - u0 + 1.0, 2.0) - 1.0  # phi / pi wraps with period 2
                 u_z = u0 + np.abs(delta) * du if self.has_elevation else np.zeros(n)
                 peak = p[rows, ky]
-            else:
-                best = self._beam_power(f).transpose(1, 0, 2)  # [n, m_z, m_y]
-                kz, ky = np.divmod(best.reshape(n, -1).argmax(axis=1), self.m_y)
-                u_y = self._u_y[ky] + _parabola(best[rows, kz, :], ky) * (2.0 / self.m_y)
-                u_z = self._u_z[kz] + _parabola(best[rows, :, ky], kz) * (2.0 / self.m_z)
-                peak = best[rows, kz, ky]
             norm = np.hypot(u_y, u_z)
             over = norm > 1.0
             u_y[over] /= norm[over]
@@ -337,6 +487,53 @@ class FftBeamformer:
         return AngleEstimates(azimuth_rad=az, elevation_rad=el,
                               radial_velocity_mps=unfold_velocity(v, fold, self.max_velocity_mps),
                               fold=fold, beam_power=power)
+
+
+#: relative slack of the beam-power bound against float32 rounding of the power it bounds (~1e-6)
+_BOUND_MARGIN = 1e-4
+
+
+def _scatter_plan(channels: np.ndarray, row: np.ndarray, y: np.ndarray) -> list[tuple[np.ndarray, ...]]:
+    """Passes ``(channels, row, y)`` that put channels on grid points, coincident ones added in channel order.
+
+    Pass j holds the j-th channel of every grid point that has one, so no pass writes a point twice.
+    """
+    key = np.asarray(row, dtype=np.int64) * (int(np.max(y, initial=0)) + 1) + np.asarray(y, dtype=np.int64)
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    first = np.r_[0, np.flatnonzero(np.diff(k)) + 1]
+    rank = np.arange(len(k)) - np.repeat(first, np.diff(np.r_[first, len(k)]))
+    passes = []
+    for j in range(int(rank.max(initial=-1)) + 1):
+        pick = np.sort(order[rank == j])
+        passes.append((np.asarray(channels)[pick], np.asarray(row)[pick], np.asarray(y)[pick]))
+    return passes
+
+
+def _workspace(work: dict | None, name: str, shape: tuple[int, int, int]) -> np.ndarray:
+    """A complex64 grid ``[rows, batch, m_y]``, zero but where the previous batch's elements were written.
+
+    Carved from ``work[name]`` (zeroed once, grown to the largest batch) when ``work`` is given, so
+    batches of one call reuse its pages; every batch writes the same grid points first, so the
+    rest stays zero.
+    """
+    if work is None:
+        return np.zeros(shape, dtype=np.complex64)
+    buf = work.get(name)
+    if buf is None or buf.shape[1] < shape[1] or buf.shape[::2] != shape[::2]:
+        buf = work[name] = np.zeros(shape, dtype=np.complex64)
+    return buf[:, : shape[1]]
+
+
+def _scatter(x: np.ndarray, plan: list[tuple[np.ndarray, ...]], n_rows: int, m_y: int) -> np.ndarray:
+    """[B, C] complex64 channel values -> [n_rows, B, m_y] grid (zeros between elements) by ``plan``."""
+    g = np.zeros((n_rows, len(x), m_y), dtype=np.complex64)
+    for j, (channels, row, y) in enumerate(plan):
+        if j == 0:
+            g[row, :, y] = x[:, channels].T
+        else:
+            g[row, :, y] += x[:, channels].T
+    return g
 
 
 def _parabola(p: np.ndarray, k: np.ndarray) -> np.ndarray:
