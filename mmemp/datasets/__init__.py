@@ -6,6 +6,8 @@ One module per layout:
   ``label/*.mat`` label matrices, VI point-cloud text files); reader and store export.
 - :mod:`~mmemp.datasets.radial`: RADIal's complex range-Doppler maps (``radar_FFT/fft_*.npy``).
 - :mod:`~mmemp.datasets.cube_folder`: one ``.npy`` RD cube per frame with a ``radar.json``.
+- :mod:`~mmemp.datasets.ti_raw`: raw TI ADC captures (DCA1000 ``adc_data.bin``, the cascade's chip
+  files, ``.npy`` frames) with their chirp configuration (:mod:`~mmemp.datasets.ti_config`).
 - :mod:`~mmemp.datasets.ghost_dataset`: detections with exact labels in the Radar Ghost Dataset's
   CMTO label code (HDF5).
 - :mod:`~mmemp.datasets.parquet`: a points directory as one Arrow / Parquet table.
@@ -33,10 +35,11 @@ class Layout(StrEnum):
     MMEMP = "mmemp"
     RADIAL = "radial"
     CUBE = "cube"
+    TI_RAW = "ti-raw"
 
 
 def detect_layout(path: str | Path) -> Layout:
-    """The layout of ``path``: a sequence store, an mmEMP folder, a RADIal folder or a cube folder.
+    """The layout of ``path``: a sequence store, an mmEMP, RADIal, cube or TI capture folder.
 
     Raises:
         DatasetError: none of them (the message lists what each layout needs).
@@ -45,6 +48,7 @@ def detect_layout(path: str | Path) -> Layout:
     from mmemp.datasets.cube_folder import is_cube_folder
     from mmemp.datasets.mmemp_layout import is_mmemp_layout
     from mmemp.datasets.radial import is_radial_layout
+    from mmemp.datasets.ti_raw import is_ti_capture
 
     p = Path(path)
     if not p.is_dir():
@@ -57,12 +61,15 @@ def detect_layout(path: str | Path) -> Layout:
         return Layout.MMEMP
     if is_radial_layout(p):
         return Layout.RADIAL
+    if is_ti_capture(p):
+        return Layout.TI_RAW
     raise DatasetError(f"{p}: not a known layout (store: manifest.json; mmEMP: data/NNNNN.mat; RADIal: "
-                       "radar_FFT/fft_NNNNNN.npy; cube folder: radar.json + NNNNNN.npy)")
+                       "radar_FFT/fft_NNNNNN.npy; cube folder: radar.json + NNNNNN.npy; TI capture: adc_data.bin, "
+                       "master/slave1-3_NNNN_data.bin or *.npy beside a .lua, .mmwave.json, .cfg or preset .toml)")
 
 
 def open_folder(path: str | Path):
-    """A reader of the frame folder at ``path`` (mmEMP, RADIal or cube layout; stores: simtest.store)."""
+    """A reader of the frame folder at ``path`` (mmEMP, RADIal, cube or TI capture; stores: simtest.store)."""
     from mmemp.datasets.base import DatasetError
 
     layout = detect_layout(path)
@@ -78,13 +85,18 @@ def open_folder(path: str | Path):
         from mmemp.datasets.cube_folder import CubeFolder
 
         return CubeFolder(path)
+    if layout is Layout.TI_RAW:
+        from mmemp.datasets.ti_raw import TiCapture
+
+        return TiCapture(path)
     raise DatasetError(f"{path}: a sequence store, not a frame folder; open it with simtest.store.open_sequence")
 
 
 def __getattr__(name: str) -> Any:
     lazy = {"DatasetError": "base", "RealFrame": "base", "MmempFolder": "mmemp_layout",
             "export_mmemp": "mmemp_layout", "RadialFolder": "radial", "CubeFolder": "cube_folder",
-            "export_ghost": "ghost_dataset", "ghost_labels": "ghost_dataset", "export_parquet": "parquet"}
+            "export_ghost": "ghost_dataset", "ghost_labels": "ghost_dataset", "export_parquet": "parquet",
+            "TiCapture": "ti_raw"}
     if name in lazy:
         return getattr(importlib.import_module(f"mmemp.datasets.{lazy[name]}"), name)
     raise AttributeError(f"module 'mmemp.datasets' has no attribute {name!r}")

@@ -1,9 +1,13 @@
-"""CLI of the dataset layouts: ``mmemp export`` and the frame-folder branch of ``mmemp evaluate``.
+"""CLI of the dataset layouts: ``export``, and the frame-folder branches of ``baseline``, ``enhance``, ``evaluate``.
 
 ``mmemp export DATA --layout mmemp|ghost|cube -o OUT`` writes a store in a public layout.
-``mmemp evaluate FOLDER --points CELLS`` (FOLDER a frame folder, CELLS what ``mmemp enhance FOLDER``
-wrote) scores the marked cells against the folder's label matrices; on a store, ``evaluate`` is
-unchanged. Heavy modules load inside the commands.
+``mmemp baseline FOLDER --method ca-cfar -o OUT`` (FOLDER a frame folder: a raw TI capture, a cube
+folder, ...) runs the CFAR + FFT-beamforming detector on every frame and writes a cells directory
+with each frame's point cloud (``OUT/points/NNNNNN.npz``, radar frame, unlabelled: recorded frames
+carry no truth). ``--preset NAME`` on ``baseline`` and ``enhance`` reads a capture folder with that
+preset as its chirp configuration. ``mmemp evaluate FOLDER --points CELLS`` (CELLS what ``mmemp
+enhance FOLDER`` wrote) scores the marked cells against the folder's label matrices; on a store,
+every command is unchanged. Heavy modules load inside the commands.
 """
 
 from __future__ import annotations
@@ -125,6 +129,85 @@ def _folder_aware(store_func):
     return run
 
 
+def _baseline_folder(args) -> int:
+    """``mmemp baseline`` on a frame folder: CFAR marks and FFT-beamformed points per frame, no labels."""
+    from mmemp.baselines.angle import detections_to_pointcloud, estimate_noise_power
+    from mmemp.datasets import open_folder
+    from mmemp.datasets.cells import CellsWriter
+    from mmemp.pipeline import BaselineConfig
+    from mmemp.pipeline.baseline import Detector
+    from mmemp.pipeline.points import progress_bar
+
+    for flag, value in (("--sweep", args.sweep), ("--report", args.report), ("--delta-m", args.delta_m),
+                        ("--truth-snr-db", args.truth_snr_db)):
+        if value is not None:
+            raise MmempError(f"{flag} needs a sequence store's truth; {args.data} is a frame folder (one threshold)")
+    if args.output is None:  # recorded data often sits on read-only or shared disks: never write beside it unasked
+        raise MmempError(f"{args.data}: a frame folder; name the output directory (-o OUT)")
+    reader = open_folder(args.data)
+    if reader.preset is None:
+        raise MmempError(f"{args.data}: {reader.layout} maps come from a radar that is no testbed preset; the FFT "
+                         "beamformer needs the array (put the cubes in a cube folder with their preset)")
+    for name, why in getattr(reader, "skipped", {}).items():
+        print(f"note: skipped {name}: {why}")
+    frames = reader.frames()
+    kw = {"threshold_db": args.threshold_db}
+    if args.pfa is not None:
+        kw["pfa"] = args.pfa
+    config = BaselineConfig(args.method, guard=args.guard, train=args.train, **kw)
+    p = reader.preset
+    det = Detector(p, config)
+    out = Path(args.output)
+    writer, n_points, params = None, 0, {}
+    for i in progress_bar(frames, len(frames), config.kind.value, not args.quiet):
+        fr = reader.frame(i)
+        if tuple(fr.rdm_db.shape) != (p.samples_per_chirp, p.chirps_per_tx):
+            raise MmempError(f"{args.data}: frame {fr.name} is {list(fr.rdm_db.shape)}, preset '{p.name}' makes "
+                             f"[{p.samples_per_chirp}, {p.chirps_per_tx}] maps")
+        power = 10.0 ** (fr.rdm_db / 10.0)
+        noise_w = estimate_noise_power(power, p.n_virtual)
+        result = det.cfar(power, config.threshold_db)
+        if writer is None:
+            params = {**det.parameters(result, config.threshold_db), "preset": p.name,
+                      "labels": "none: a frame folder has no truth (points unlabelled)"}
+            writer = CellsWriter(out, reader.layout, args.data, config.kind.value, params)
+            (out / "points").mkdir(exist_ok=True)
+            for old in (out / "points").glob("[0-9]" * 6 + ".npz"):
+                old.unlink()
+        writer.add(i, fr.name, result.mask)
+        if fr.rd_cube is not None:
+            cloud = detections_to_pointcloud(fr.rd_cube, result.mask, p, noise_power=noise_w,
+                                             beamformer=det.beamformer)
+            cloud.save(out / "points" / f"{i:06d}.npz")
+            n_points += len(cloud)
+    if writer is None:
+        raise MmempError(f"{args.data}: no frames")
+    doc = writer.close()
+    cells = sum(f["n_cells"] for f in doc["frames"])
+    print(f"wrote {out}: {len(frames)} frames ({reader.layout}, preset {p.name}), {cells / len(frames):.1f} cells and "
+          f"{n_points / len(frames):.1f} points per frame (threshold {params['factor_db']:.2f} dB, Pfa "
+          f"{params['pfa']:.2g}); points/NNNNNN.npz radar frame, unlabelled")
+    return 0
+
+
+def _capture_aware(store_func, folder_func=None):
+    """Run ``store_func`` on a store, ``folder_func`` (default ``store_func``) on a frame folder, within --preset."""
+    def run(args) -> int:
+        from mmemp.datasets import Layout, detect_layout
+        from mmemp.datasets.ti_raw import use_preset
+
+        preset = getattr(args, "preset", None)
+        with use_preset(preset):
+            is_folder = Path(args.data).is_dir() and detect_layout(args.data) is not Layout.STORE
+            if preset is not None and not is_folder:
+                raise MmempError(f"--preset goes with a capture folder; {args.data} is a store (its preset is its own)")
+            if is_folder and folder_func is not None:
+                return folder_func(args)
+            return store_func(args)
+
+    return run
+
+
 def add_commands(subparsers) -> None:
     """Register ``export`` and route ``evaluate`` on a frame folder to the cell-level score."""
     p = subparsers.add_parser(
@@ -151,6 +234,19 @@ def add_commands(subparsers) -> None:
                    help="ghost: the main object (default: the road user with the most real detections)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_export)
+    preset_help = ("capture folder: read it with this radar preset (name or .toml) as its chirp configuration, "
+                   "e.g. xwr1642_openradar (default: the configuration file beside the frames)")
+    bl = subparsers.choices.get("baseline")
+    if bl is not None:
+        bl.add_argument("--preset", metavar="NAME", help=preset_help)
+        bl.set_defaults(func=_capture_aware(bl.get_default("func"), _baseline_folder))
+        bl.description = (bl.description or "") + (" On a frame folder (a raw TI capture, a cube folder) with -o OUT: "
+                                                   "CFAR cells and unlabelled points per frame (OUT/cells.json, "
+                                                   "OUT/points/).")
+    en = subparsers.choices.get("enhance")
+    if en is not None:
+        en.add_argument("--preset", metavar="NAME", help=preset_help)
+        en.set_defaults(func=_capture_aware(en.get_default("func")))
     ev = subparsers.choices.get("evaluate")
     if ev is not None:
         ev.set_defaults(func=_folder_aware(ev.get_default("func")))
