@@ -1,8 +1,9 @@
-"""Scenario -> sequence store: truth and IMU in one piece, radar and camera frame by frame.
+"""Scenario -> sequence store: truth and IMU in one piece, radar, LiDAR and camera frame by frame.
 
 Every stream is resumable on its own: a rerun with ``resume=True`` makes exactly what has no
-record yet. Randomness: the IMU noise and each radar frame's thermal noise come from
-generators seeded by (scene seed, stream, index), so a resumed run equals an uninterrupted one.
+record yet. Randomness: the IMU noise, each radar frame's thermal noise and each LiDAR scan's
+drop-outs and range noise come from generators seeded by (scene seed, stream, index), so a
+resumed run equals an uninterrupted one and no stream's numbers depend on another's presence.
 """
 
 from __future__ import annotations
@@ -61,6 +62,23 @@ def imu_times(scenario: Scenario) -> np.ndarray:
     return fr.start_s + np.arange(n) / scenario.imu.rate_hz
 
 
+def lidar_times(scenario: Scenario) -> np.ndarray:
+    """Start times of the LiDAR's scans (turns of the head) within the radar frames' span."""
+    fr = scenario.frames
+    if scenario.lidar is None:
+        return np.zeros(0)
+    duration = fr.count * fr.period_s
+    n = int(np.floor(duration * scenario.lidar.rate_hz + 1e-9))
+    return fr.start_s + np.arange(n) / scenario.lidar.rate_hz
+
+
+def lidar_mount(scenario: Scenario) -> np.ndarray:
+    """``T_ego_lidar`` [4, 4] of the scene's ``[sensors.lidar]``."""
+    from simtest.frames import make_pose, rotation_from_rpy
+
+    return make_pose(rotation_from_rpy(*scenario.lidar.rpy_rad), scenario.lidar.position_m)
+
+
 def truth_stream(world, times: np.ndarray) -> dict[str, np.ndarray]:
     """Exact poses and velocities of the ego and every object at ``times``."""
     n = len(world.objects)
@@ -95,11 +113,20 @@ def _manifest(scenario: Scenario, world, streams: dict) -> dict:
                        "spp": c.spp, "K": K.K.tolist()}
     if scenario.imu is not None:
         m["imu"] = {"rate_hz": scenario.imu.rate_hz, "preset": scenario.imu.preset}
+    if "lidar" in streams:
+        from dataclasses import asdict
+
+        from simtest.lidar.presets import load_preset as load_lidar_preset
+
+        lc = scenario.lidar
+        m["lidar"] = {"rate_hz": lc.rate_hz, "preset": lc.preset, "T_ego_lidar": lidar_mount(scenario).tolist(),
+                      "config": asdict(load_lidar_preset(lc.preset))}
     return m
 
 
 def generate(scenario: Scenario, out: str | Path, n_frames: int | None = None, resume: bool = False,
-             seed: int | None = None, progress: bool = True, sensors: tuple[str, ...] = ("radar", "camera", "imu"),
+             seed: int | None = None, progress: bool = True,
+             sensors: tuple[str, ...] = ("radar", "camera", "imu", "lidar"),
              camera_in_subprocess: bool = False) -> Path:
     """Simulate ``scenario`` into the store ``out``; returns ``out``.
 
@@ -116,16 +143,19 @@ def generate(scenario: Scenario, out: str | Path, n_frames: int | None = None, r
     t_radar = scenario.frames.times_s()
     t_cam = camera_times(scenario) if "camera" in sensors else np.zeros(0)
     t_imu = imu_times(scenario) if "imu" in sensors else np.zeros(0)
+    t_lidar = lidar_times(scenario) if "lidar" in sensors else np.zeros(0)
     streams: dict = {"radar": len(t_radar), "truth": None}
     if len(t_cam):
         streams["camera"] = len(t_cam)
     if len(t_imu):
         streams["imu"] = None
+    if len(t_lidar):
+        streams["lidar"] = len(t_lidar)
     writer = SequenceWriter(out, _manifest(scenario, world, streams), scenario.radar.preset, resume=resume)
 
     if not writer.stream_done("truth"):
         arrays = {}
-        for name, times in (("radar", t_radar), ("camera", t_cam), ("imu", t_imu)):
+        for name, times in (("radar", t_radar), ("camera", t_cam), ("imu", t_imu), ("lidar", t_lidar)):
             if len(times):
                 arrays.update({f"truth/{name}/{k}": v for k, v in truth_stream(world, times).items()})
         writer.write_stream("truth", arrays)
@@ -150,6 +180,8 @@ def generate(scenario: Scenario, out: str | Path, n_frames: int | None = None, r
             frame = sim(radio, float(t_radar[i]), frame_rng(scenario.seed, i))
             check_finite_frame(frame, i, str(scenario.source))
             writer.write_radar_frame(i, frame)
+    if len(t_lidar):
+        _lidar_pass(scenario, world, writer, t_lidar, progress)
     writer.close()
 
     if len(t_cam) and len(writer.done("camera")) < len(t_cam):
@@ -171,6 +203,23 @@ def generate(scenario: Scenario, out: str | Path, n_frames: int | None = None, r
                                 resume=True)
         writer.close()
     return Path(out)
+
+
+def _lidar_pass(scenario: Scenario, world, writer, t_lidar: np.ndarray, progress: bool) -> None:
+    """The LiDAR scans without a record yet, one record per scan (:mod:`simtest.lidar`)."""
+    from tqdm import tqdm
+
+    from simtest.lidar import LidarSimulator
+    from simtest.lidar import load_preset as load_lidar_preset
+
+    writer.declare_lidar(len(t_lidar))
+    todo = [i for i in range(len(t_lidar)) if i not in writer.done("lidar")]
+    if not todo:
+        return
+    sim = LidarSimulator(world, load_lidar_preset(scenario.lidar.preset), lidar_mount(scenario), seed=scenario.seed,
+                         rate_hz=scenario.lidar.rate_hz)
+    for i in tqdm(todo, desc=f"lidar  {scenario.name}", unit="scan", disable=not progress):
+        writer.write_lidar_scan(sim.scan(i, float(t_lidar[i])))
 
 
 def _camera_pass_from_file(scene_file: str, out: str, n_frames: int, seed: int, progress: bool) -> None:

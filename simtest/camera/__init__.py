@@ -13,6 +13,7 @@ from simtest.camera.renderer import (
     CameraRenderer,
     Lighting,
     RenderObject,
+    VisualScene,
     mesh_uv,
     mitsuba_variant,
 )
@@ -29,6 +30,7 @@ __all__ = [
     "MaterialClass",
     "RenderObject",
     "T_camera_cv",
+    "VisualScene",
     "make_texture",
     "mesh_uv",
     "mitsuba_variant",

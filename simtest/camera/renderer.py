@@ -1,7 +1,8 @@
 """Mitsuba camera renderer: RGB, depth and an exact instance-id image per frame.
 
 One Mitsuba scene holds the meshes (each with a diffuse BSDF, textured through a ``bitmap``
-on UV coordinates); it is built once. Camera rays are generated here from
+on UV coordinates); it is built once (:class:`VisualScene`, which the LiDAR casts its rays into
+too). Camera rays are generated here from
 :class:`~simtest.camera.intrinsics.CameraIntrinsics`, so the images follow its pixel
 convention exactly (centres at integer ``(u, v)``, any ``fx``, ``fy``, ``cx``, ``cy``), and
 every frame makes two passes:
@@ -168,6 +169,98 @@ def _linear_to_srgb_u8(img: np.ndarray) -> np.ndarray:
     return np.round(c * 255.0).astype(np.uint8)
 
 
+class VisualScene:
+    """The Mitsuba scene of a set of :class:`RenderObject` (every sensor that casts visual rays shares it).
+
+    One mesh per object, each with a diffuse BSDF textured through a ``bitmap`` on UV coordinates;
+    objects that share a texture array (or a colour) share one BSDF. Built once with the
+    ``llvm_ad_rgb`` variant; actors are moved by :meth:`set_poses` (a vertex-buffer update, the BVH
+    is rebuilt by Mitsuba), and a hit shape maps back to its actor id by :meth:`actor_of`.
+    """
+
+    def __init__(self, objects: Sequence[RenderObject]):
+        self.actor_ids = sorted({o.actor_id for o in objects})
+        with mitsuba_variant() as mi:
+            import drjit as dr
+
+            self._parts: list[_Part] = []
+            shapes: dict[str, object] = {}
+            # objects that share a texture array (or a colour) share one BSDF: a surface
+            # interaction dispatches over the distinct BSDFs, so a city of hundreds of
+            # buildings in a few textures shades as fast as a street
+            bsdfs: dict[object, object] = {}
+            for i, obj in enumerate(objects):
+                name = f"obj{i}"
+                verts, faces, uv = mesh_uv(obj.mesh, obj.texture_tile_m)
+                mesh = mi.Mesh(name, vertex_count=len(verts), face_count=len(faces), has_vertex_normals=False,
+                               has_vertex_texcoords=True)
+                key = ("tex", id(obj.texture)) if obj.texture is not None else ("rgb", obj.color)
+                if key not in bsdfs:
+                    bsdfs[key] = self._bsdf(mi, obj)
+                mesh.set_bsdf(bsdfs[key])
+                p = mi.traverse(mesh)
+                v = verts.astype(np.float32)
+                f = faces.astype(np.uint32)
+                uv32 = uv.astype(np.float32)
+                p["vertex_positions"] = dr.ravel(mi.Point3f(v[:, 0], v[:, 1], v[:, 2]))
+                p["faces"] = dr.ravel(mi.Vector3u(f[:, 0], f[:, 1], f[:, 2]))
+                p["vertex_texcoords"] = dr.ravel(mi.Point2f(uv32[:, 0], uv32[:, 1]))
+                p.update()
+                shapes[name] = mesh
+                self._parts.append(_Part(obj.actor_id, f"{name}.vertex_positions", verts))
+            self.scene = mi.load_dict({"type": "scene", **shapes})
+            self._params = mi.traverse(self.scene)
+            # A ShapePtr holds the shape's registry index; map that index to our actor id.
+            reg = np.asarray(dr.reinterpret_array(mi.UInt32, self.scene.shapes_dr()), dtype=np.int64)
+            self._registry_to_actor = np.full(int(reg.max(initial=0)) + 1, BACKGROUND_ID, dtype=np.int32)
+            for r, shape in zip(reg, self.scene.shapes(), strict=True):
+                self._registry_to_actor[r] = self._parts[int(shape.id().removeprefix("obj"))].actor_id
+
+    def actor_of(self, registry: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Actor ids [N] int32 of hit shapes: ``registry`` the shape pointers reinterpreted as uint32 [N],
+        ``valid`` [N] bool whether the ray hit; :data:`BACKGROUND_ID` where it did not."""
+        reg = np.where(valid, np.asarray(registry, dtype=np.int64), 0)
+        return np.where(valid, self._registry_to_actor[reg], BACKGROUND_ID).astype(np.int32)
+
+    @staticmethod
+    def _bsdf(mi, obj: RenderObject):
+        if obj.texture is not None:
+            refl = {"type": "bitmap", "bitmap": mi.Bitmap(_srgb_to_linear(obj.texture)), "raw": True,
+                    "filter_type": "bilinear", "wrap_mode": "repeat"}
+        else:
+            rgb = obj.color if obj.color is not None else (0.5, 0.5, 0.5)
+            refl = {"type": "rgb", "value": [float(c) for c in rgb]}
+        return mi.load_dict({"type": "diffuse", "reflectance": refl})
+
+    def set_poses(self, poses: Mapping[int, np.ndarray]) -> None:
+        """Place the actors: actor id -> T_world_object [4, 4]; actors left out keep their last pose.
+
+        Call with this scene's variant active (:func:`mitsuba_variant`).
+        """
+        import drjit as dr
+
+        mi = sys.modules["mitsuba"]
+        unknown = set(poses) - set(self.actor_ids)
+        if unknown:
+            raise ValueError(f"poses given for unknown actor ids {sorted(unknown)}; known: {self.actor_ids}")
+        changed = False
+        for part in self._parts:
+            T = poses.get(part.actor_id)
+            if T is None:
+                continue
+            T = np.asarray(T, dtype=np.float64)
+            if T.shape != (4, 4):
+                raise ValueError(f"pose of actor {part.actor_id} must be [4, 4], got {T.shape}")
+            if np.array_equal(T, part.pose):
+                continue
+            v = (part.local_vertices @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+            self._params[part.key] = dr.ravel(mi.Point3f(v[:, 0], v[:, 1], v[:, 2]))
+            part.pose = T.copy()
+            changed = True
+        if changed:
+            self._params.update()
+
+
 class CameraRenderer:
     """Renders :class:`CameraFrame`s of a fixed set of objects seen from a moving camera.
 
@@ -199,52 +292,9 @@ class CameraRenderer:
         self.spp = int(spp)
         self.seed = int(seed)
         self.lighting = lighting or Lighting()
-        self.actor_ids = sorted({o.actor_id for o in objects})
-        with mitsuba_variant() as mi:
-            import drjit as dr
-
-            self._parts: list[_Part] = []
-            shapes: dict[str, object] = {}
-            # objects that share a texture array (or a colour) share one BSDF: a surface
-            # interaction dispatches over the distinct BSDFs, so a city of hundreds of
-            # buildings in a few textures shades as fast as a street
-            bsdfs: dict[object, object] = {}
-            for i, obj in enumerate(objects):
-                name = f"obj{i}"
-                verts, faces, uv = mesh_uv(obj.mesh, obj.texture_tile_m)
-                mesh = mi.Mesh(name, vertex_count=len(verts), face_count=len(faces), has_vertex_normals=False,
-                               has_vertex_texcoords=True)
-                key = ("tex", id(obj.texture)) if obj.texture is not None else ("rgb", obj.color)
-                if key not in bsdfs:
-                    bsdfs[key] = self._bsdf(mi, obj)
-                mesh.set_bsdf(bsdfs[key])
-                p = mi.traverse(mesh)
-                v = verts.astype(np.float32)
-                f = faces.astype(np.uint32)
-                uv32 = uv.astype(np.float32)
-                p["vertex_positions"] = dr.ravel(mi.Point3f(v[:, 0], v[:, 1], v[:, 2]))
-                p["faces"] = dr.ravel(mi.Vector3u(f[:, 0], f[:, 1], f[:, 2]))
-                p["vertex_texcoords"] = dr.ravel(mi.Point2f(uv32[:, 0], uv32[:, 1]))
-                p.update()
-                shapes[name] = mesh
-                self._parts.append(_Part(obj.actor_id, f"{name}.vertex_positions", verts))
-            self._scene = mi.load_dict({"type": "scene", **shapes})
-            self._params = mi.traverse(self._scene)
-            # A ShapePtr holds the shape's registry index; map that index to our actor id.
-            reg = np.asarray(dr.reinterpret_array(mi.UInt32, self._scene.shapes_dr()), dtype=np.int64)
-            self._registry_to_actor = np.full(int(reg.max(initial=0)) + 1, BACKGROUND_ID, dtype=np.int32)
-            for r, shape in zip(reg, self._scene.shapes(), strict=True):
-                self._registry_to_actor[r] = self._parts[int(shape.id().removeprefix("obj"))].actor_id
-
-    @staticmethod
-    def _bsdf(mi, obj: RenderObject):
-        if obj.texture is not None:
-            refl = {"type": "bitmap", "bitmap": mi.Bitmap(_srgb_to_linear(obj.texture)), "raw": True,
-                    "filter_type": "bilinear", "wrap_mode": "repeat"}
-        else:
-            rgb = obj.color if obj.color is not None else (0.5, 0.5, 0.5)
-            refl = {"type": "rgb", "value": [float(c) for c in rgb]}
-        return mi.load_dict({"type": "diffuse", "reflectance": refl})
+        self.visual = VisualScene(objects)
+        self.actor_ids = self.visual.actor_ids
+        self._scene = self.visual.scene
 
     # --- per frame -----------------------------------------------------------------------
 
@@ -268,33 +318,10 @@ class CameraRenderer:
             raise ValueError(f"T_world_camera must be [4, 4], got {T_world_camera.shape}")
         T_world_cv = T_world_camera @ T_camera_cv
         with mitsuba_variant() as mi:
-            self._set_poses(mi, poses or {})
+            self.visual.set_poses(poses or {})
             depth, ids = self._render_depth_id(mi, T_world_cv)
             rgb = self._render_rgb(mi, T_world_cv, frame_index)
         return CameraFrame(rgb=rgb, depth_m=depth, instance_id=ids)
-
-    def _set_poses(self, mi, poses: Mapping[int, np.ndarray]) -> None:
-        import drjit as dr
-
-        unknown = set(poses) - set(self.actor_ids)
-        if unknown:
-            raise ValueError(f"poses given for unknown actor ids {sorted(unknown)}; known: {self.actor_ids}")
-        changed = False
-        for part in self._parts:
-            T = poses.get(part.actor_id)
-            if T is None:
-                continue
-            T = np.asarray(T, dtype=np.float64)
-            if T.shape != (4, 4):
-                raise ValueError(f"pose of actor {part.actor_id} must be [4, 4], got {T.shape}")
-            if np.array_equal(T, part.pose):
-                continue
-            v = (part.local_vertices @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
-            self._params[part.key] = dr.ravel(mi.Point3f(v[:, 0], v[:, 1], v[:, 2]))
-            part.pose = T.copy()
-            changed = True
-        if changed:
-            self._params.update()
 
     def _rays(self, mi, T_world_cv: np.ndarray, spp: int, rng_seed: int | None):
         """Camera rays for every pixel, ``spp`` per pixel, lanes ordered (pixel, sample); and |d_cv| for z = 1.
@@ -341,7 +368,7 @@ class CameraRenderer:
         valid = np.asarray(hit, dtype=bool)
         depth = np.asarray(z, dtype=np.float32)
         reg = np.asarray(reg, dtype=np.int64)
-        ids = np.where(valid, self._registry_to_actor[reg], BACKGROUND_ID).astype(np.int32)
+        ids = self.visual.actor_of(reg, valid)
         return depth.reshape(k.height, k.width), ids.reshape(k.height, k.width)
 
     def _render_rgb(self, mi, T_world_cv: np.ndarray, frame_index: int) -> np.ndarray:

@@ -43,6 +43,7 @@ from simtest.scenario.rig import (
     ActorConfig,
     CameraConfig,
     ImuConfig,
+    LidarConfig,
     MotionConfig,
     MotionKind,
     TrafficConfig,
@@ -52,6 +53,7 @@ from simtest.scenario.rig import (
     read_actor,
     read_camera,
     read_imu,
+    read_lidar,
     read_motion,
     read_position,
     read_traffic,
@@ -163,6 +165,7 @@ class Scenario:
     ego: MotionConfig = MotionConfig(MotionKind.FIXED)
     camera: CameraConfig | None = None
     imu: ImuConfig | None = None
+    lidar: LidarConfig | None = None
     actors: tuple[ActorConfig, ...] = ()
     traffic: TrafficConfig | None = None
 
@@ -285,6 +288,12 @@ def load_scene(path: str | Path) -> Scenario:
             if duration_s * imu.rate_hz > L.MAX_IMU_SAMPLES:
                 imu_t.fail(f"{duration_s:g} s at {imu.rate_hz:g} Hz are {duration_s * imu.rate_hz:.0f} IMU "
                            f"samples, more than the limit of {L.MAX_IMU_SAMPLES}; lower rate_hz", "rate_hz")
+        if sensors.has("lidar"):
+            lidar_t = sensors.table("lidar")
+            rig_kw["lidar"] = lidar = read_lidar(lidar_t, path.parent)
+            if duration_s * lidar.rate_hz > L.MAX_FRAMES:
+                lidar_t.fail(f"{duration_s:g} s at {lidar.rate_hz:g} Hz are {duration_s * lidar.rate_hz:.0f} LiDAR "
+                             f"scans, more than the limit of {L.MAX_FRAMES}; lower rate_hz", "rate_hz")
         tables_done = [ego_t, sensors]
     else:
         # a radar on its own: it is the ego, mounted at the ego's origin

@@ -10,6 +10,7 @@
     [sensors.radar]   preset, position_m, rpy_deg      (mount in the ego frame)
     [sensors.camera]  position_m, rpy_deg, rate_hz, width, height, hfov_deg, spp
     [sensors.imu]     position_m, rpy_deg, rate_hz, preset
+    [sensors.lidar]   position_m, rpy_deg, preset, rate_hz   (a spinning LiDAR, docs/lidar.md)
 
     [traffic]         env_id, duration_s, config = { ... highway-env config ... }
     [[actors]]        name, kind = car | truck | cyclist | pedestrian, a motion as for [ego],
@@ -89,6 +90,16 @@ class ImuConfig:
     rpy_rad: tuple[float, float, float]
     rate_hz: float = 200.0
     preset: str = "consumer"
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """A spinning LiDAR's mount in the ego frame, its preset (a name or a resolved ``.toml`` path) and turn rate."""
+
+    position_m: tuple[float, float, float]
+    rpy_rad: tuple[float, float, float]
+    preset: str = "vlp16"
+    rate_hz: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -246,6 +257,27 @@ def read_imu(t: Table, base_dir: Path | None = None) -> ImuConfig:
         load_preset(c.preset)
     except ScenarioError as exc:
         t.fail(str(exc), "preset")
+    t.done()
+    return c
+
+
+def read_lidar(t: Table, base_dir: Path | None = None) -> LidarConfig:
+    """The LiDAR mount, preset and turn rate (the preset's when not given); the preset is loaded here so that a bad
+    one fails at load time. A preset given as a ``.toml`` path is relative to the scene file (``base_dir``) and is
+    stored resolved.
+    """
+    from simtest.lidar.presets import MAX_RATE_HZ, load_preset
+
+    position, rpy = read_position(t), _rpy(t)
+    name = t.str("preset", "vlp16")
+    if name.endswith(".toml") and base_dir is not None:
+        name = str((base_dir / name).resolve())
+    try:
+        preset = load_preset(name)
+    except ScenarioError as exc:
+        t.fail(str(exc), "preset")
+    c = LidarConfig(position_m=position, rpy_rad=rpy, preset=name,
+                    rate_hz=t.float("rate_hz", preset.rate_hz, positive=True, max=MAX_RATE_HZ, unit="Hz"))
     t.done()
     return c
 

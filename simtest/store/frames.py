@@ -42,3 +42,28 @@ class TruthStream:
     T_world_object: np.ndarray  # [T, n, 4, 4]
     v_world_object: np.ndarray  # [T, n, 3]
     w_world_object: np.ndarray  # [T, n, 3]
+
+
+@dataclass(frozen=True)
+class LidarScanData:
+    """One LiDAR scan (a turn of the head) read from a store; N points.
+
+    Measurements: ``xyz_m`` [N, 3] float32 in the LiDAR frame at each point's firing time (not
+    motion-compensated), ``intensity`` [N], ``beam`` [N] int16 (0 the lowest laser), ``time_offset_s``
+    [N] after ``time_s``. Truth (None when read with ``truth=False``): ``object_id`` [N] int32 (the
+    camera's instance ids, exact), ``xyz_world_m`` [N, 3] the exact hit points, ``incidence_deg``
+    and ``reflectivity`` [N].
+    """
+
+    index: int
+    time_s: float
+    T_world_lidar: np.ndarray   # [4, 4] at time_s (exact)
+    T_ego_lidar: np.ndarray     # [4, 4] mount
+    xyz_m: np.ndarray
+    intensity: np.ndarray
+    beam: np.ndarray
+    time_offset_s: np.ndarray
+    object_id: np.ndarray | None = None
+    xyz_world_m: np.ndarray | None = None
+    incidence_deg: np.ndarray | None = None
+    reflectivity: np.ndarray | None = None

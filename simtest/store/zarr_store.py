@@ -12,6 +12,10 @@
       camera/time_s [Fc], T_world_camera [Fc,4,4], rgb [Fc,H,W,3] uint8, depth_m [Fc,H,W] float32
              (optical z; inf where nothing is hit), instance_id [Fc,H,W] int32 (-1 none)
       imu/time_s [N], gyro_radps, accel_mps2 (+ _true and _bias twins) [N,3]   (IMU frame)
+      lidar/time_s [S], T_world_lidar [S,4,4]    (only with [sensors.lidar]; a scan's start and the pose then)
+      lidar/points/f000012/xyz_m [N,3] float32, intensity [N] float32, beam [N] int16, time_offset_s [N] float32
+                  ragged measured points of scan 12, LiDAR frame at each point's firing time
+      truth/lidar_points/f000012/object_id [N] int32, xyz_world_m [N,3] float64, incidence_deg, reflectivity [N]
       truth/<stream>/time_s, T_world_ego, v_world_ego, w_world_ego, T_world_object [T,n,4,4],
                   v_world_object, w_world_object [T,n,3]   at every timestamp of each stream
 
@@ -65,9 +69,13 @@ __all__ = ["FORMAT", "FORMAT_VERSION", "SequenceReader", "SequenceWriter", "open
 
 _CELL_FIELDS = ("energy_real_w", "energy_multipath_w", "multipath_fraction", "dominant_object")
 _RECORD_NAME = re.compile(r"^(\d{6})\.json$")
-_RAGGED = re.compile(r"^truth/paths/f(\d{6})/[^/]+$")
+_RAGGED = re.compile(r"^(truth/paths|lidar/points|truth/lidar_points)/f(\d{6})/[^/]+$")
+#: groups of ragged per-frame arrays (one subgroup fNNNNNN per frame) and the stream whose records cover them
+_RAGGED_GROUPS = {"truth/paths": "radar", "lidar/points": "lidar", "truth/lidar_points": "lidar"}
 #: groups of per-frame arrays (first axis = frame) and the stream whose records cover them
-_FRAME_GROUPS = {"radar": "radar", "truth/cells": "radar", "camera": "camera"}
+_FRAME_GROUPS = {"radar": "radar", "truth/cells": "radar", "camera": "camera", "lidar": "lidar"}
+#: streams written frame by frame, as the manifest's ``frames_complete`` counts them (lidar only where present)
+_FRAME_STREAMS = ("radar", "camera")
 _VERIFY: contextvars.ContextVar[bool] = contextvars.ContextVar("simtest_store_verify", default=True)
 
 
@@ -195,9 +203,17 @@ class SequenceWriter:
         self.declare("truth/cells/dominant_object", (F, R, D), "int16", -1)
         self.group.require_group("truth").require_group("paths")
 
+    def declare_lidar(self, n_scans: int) -> None:
+        """The per-scan arrays of the LiDAR stream (its points are ragged, written whole per scan)."""
+        self.declare("lidar/time_s", (n_scans,), "float64", np.nan)
+        self.declare("lidar/T_world_lidar", (n_scans, 4, 4), "float64", np.nan)
+        self.group.require_group("lidar").require_group("points")
+        self.group.require_group("truth").require_group("lidar_points")
+
     # -- records -----------------------------------------------------------------------
     def _write_manifest(self) -> None:
-        self.manifest["frames_complete"] = {s: len(self.done(s)) for s in ("radar", "camera")}
+        streams = _FRAME_STREAMS + (("lidar",) if "lidar" in self.manifest.get("streams", {}) else ())
+        self.manifest["frames_complete"] = {s: len(self.done(s)) for s in streams}
         write_manifest(self.root, self.manifest)
 
     def done(self, stream: str) -> set[int]:
@@ -255,6 +271,21 @@ class SequenceWriter:
                          {"time_s": frame.time_s, "n_paths": int(len(frame.paths.range_m)),
                           "timings_s": frame.timings_s})
 
+    def write_lidar_scan(self, scan) -> None:
+        """Write one :class:`~simtest.lidar.simulator.LidarScan`: its points and their truth, record last."""
+        from simtest.lidar.simulator import POINT_FIELDS, POINT_TRUTH_FIELDS
+
+        i = scan.index
+        arrays = {"lidar/time_s": np.float64(scan.time_s),
+                  "lidar/T_world_lidar": np.asarray(scan.T_world_lidar, dtype=np.float64)}
+        ragged = {f"lidar/points/f{i:06d}/{n}": getattr(scan, n) for n in POINT_FIELDS}
+        ragged |= {f"truth/lidar_points/f{i:06d}/{n}": getattr(scan, n) for n in POINT_TRUTH_FIELDS}
+        t = scan.timings_s or {}
+        self.write_frame("lidar", i, arrays, ragged,
+                         {"time_s": scan.time_s, "n_points": scan.n_points, "n_rays": int(t.get("rays", 0)),
+                          "n_dropped": int(t.get("dropped", 0)),
+                          "timings_s": {k: v for k, v in t.items() if k in ("total", "ray_cast")}})
+
     def close(self) -> None:
         self._write_manifest()
 
@@ -264,7 +295,7 @@ def _owner(path: str) -> tuple[str, int | None, bool]:
     ragged path truth belongs to one radar frame; other arrays to a stream written whole (stream '')."""
     m = _RAGGED.match(path)
     if m:
-        return "radar", int(m.group(1)), False
+        return _RAGGED_GROUPS[m.group(1)], int(m.group(2)), False
     group = path.rsplit("/", 1)[0]
     if group in _FRAME_GROUPS:
         return _FRAME_GROUPS[group], None, True
@@ -505,6 +536,25 @@ class SequenceReader:
         for i in self.complete_frames("camera"):
             yield self.camera(i)
 
+    # -- lidar ---------------------------------------------------------------------------
+    def lidar(self, index: int, truth: bool = True):
+        """LiDAR scan ``index`` as a :class:`~simtest.store.frames.LidarScanData`; with ``truth`` False its
+        truth fields (object ids, exact points) stay None and no truth array is read."""
+        from simtest.lidar.simulator import POINT_FIELDS, POINT_TRUTH_FIELDS
+        from simtest.store.frames import LidarScanData
+
+        kw = {n: self.array(f"lidar/points/f{index:06d}/{n}") for n in POINT_FIELDS}
+        if truth:
+            kw |= {n: self.array(f"truth/lidar_points/f{index:06d}/{n}") for n in POINT_TRUTH_FIELDS}
+        return LidarScanData(index=index, time_s=float(self.array("lidar/time_s", index)),
+                             T_world_lidar=self.array("lidar/T_world_lidar", index),
+                             T_ego_lidar=np.asarray(self.manifest["lidar"]["T_ego_lidar"], dtype=np.float64), **kw)
+
+    def lidar_scans(self, truth: bool = True):
+        """Yield every complete LiDAR scan (:meth:`lidar`)."""
+        for i in self.complete_frames("lidar"):
+            yield self.lidar(i, truth=truth)
+
 
 #: the dB values a stored map may hold (the writer's floor is -300 dBW); beyond, the powers ``10 ** (dB / 10)``
 #: the methods compute overflow (past 3082 dB) and a frame would silently mark nothing
@@ -678,14 +728,15 @@ def _expected_arrays(reader: SequenceReader) -> set[str]:
                 rec = reader.record(i, stream)
                 expected |= set(rec["arrays"]) | set(rec["ragged"])
         expected |= set(_frame_arrays(reader, stream))
-    paths = reader.root / "data.zarr" / "truth" / "paths"
-    count = reader.streams.get("radar")
-    if paths.is_dir() and isinstance(count, int):
-        done = set(reader.complete_frames("radar"))
-        for d in paths.iterdir():
-            m = re.fullmatch(r"f(\d{6})", d.name)
-            if m and int(m.group(1)) < count and int(m.group(1)) not in done and d.is_dir():
-                expected |= {f"truth/paths/{d.name}/{a.name}" for a in d.iterdir() if a.is_dir()}
+    for group, stream in _RAGGED_GROUPS.items():
+        paths = reader.root / "data.zarr" / group
+        count = reader.streams.get(stream)
+        if paths.is_dir() and isinstance(count, int):
+            done = set(reader.complete_frames(stream))
+            for d in paths.iterdir():
+                m = re.fullmatch(r"f(\d{6})", d.name)
+                if m and int(m.group(1)) < count and int(m.group(1)) not in done and d.is_dir():
+                    expected |= {f"{group}/{d.name}/{a.name}" for a in d.iterdir() if a.is_dir()}
     return expected
 
 
