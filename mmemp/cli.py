@@ -3,6 +3,10 @@
 Heavy modules (numpy, scipy, zarr, matplotlib) load inside the commands, so ``mmemp --help`` is
 instant. Bad input of any kind -- arguments, stores, points directories -- ends in one
 ``error: ...`` line on stderr and exit status 2; anything else is a bug and keeps its traceback.
+
+The parser, that error handling and the printed table are :mod:`mmemp.command`'s: each stage in
+:data:`COMMAND_MODULES` gets the sub-command parser through its ``add_commands`` and runs on its own
+through :mod:`mmemp.command` too, so no stage imports this module.
 """
 
 from __future__ import annotations
@@ -11,20 +15,14 @@ import argparse
 import importlib
 import shutil
 import sys
-from collections.abc import Sequence
 from pathlib import Path
 
+from mmemp.command import command_line, run
+from mmemp.command import print_table as _print_table
 from mmemp.errors import MmempError
 
 #: CFAR kinds by their CLI names (the values of ``mmemp.baselines.cfar.CfarKind``)
 METHODS = ("ca-cfar", "os-cfar")
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse whose usage errors become MmempError (one line, exit 2) instead of a usage dump."""
-
-    def error(self, message: str):  # type: ignore[override]
-        raise MmempError(f"{self.prog}: {message}")
 
 
 def _pair(text: str) -> tuple[int, int]:
@@ -44,13 +42,6 @@ def _fmt(x, spec: str = ".3f", none: str = "-") -> str:
 
 def _pct(fraction: float | None) -> str:
     return _fmt(None if fraction is None else 100 * fraction, ".1f")
-
-
-def _print_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
-    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(header)]
-    print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
 
 
 # -- baseline ---------------------------------------------------------------------------------------
@@ -143,14 +134,7 @@ COMMAND_MODULES: tuple[str, ...] = ("mmemp.recon.cli", "mmemp.models.cli", "mmem
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="mmemp", description="mmEMP on simulated sequences: baselines, metrics, reports. Every "
-                 "array read from a store is checked, on first access, against the SHA-256 its frame's record "
-                 "holds: a damaged frame ends in one error line naming the frame and the array.")
-    ap.add_argument("--no-verify", action="store_true",
-                    help="before the command (`mmemp --no-verify CMD ...`): skip the digest check of store "
-                         "arrays, for speed; damage on disk then goes unnoticed (run `simtest verify DATA` first)")
-    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
+    ap, sub = command_line()
     p = sub.add_parser("baseline", help="CFAR + FFT-angle point clouds of every radar frame (or a threshold sweep)",
                        description="CFAR on the channel-integrated RDM, FFT beamforming, labels from the cell "
                                    "truth. Writes a points directory (NNNNNN.npz per frame + points.json).")
@@ -201,22 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from simtest.errors import SimtestError
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        args = build_parser().parse_args(argv)
-        args.argv = argv  # recorded by stages that log their own command (training)
-        from simtest.store import verification
-
-        with verification(not args.no_verify):
-            return args.func(args)
-    except (MmempError, SimtestError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    """Run ``mmemp`` on ``argv`` (default ``sys.argv[1:]``): :func:`mmemp.command.run` of :func:`build_parser`."""
+    return run(build_parser, argv)
 
 
 if __name__ == "__main__":

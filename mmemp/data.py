@@ -14,7 +14,7 @@ for the ``cube`` feature set, its per-channel RD cube:
   and any Doppler (same transmitter, no TDM phase); noise gives about ``1 / sqrt(pairs)``; a cell
   mixing returns from several directions gives less.
 
-Labels are [R, D] bool matrices (:mod:`mmemp.models.labels`), stored as float32 0/1.
+Labels are [R, D] bool matrices (:mod:`mmemp.recon.labels`), stored as float32 0/1.
 
 Everything is loaded into memory once (500 default-preset frames with the ``cube`` set take
 about 70 MB), so an epoch reads no files.
@@ -33,7 +33,7 @@ import torch
 from torch.utils.data import Dataset
 
 from mmemp.errors import MmempError
-from mmemp.models.labels import LabelSource, label_matrix, stored_source
+from mmemp.recon.labels import LabelSource, label_matrix, stored_source
 
 if TYPE_CHECKING:
     from simtest.radar.presets import RadarPreset

@@ -5,7 +5,7 @@ reads it strictly (unknown keys, a bad split name or study, a duplicate name, a 
 file: one :class:`SplitError` line naming the file and the key) and gives each sequence
 
 * its scene document: the scene file as simulated, i.e. an ego-moving radar + IMU drive made by
-  :func:`mmemp.refine.scenes.ego_variant` where the entry has an ``ego`` table, else the scene
+  :func:`mmemp.scenes.ego_variant` where the entry has an ``ego`` table, else the scene
   file itself with the entry's seed and frame count applied;
 * its **scene hash**: the sha256 that ``simtest generate`` records as ``scene_sha256`` in the
   store manifest (:attr:`simtest.scenario.loader.Scenario.sha256`, the hash of the scene file's
@@ -107,7 +107,7 @@ def family_of(scene: str | Path) -> str:
 
 @dataclass(frozen=True)
 class EgoDrive:
-    """The :func:`~mmemp.refine.scenes.ego_variant` keywords of an ego drive; SI units, world frame."""
+    """The :func:`~mmemp.scenes.ego_variant` keywords of an ego drive; SI units, world frame."""
 
     speed_mps: float
     start_xy_m: tuple[float, float] = (0.0, 0.0)
@@ -143,7 +143,7 @@ class Sequence:
         sequence is its scene file itself (its seed and frames go on the command line)."""
         if self.ego is None:
             return self.scene
-        from mmemp.refine.scenes import ego_variant
+        from mmemp.scenes import ego_variant
 
         e = self.ego
         return ego_variant(self.scene, Path(directory) / f"{self.name}.toml", e.speed_mps, frames=self.frames,

@@ -211,8 +211,8 @@ def export_mmemp(data: str | Path, out: str | Path, labels: str = "truth", *, db
     import scipy.io
 
     from mmemp.labels import read_label
-    from mmemp.models.labels import LabelSource, label_matrix, stored_source
     from mmemp.pipeline.points import progress_bar
+    from mmemp.recon.labels import LabelSource, label_matrix, stored_source
     from simtest.store import open_sequence
 
     out = Path(out)

@@ -240,16 +240,12 @@ def add_commands(subparsers) -> None:
     e.set_defaults(func=_cmd_enhance)
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # type: ignore[override]
-        raise MmempError(f"{self.prog}: {message}")
-
-
 def main(argv: list[str] | None = None) -> int:
-    """Same as ``mmemp``: these commands are registered there (``python -m mmemp.models.cli`` keeps working)."""
-    from mmemp.cli import main as mmemp_main
+    """``train generator`` and ``enhance`` on their own (``python -m mmemp.models.cli ...``): as under ``mmemp``,
+    with only this stage's commands registered."""
+    from mmemp.command import command_line, run
 
-    return mmemp_main(argv)
+    return run(lambda: command_line(add_commands)[0], argv)
 
 
 if __name__ == "__main__":

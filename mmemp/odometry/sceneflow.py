@@ -334,7 +334,7 @@ def train_flow(data: list[str | Path], *, epochs: int = 40, seed: int = 0, pseud
     import torch
     from tqdm import tqdm
 
-    from mmemp.refine.sequence import load_sequence
+    from mmemp.odometry.sequence import load_sequence
 
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)

@@ -6,18 +6,13 @@ alone (``python -m mmemp.recon.cli reconstruct DATA``). Heavy imports happen ins
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
+from mmemp.command import print_table
 from mmemp.errors import MmempError
 
 VARIANT_NAMES = ("paper-literal", "paper-rays", "const-velocity", "ground-plane")
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # type: ignore[override]
-        raise MmempError(f"{self.prog}: {message}")
 
 
 def add_commands(subparsers) -> None:
@@ -62,13 +57,6 @@ def summary_rows(ev: dict) -> tuple[list[str], list[list[str]]]:
                      f"{m['objects_ok']}/{m['objects']}" if m["objects"] else "-", _fmt(m["label_iou_truth"]),
                      _fmt(m["label_recall_truth"]), _fmt(m["dyn_cell_recall"]), _fmt(m["dyn_cell_precision"])])
     return header, rows
-
-
-def print_table(header, rows) -> None:
-    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(header)]
-    print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
 
 
 def cmd_reconstruct(args) -> int:
@@ -131,10 +119,11 @@ def cmd_reconstruct(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Same as ``mmemp``: ``reconstruct`` is registered there (``python -m mmemp.recon.cli`` keeps working)."""
-    from mmemp.cli import main as mmemp_main
+    """``reconstruct`` on its own (``python -m mmemp.recon.cli reconstruct DATA``): as under ``mmemp``, with
+    only this stage's command registered."""
+    from mmemp.command import command_line, run
 
-    return mmemp_main(argv)
+    return run(lambda: command_line(add_commands)[0], argv)
 
 
 if __name__ == "__main__":

@@ -119,10 +119,10 @@ def add_commands(subparsers) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Same as ``mmemp``: ``refine`` and ``odometry`` are registered there."""
-    from mmemp.cli import main as mmemp_main
+    """``refine`` and ``odometry`` on their own: as under ``mmemp``, with only this stage's commands registered."""
+    from mmemp.command import command_line, run
 
-    return mmemp_main(argv)
+    return run(lambda: command_line(add_commands)[0], argv)
 
 
 if __name__ == "__main__":
