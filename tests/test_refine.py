@@ -454,10 +454,13 @@ def test_regress_gate_passes_on_itself_fails_on_a_worse_cloud_and_refuses_other_
     # a 1 dB threshold floods the cloud with noise: clutter and distances regress
     assert mmemp_main(["regress", str(store), "--points", str(bad), "--baseline", str(base), "-q"]) == 1
     captured = capsys.readouterr()
-    assert "clutter_per_frame" in captured.err and "REGRESSED" in captured.out
-    # another ground truth is refused, not compared
+    assert "clutter_per_frame" in captured.err and captured.out == ""  # -q: the verdict on stderr, no table
+    assert mmemp_main(["regress", str(store), "--points", str(bad), "--baseline", str(base)]) == 1
+    assert "REGRESSED" in capsys.readouterr().out
+    # another ground truth (digest and fingerprint both off) is refused, not compared
     doc = json.loads(base.read_text())
     doc["truth_digest"] = "0" * 64
+    doc["fingerprint"]["per_frame"][0]["path_power_w"] *= 1.01
     base.write_text(json.dumps(doc))
     assert mmemp_main(["regress", str(store), "--points", str(good), "--baseline", str(base), "-q"]) == 2
     assert "recorded on another sequence" in capsys.readouterr().err
