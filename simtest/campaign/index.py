@@ -36,7 +36,7 @@ SPLITS = ("train", "validation", "test")
 
 _HEADER = ("format", "campaign", "campaign_file", "campaign_sha256")
 _STRING_COLUMNS = ("name", "store", "split", "status", "base", "spec_scene", "scene_file", "scene_sha256",
-                   "truth_digest", "store_digest", "error", "values_json")
+                   "truth_digest", "store_digest", "error", "values_json", "family", "static_world_hash")
 _FIX = "rerun `simtest campaign CAMPAIGN.toml -o DIR --resume` to rewrite it"
 
 

@@ -41,8 +41,9 @@ def run_sequence(scene_file: str, out: str, threads: int = 1, backend: str = "ll
     ``threads`` is: their reductions round differently with another thread count, and a store
     must not depend on how many workers made it. The synthesis NUFFTs take ``threads`` too
     (``SIMTEST_THREADS``): their bits do not depend on the thread count (``simtest/radar/synthesis.py``,
-    ``tests/test_synthesis.py``), so a worker uses its share of the cores and no more. ``backend``: Dr.Jit's ``llvm`` (CPU) or ``cuda`` (the task's GPU);
-    stores made on another backend round differently, so their digests are not comparable.
+    ``tests/test_synthesis.py``), so a worker uses its share of the cores and no more. ``backend``: Dr.Jit's
+    ``llvm`` (CPU) or ``cuda`` (the task's GPU); stores made on another backend round differently, so their digests
+    are not comparable.
     """
     from threadpoolctl import threadpool_limits
 
@@ -90,7 +91,7 @@ def write_scenes(campaign: Campaign, out: Path) -> dict[str, dict]:
     for q in campaign.sequences:
         scene = out / "scenes" / f"{q.name}.toml"
         data = write_variant(bases[q.base], q.values, q.frames, q.name, scene,
-                             f"{campaign.source}: sequence {q.name}")
+                             f"{campaign.source}: sequence {q.name}", q.geometry)
         rows[q.name] = {"name": q.name, "store": q.name, "spec": q.to_dict(), "split": q.split,
                         "scene_file": str(scene), "scene_sha256": hashlib.sha256(data).hexdigest(),
                         "status": "pending"}
@@ -98,9 +99,14 @@ def write_scenes(campaign: Campaign, out: Path) -> dict[str, dict]:
 
 
 def check_scenes(campaign: Campaign, rows: dict[str, dict], warn: bool = True) -> None:
-    """Load every written scene with the scene loader; its first error names the campaign and sequence."""
+    """Load every written scene with the scene loader; its first error names the campaign and sequence.
+
+    Each row gets the scene's geometry ``family`` and ``static_world_hash`` (:mod:`simtest.campaign.geometry`,
+    what ``mmemp/split.py`` computes for the written file).
+    """
     import warnings
 
+    from simtest.campaign.geometry import family_of, static_world_hash
     from simtest.scenario import ScenarioWarning, load_scene
 
     with warnings.catch_warnings():
@@ -108,9 +114,11 @@ def check_scenes(campaign: Campaign, rows: dict[str, dict], warn: bool = True) -
             warnings.simplefilter("ignore", ScenarioWarning)
         for name, row in rows.items():
             try:
-                load_scene(row["scene_file"])
+                scenario = load_scene(row["scene_file"])
             except ScenarioError as exc:
                 raise ScenarioError(f"{campaign.source}: sequence {name}: {exc}") from None
+            row["family"] = family_of(row["scene_file"])
+            row["static_world_hash"] = static_world_hash(scenario.objects)
 
 
 def _finished(out: Path, row: dict | None) -> bool:
@@ -166,7 +174,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, address: str | None = N
     for name, row in rows.items():
         prev = old.get(name)
         if _finished(out, prev) and prev.get("scene_sha256") == row["scene_sha256"]:
-            rows[name] = prev
+            rows[name] = {**prev, "family": row["family"], "static_world_hash": row["static_world_hash"]}
         else:
             todo.append(name)
     _write_index(out, campaign, rows)

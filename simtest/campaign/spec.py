@@ -14,15 +14,25 @@ changes the name (and store) of exactly the sequences it enters, and nothing els
 from __future__ import annotations
 
 import enum
+import fnmatch
 import hashlib
 import itertools
 import json
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from simtest.campaign.geometry import (
+    GEOMETRY_STREAM,
+    MAX_INSTANCES,
+    MAX_OBJECT_SHIFT_M,
+    Vary,
+    draw_instance,
+    static_objects,
+)
 from simtest.config import NAME_RE, Table, read_toml_bytes
 from simtest.errors import ScenarioError
 from simtest.scenario import limits as L
@@ -69,6 +79,7 @@ KEYS: dict[str, Key] = {
     "radar_height_m": Key("float", 0.0, MAX_MOUNT_HEIGHT_M, "m"),
     "radar_yaw_deg": Key("float", -180.0, 180.0, "deg"),
     "radar_pitch_deg": Key("float", -90.0, 90.0, "deg"),
+    "start_offset_s": Key("float", 0.0, L.MAX_DURATION_S, "s"),
 }
 VARIED = tuple(KEYS)
 
@@ -87,8 +98,14 @@ SPLITS = ("train", "validation", "test")
 
 @dataclass(frozen=True)
 class Base:
+    """A ``[[base]]``: its scene, and optionally its own frame count and draw count and its geometry instances."""
+
     name: str
     scene: Path  # absolute
+    frames: int | None = None       # None: the campaign's
+    draws: int | None = None        # None: the [random] draws
+    instances: int = 0              # 0: the base scene's own geometry, no instance header
+    vary: tuple[Vary, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -101,10 +118,14 @@ class SequenceSpec:
     frames: int | None
     values: dict[str, Any] = field(default_factory=dict)
     split: str = "train"
+    geometry: dict[str, Any] | None = None  # {"instance": k, "objects": edits} of a base with instances
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "base": self.base, "scene": self.scene, "frames": self.frames,
-                "values": self.values, "split": self.split}
+        out = {"name": self.name, "base": self.base, "scene": self.scene, "frames": self.frames,
+               "values": self.values, "split": self.split}
+        if self.geometry is not None:
+            out["geometry"] = self.geometry
+        return out
 
 
 @dataclass(frozen=True)
@@ -201,8 +222,11 @@ def _read_random(t: Table) -> tuple[int, list[_Draw]]:
     return count, _read_keys(t, _read_draw)
 
 
-def _spec_name(base: str, frames: int | None, values: dict[str, Any]) -> str:
-    text = json.dumps({"base": base, "frames": frames, "values": values}, sort_keys=True)
+def _spec_name(base: str, frames: int | None, values: dict[str, Any], geometry: dict[str, Any] | None = None) -> str:
+    spec: dict[str, Any] = {"base": base, "frames": frames, "values": values}
+    if geometry is not None:
+        spec["geometry"] = geometry
+    text = json.dumps(spec, sort_keys=True)
     return f"{base[:48]}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
 
 
@@ -243,7 +267,7 @@ def _assign_splits(top: Table, seqs: list[SequenceSpec], bases: tuple[Base, ...]
             if rule is SplitRule.EXPLICIT:
                 s.fail(f"sequence {q.name!r} is in no split; list it under train, validation or test")
             split = "train"
-        out.append(SequenceSpec(q.name, q.base, q.scene, q.frames, q.values, split))
+        out.append(SequenceSpec(q.name, q.base, q.scene, q.frames, q.values, split, q.geometry))
     return out
 
 
@@ -261,6 +285,61 @@ def _check_base_scene(bt: Table, scene: Path, rel: str) -> None:
         listed = ", ".join(tables[:-1]) + " or " + tables[-1] if len(tables) > 1 else tables[0]
         bt.fail(f"{rel!r} is not a scene file: it has no {listed} table; "
                 "give a scene file (scenes/*.toml)", "scene")
+
+
+def _read_vary(vt: Table, statics: list[str], rel: str) -> Vary:
+    """One ``[[base.vary]]`` table, its patterns checked against the base scene's static objects."""
+    from simtest.scenario.materials import itu_ranges_ghz
+
+    raw = vt.raw("objects")
+    if not isinstance(raw, list) or not raw or not all(isinstance(p, str) and p for p in raw):
+        vt.fail("must be a non-empty list of object names or patterns (e.g. [\"desk_*\"])", "objects")
+    for p in raw:
+        if not any(fnmatch.fnmatchcase(n, p) for n in statics):
+            vt.fail(f"{p!r} matches no static object of {rel!r} (static objects: {', '.join(statics[:8])}"
+                    f"{', ...' if len(statics) > 8 else ''})", "objects")
+    offset = None
+    if vt.has("offset_m"):
+        offset = tuple(vt.vec("offset_m", 3))
+        for i, d in enumerate(offset):
+            if not 0.0 <= d <= MAX_OBJECT_SHIFT_M:
+                vt.fail(f"component {i} is {d:g} m; each must lie in [0, {MAX_OBJECT_SHIFT_M:g}] m (a shift drawn "
+                        "in +- it)", "offset_m")
+    yaw = vt.float("yaw_deg", min=0.0, max=180.0, unit="deg") if vt.has("yaw_deg") else None
+    materials: tuple[str, ...] = ()
+    if vt.has("materials"):
+        known = itu_ranges_ghz()
+        materials = tuple(_values_list(vt, "materials", lambda tt, k: tt.str(k, choices=tuple(sorted(known)))
+                                       if known else tt.str(k)))
+    scattering = None
+    if vt.has("scattering"):
+        st = vt.table("scattering")
+        lo, hi = st.float("min", min=0.0, max=1.0), st.float("max", min=0.0, max=1.0)
+        if hi < lo:
+            st.fail(f"max ({hi:g}) must be >= min ({lo:g})", "max")
+        st.done()
+        scattering = (lo, hi)
+    keep = vt.float("keep", min=0.0, max=1.0) if vt.has("keep") else None
+    vt.done()
+    if offset is None and yaw is None and not materials and scattering is None and keep is None:
+        vt.fail("varies nothing; give offset_m, yaw_deg, materials, scattering or keep")
+    return Vary(tuple(raw), offset, yaw, materials, scattering, keep)
+
+
+def _read_base_geometry(bt: Table, scene: Path, rel: str) -> tuple[int, tuple[Vary, ...]]:
+    """``instances`` and the ``[[base.vary]]`` tables of a ``[[base]]``."""
+    instances = bt.int("instances", 0, min=0, max=MAX_INSTANCES)
+    varies: tuple[Vary, ...] = ()
+    if bt.has("vary"):
+        doc, _ = read_toml_bytes(scene)
+        statics = static_objects(doc)
+        varies = tuple(_read_vary(vt, statics, rel) for vt in bt.tables("vary", max_count=100))
+        if not instances:
+            bt.fail("[[base.vary]] needs instances = N (how many geometry instances to draw)", "instances")
+    if instances > 1 and not varies:
+        bt.fail(f"instances = {instances} without [[base.vary]] would repeat one geometry; add a [[base.vary]] table "
+                "or set instances = 1", "instances")
+    return instances, varies
 
 
 def load_campaign(path: str | Path) -> Campaign:
@@ -283,32 +362,45 @@ def load_campaign(path: str | Path) -> Campaign:
         bname = bt.name("name", scene.stem)
         if any(b.name == bname for b, _ in bases):
             bt.fail(f"base name {bname!r} is used twice; give each [[base]] its own name", "name")
+        bframes = bt.int("frames", None, min=1, max=L.MAX_FRAMES) if bt.has("frames") else None
+        bdraws = bt.int("draws", None, min=1, max=MAX_SEQUENCES) if bt.has("draws") else None
+        instances, varies = _read_base_geometry(bt, scene, rel)
         bt.done()
-        bases.append((Base(bname, scene), rel))
+        bases.append((Base(bname, scene, bframes, bdraws, instances, varies), rel))
     if not bases:
         top.fail("needs at least one [[base]] with scene = \"...\"")
     axes = _read_grid(top.table("grid"))
     n_draws, draws = _read_random(top.table("random")) if top.has("random") else (1, [])
     grid = list(itertools.product(*[v for _, v in axes]))
-    total = len(bases) * len(grid) * n_draws
+    total = sum(len(grid) * (b.draws or n_draws) * max(1, b.instances) for b, _ in bases)
     if total > MAX_SEQUENCES:
         top.fail(f"expands to {total} sequences, more than the limit of {MAX_SEQUENCES}")
     seqs: list[SequenceSpec] = []
     seen: dict[str, int] = {}
     for bi, (base, rel) in enumerate(bases):
-        for gi, point in enumerate(grid):
-            for di in range(n_draws):
-                rng = np.random.default_rng([seed, bi, gi, di])
-                values = dict(zip([k for k, _ in axes], point))
-                for d in draws:
-                    values[d.key] = d.sample(rng)
-                values = {k: values[k] for k in sorted(values)}
-                qname = _spec_name(base.name, frames, values)
-                if qname in seen:
-                    top.fail(f"sequences {seen[qname]} and {len(seqs)} of base {base.name!r} are identical "
-                             f"({json.dumps(values)}); remove the repeated grid value or draw")
-                seen[qname] = len(seqs)
-                seqs.append(SequenceSpec(qname, base.name, rel, frames, values))
+        bframes = base.frames or frames
+        b_draws = base.draws or n_draws
+        if base.instances:
+            with open(base.scene, "rb") as fh:
+                statics = static_objects(tomllib.load(fh))
+        for ki in range(max(1, base.instances)):
+            geometry = None
+            if base.instances:
+                edits = draw_instance(base.vary, statics, np.random.default_rng([seed, bi, GEOMETRY_STREAM, ki + 1]))
+                geometry = {"instance": ki + 1, "objects": edits}
+            for gi, point in enumerate(grid):
+                for di in range(b_draws):
+                    rng = np.random.default_rng([seed, bi, gi, ki * b_draws + di])
+                    values = dict(zip([k for k, _ in axes], point))
+                    for d in draws:
+                        values[d.key] = d.sample(rng)
+                    values = {k: values[k] for k in sorted(values)}
+                    qname = _spec_name(base.name, bframes, values, geometry)
+                    if qname in seen:
+                        top.fail(f"sequences {seen[qname]} and {len(seqs)} of base {base.name!r} are identical "
+                                 f"({json.dumps(values)}); remove the repeated grid value or draw")
+                    seen[qname] = len(seqs)
+                    seqs.append(SequenceSpec(qname, base.name, rel, bframes, values, geometry=geometry))
     top_keys_done = _assign_splits(top, seqs, tuple(b for b, _ in bases))
     top.done()
     return Campaign(name, description, seed, path, hashlib.sha256(raw).hexdigest(), tuple(b for b, _ in bases),

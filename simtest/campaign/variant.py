@@ -24,10 +24,16 @@ What each varied key does to the base scene's TOML document:
   and radio model, ``simtest/world/scenario_world.py``).
 * ``traffic_vehicles``, ``traffic_density``: highway-env's ``vehicles_count`` and
   ``vehicles_density`` in ``[traffic] config`` (a scene with traffic only).
+* ``start_offset_s``: added to ``[frames] start_s`` (the frames start later along every path:
+  another stretch of the same drive).
 * ``actor_speed_scale``: multiplies ``velocity_mps`` of every moving object and of
   constant-velocity actors, and ``speeds_mps`` of waypoint actors.
 * ``scattering.NAME``: the ``scattering_coefficient`` in [0, 1] of the object or actor
   named NAME, or of every object and actor whose material is NAME.
+* a geometry instance (a base with ``instances``, :mod:`simtest.campaign.geometry`): its drawn
+  offsets, turns, materials, scattering coefficients and removals of static objects, applied last;
+  the written file then opens with ``# Variant K of scenes/FAMILY.toml``, which names its geometry
+  family for ``mmemp/split.py``.
 
 The written file is then loaded by :func:`simtest.scenario.load_scene`, so every value is
 checked by the scene loader itself; its SHA-256 is the store manifest's ``scene_sha256``.
@@ -46,6 +52,7 @@ from typing import Any
 
 import tomli_w
 
+from simtest.campaign.geometry import apply_geometry, family_of
 from simtest.errors import ScenarioError
 
 
@@ -195,8 +202,8 @@ def _scattering(doc: dict[str, Any], name: str, value: float, where: str) -> Non
 
 
 def variant_document(base_scene: Path, values: dict[str, Any], frames: int | None, name: str,
-                     where: str) -> dict[str, Any]:
-    """The TOML document of the base scene with ``values`` applied (see the module doc)."""
+                     where: str, geometry: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The TOML document of the base scene with ``values`` and a geometry instance's edits applied (module doc)."""
     with open(base_scene, "rb") as fh:
         doc = copy.deepcopy(tomllib.load(fh))
     doc["scene"]["name"] = name
@@ -204,6 +211,9 @@ def variant_document(base_scene: Path, values: dict[str, Any], frames: int | Non
         doc["scene"]["seed"] = int(values["seed"])
     if frames is not None:
         doc["frames"]["count"] = int(frames)
+    if "start_offset_s" in values:
+        start = float(doc["frames"].get("start_s", 0.0)) + float(values["start_offset_s"])
+        doc["frames"]["start_s"] = round(start, 9) + 0.0
     if any(k in values for k in _RIG_KEYS):
         _rig(doc)
     if "ego_heading_deg" in values:
@@ -229,19 +239,24 @@ def variant_document(base_scene: Path, values: dict[str, Any], frames: int | Non
     for key, v in values.items():
         if key.startswith("scattering."):
             _scattering(doc, key.split(".", 1)[1], v, where)
+    if geometry is not None:
+        apply_geometry(doc, geometry["objects"])
     return doc
 
 
 def write_variant(base_scene: Path, values: dict[str, Any], frames: int | None, name: str, out: Path,
-                  where: str) -> bytes:
+                  where: str, geometry: dict[str, Any] | None = None) -> bytes:
     """Write the sequence's scene file ``out``; returns its bytes (their SHA-256 is the scene hash)."""
-    doc = variant_document(base_scene, values, frames, name, where)
+    doc = variant_document(base_scene, values, frames, name, where, geometry)
     out.parent.mkdir(parents=True, exist_ok=True)
     for t in doc.get("objects", []):
         if t.get("shape") == "mesh" and "file" in t:
             mesh = (base_scene.parent / t["file"]).resolve()
             t["file"] = os.path.relpath(mesh, out.parent.resolve())
     data = tomli_w.dumps(doc).encode()
+    if geometry is not None:
+        data = (f"# Variant {int(geometry['instance'])} of scenes/{family_of(base_scene)}.toml "
+                f"(geometry instance of campaign sequence {name})\n").encode() + data
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_bytes(data)
     os.replace(tmp, out)
