@@ -2,9 +2,9 @@
 
     python benchmarks/fingerprint_spread.py [--width 4] [--stores A B] [--out DIR]
 
-Simulates the gate's urban_crossing store (``ci/scene.toml``) twice, in fresh processes: with the
-host's Dr.Jit vector width and with ``SIMTEST_LLVM_VECTOR_WIDTH=--width`` (the arithmetic of another
-CPU), or takes two given stores. Prints, per fingerprint figure (:mod:`simtest.fingerprint`), the
+Simulates each of the gate's stores (``ci/scene.toml``, ``ci/cascade.toml``) twice, in fresh
+processes: with the host's Dr.Jit vector width and with ``SIMTEST_LLVM_VECTOR_WIDTH=--width`` (the
+arithmetic of another CPU), or takes two given stores. Prints, per fingerprint figure (:mod:`simtest.fingerprint`), the
 largest change over the frames, its tolerance and their ratio; the tolerances in
 ``simtest.fingerprint`` were set at about 10 times these changes. Last line:
 ``digest_differs=B worst_ratio=R worst_figure=NAME``; a ratio of 1 or more means the fingerprint
@@ -25,11 +25,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def _simulate(out: Path, width: str | None) -> None:
+def _simulate(out: Path, width: str | None, case: str) -> None:
     env = {k: v for k, v in os.environ.items() if k != "SIMTEST_LLVM_VECTOR_WIDTH"}
     if width:
         env["SIMTEST_LLVM_VECTOR_WIDTH"] = width
-    code = f"from mmemp.regress import build_project_store; build_project_store({str(out)!r})"
+    code = ("from mmemp.regress import PROJECT_CASES, build_project_store; "
+            f"build_project_store({str(out)!r}, PROJECT_CASES[{case!r}].scene)")
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, check=True)
 
 
@@ -60,22 +61,30 @@ def main() -> int:
     ap.add_argument("--stores", nargs=2, metavar=("A", "B"), help="compare two stores instead of simulating")
     ap.add_argument("--out", help="work folder (default: a temporary one)")
     args = ap.parse_args()
+    from mmemp.regress import PROJECT_CASES
+
+    docs = {}
     with tempfile.TemporaryDirectory(prefix="fp_spread_") as tmp:
         if args.stores:
-            a, b = (Path(s) for s in args.stores)
+            docs["given"] = spread(*(Path(s) for s in args.stores))
         else:
             work = Path(args.out) if args.out else Path(tmp)
-            a, b = work / "host", work / f"width{args.width}"
-            _simulate(a, None)
-            _simulate(b, args.width)
-        doc = spread(a, b)
-    for name, r in doc["figures"].items():
-        print(f"{name:<32} max change {r['max_change']:.3g}  ratio to tolerance {r['max_ratio_to_tolerance']:.3f}")
+            for case in PROJECT_CASES:
+                a, b = work / case / "host", work / case / f"width{args.width}"
+                _simulate(a, None, case)
+                _simulate(b, args.width, case)
+                docs[case] = spread(a, b)
+    worst = ("", "", 0.0)
+    for case, doc in docs.items():
+        for name, r in doc["figures"].items():
+            print(f"{case:<15} {name:<32} max change {r['max_change']:.3g}  "
+                  f"ratio to tolerance {r['max_ratio_to_tolerance']:.3f}")
+            if r["max_ratio_to_tolerance"] >= worst[2]:
+                worst = (case, name, r["max_ratio_to_tolerance"])
     (ROOT / "benchmarks" / "results").mkdir(exist_ok=True)
-    (ROOT / "benchmarks" / "results" / "fingerprint_spread.json").write_text(json.dumps(doc, indent=1) + "\n")
-    worst = max(doc["figures"].items(), key=lambda kv: kv[1]["max_ratio_to_tolerance"])
-    print(f"digest_differs={doc['digest_a'] != doc['digest_b']} worst_ratio={worst[1]['max_ratio_to_tolerance']:.3f} "
-          f"worst_figure={worst[0]}")
+    (ROOT / "benchmarks" / "results" / "fingerprint_spread.json").write_text(json.dumps(docs, indent=1) + "\n")
+    differs = all(d["digest_a"] != d["digest_b"] for d in docs.values())
+    print(f"digest_differs={differs} worst_ratio={worst[2]:.3f} worst_figure={worst[0]}/{worst[1]}")
     return 0
 
 

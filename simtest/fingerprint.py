@@ -12,8 +12,9 @@ touched), cells per dominant object, path power and its power-weighted range and
 cell energies (real, multipath), the RD cube's energy, RDM quantiles, and the truth-stream poses.
 Each is compared within a tolerance set from what another build measurably does to it
 (``python benchmarks/fingerprint_spread.py``: the CI store of ``ci/scene.toml`` under Dr.Jit vector
-width 4 against the host's, the largest change over its 8 frames in brackets). The worst figure
-uses 0.35 of its tolerance (paths per bounce count: 13 paths in one bin), the others 0.18 or less:
+width 4 against the host's, the largest change over its frames in brackets; the cascade store of
+``ci/cascade.toml`` likewise). The worst figure uses 0.35 of its tolerance (paths per bounce count: 13
+paths in one bin), the others 0.18 or less:
 
 * counts, ``rel_count`` 1 % (at least 3): a ray that grazes an edge hits or misses by float32
   rounding, and a diffuse ray sampled near a shadow boundary finds a path or not (up to 16 paths of
@@ -24,8 +25,10 @@ uses 0.35 of its tolerance (paths per bounce count: 13 paths in one bin), the ot
 * RD-cube energy, ``rel_cube`` 1e-2: coherent sums whose phases carry the path delay's float32
   rounding (~1e-7 of ~1e-7 s, at 77 GHz a few mrad), so the cross terms of strong returns move
   (1.0e-3);
-* RDM median and 90th percentile, ``abs_db_floor`` 0.05 dB (noise-dominated cells: 7e-3 dB); 99th
-  percentile and maximum, ``abs_db_peak`` 1 dB (cells where strong paths cancel: 0.12 dB);
+* RDM median, ``abs_db_floor`` 0.05 dB (noise-dominated cells: 1e-3 dB, 4e-3 dB on the cascade
+  store); 90th and 99th percentiles and the maximum, ``abs_db_peak`` 1 dB (cells where strong paths
+  add or cancel: p99 0.11 dB; on the cascade store of ``ci/cascade.toml``, whose TX->RX coupling and
+  static returns fill a tenth of the map, p90 0.074 dB);
 * truth-stream poses (float64 numpy on both sides), ``rel_pose`` 1e-9.
 
 An exact integer figure would make the fingerprint another digest: the measurement above shows the
@@ -67,7 +70,7 @@ FIGURES: dict[str, tuple[str, str | None]] = {
     "cell_energy_multipath_w": ("rel", "rel_energy"),
     "rd_cube_energy": ("rel", "rel_cube"),
     "rdm_db_p50": ("abs", "abs_db_floor"),
-    "rdm_db_p90": ("abs", "abs_db_floor"),
+    "rdm_db_p90": ("abs", "abs_db_peak"),
     "rdm_db_p99": ("abs", "abs_db_peak"),
     "rdm_db_max": ("abs", "abs_db_peak"),
 }
