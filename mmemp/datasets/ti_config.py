@@ -468,7 +468,8 @@ def read_cfg(path: str | Path) -> ChirpConfig:
     txStartTime us numAdcSamples digOutSampleRate ksps hpfCorner1 hpfCorner2 rxGain``; ``chirpCfg
     startIdx endIdx profileId startFreqVar freqSlopeVar idleTimeVar adcStartTimeVar txMask``; ``frameCfg
     chirpStartIdx chirpEndIdx numLoops numFrames framePeriodicity ms triggerSelect triggerDelay``
-    (loops before frames, unlike Studio's FrameConfig).
+    (loops before frames, unlike Studio's FrameConfig). ``adcbufCfg``'s sampleSwap orders I and Q in the
+    device's ADC buffer, not in the LVDS stream the DCA1000 records, so it is not taken as an IQ swap.
     """
     path = Path(path)
     cmds: dict[str, list[tuple[int, list[str]]]] = {}
@@ -517,7 +518,6 @@ def read_cfg(path: str | Path) -> ChirpConfig:
         args = args[1:] if len(args) >= 5 else args
         if _int(args[0], where) == 1:
             raise DatasetError(f"{where}: real ADC buffer format; this reader takes complex captures")
-        iq_swap = bool(_int(args[1], f"{where} sampleSwap"))
     return ChirpConfig(
         source=str(path), start_freq_hz=_num(prof[1], pw) * 1e9, idle_time_s=_num(prof[2], pw) * 1e-6,
         adc_start_time_s=_num(prof[3], pw) * 1e-6, ramp_end_time_s=_num(prof[4], pw) * 1e-6,
