@@ -194,11 +194,17 @@ def _capture_aware(store_func, folder_func=None):
     """Run ``store_func`` on a store, ``folder_func`` (default ``store_func``) on a frame folder, within --preset."""
     def run(args) -> int:
         from mmemp.datasets import Layout, detect_layout
+        from mmemp.datasets.base import DatasetError
         from mmemp.datasets.ti_raw import use_preset
 
         preset = getattr(args, "preset", None)
         with use_preset(preset):
-            is_folder = Path(args.data).is_dir() and detect_layout(args.data) is not Layout.STORE
+            try:
+                is_folder = Path(args.data).is_dir() and detect_layout(args.data) is not Layout.STORE
+            except DatasetError:
+                if preset is not None:
+                    raise
+                is_folder = False  # no known layout: the store reader says what a store lacks
             if preset is not None and not is_folder:
                 raise MmempError(f"--preset goes with a capture folder; {args.data} is a store (its preset is its own)")
             if is_folder and folder_func is not None:
