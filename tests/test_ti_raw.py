@@ -257,7 +257,7 @@ def test_real_frames_iq_orientation_and_signed_codes():
     pos, neg = spec[1:n // 2].sum(), spec[n // 2 + 1:].sum()
     assert 10 * np.log10(pos / neg) > 2.0                             # measured 3.6 dB
     # the board's TX->RX leakage, a tiny positive delay, sits in the first bins, not in their mirrors
-    assert 10 * np.log10(spec[1:4].sum() / spec[n - 3:].sum()) > 6.0  # measured 11 dB
+    assert 10 * np.log10(spec[1:4].sum() / spec[n - 3:].sum()) > 6.0  # measured 12.2 dB
     f = r.frame(0)
     assert f.rd_cube.shape == (8, 128, 128)
 
