@@ -11,8 +11,9 @@ difference of the loss (rays traced again) at the start point, and ends with
 the CPU seconds too; Y: the largest |fitted - hidden| / |hidden| over the parameters, the
 coupling in dBm). Goals X <= 5, Y <= 0.10 (coupling within 1 dB).
 Usage:
-    python benchmarks/calibrate.py [--frames N] [--iterations N] [--rays N] [-o OUT]
-(defaults: 1 frame, 50 iterations, the scene's rays, OUT = reports/calibrate/recovery).
+    python benchmarks/calibrate.py [--frames N] [--iterations N] [--rays N] [-o OUT | --write-report]
+(defaults: 1 frame, 50 iterations, the scene's rays, OUT a scratch folder under /tmp; --write-report
+writes the committed report's folder, reports/calibrate/recovery, and nothing else touches tracked files).
 """
 
 from __future__ import annotations
@@ -81,10 +82,19 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=1)
     ap.add_argument("--iterations", type=int, default=50)
     ap.add_argument("--rays", type=int)
-    ap.add_argument("-o", "--output", default=str(Path(__file__).resolve().parents[1] / "reports" / "calibrate"
-                                                  / "recovery"))
+    out = ap.add_mutually_exclusive_group()
+    out.add_argument("-o", "--output", help="output folder (default: a new scratch folder under /tmp)")
+    out.add_argument("--write-report", action="store_true",
+                     help="write reports/calibrate/recovery (the committed report's figures)")
     a = ap.parse_args()
-    s = recovery(a.frames, a.iterations, a.rays, Path(a.output))
+    if a.write_report:
+        target = Path(__file__).resolve().parents[1] / "reports" / "calibrate" / "recovery"
+    else:
+        import tempfile
+
+        target = Path(a.output) if a.output else Path(tempfile.mkdtemp(prefix="calibrate_recovery_"))
+    print(f"writing {target}")
+    s = recovery(a.frames, a.iterations, a.rays, target)
     print(json.dumps({k: s[k] for k in ("hidden", "fitted", "relative_error", "coupling_error_db", "iter_cpu_s",
                                         "gradient_check")}, indent=1))
     print(f"iter_s={s['iter_s']:.2f} max_rel_err={s['max_rel_err']:.4f}")
