@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from mmemp.errors import MmempError
-from mmemp.studies.common import PAPER_TABLE_I, moving_coverage
+from mmemp.studies.common import PAPER_TABLE_I, fmt, fmt_p, metrics_path, moving_coverage
 
 __all__ = ["PAPER_TABLE_I", "RECIPE_KEYS", "add_commands", "run", "run_ablation", "write"]
 
@@ -130,10 +130,6 @@ def run_ablation(data: str | Path, models: dict[str, str | Path], out_dir: str |
     return result
 
 
-def _fmt(x, spec: str) -> str:
-    return "-" if x is None else format(x, spec)
-
-
 def write_report(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
     """``ablation.json``, ``ablation.md`` and ``ablation.png`` of a :func:`run_ablation` result."""
     import matplotlib
@@ -158,10 +154,10 @@ def write_report(doc: dict[str, Any], out_dir: str | Path) -> list[Path]:
     for r in doc["rows"]:
         marks = r.get("marks")
         lost = None if not marks or marks.get("real_lost") is None else 100 * marks["real_lost"]
-        mk = "-" if not marks else (f"{_fmt(marks.get('precision'), '.2f')} / {_fmt(marks.get('recall'), '.2f')} / "
-                                    f"{_fmt(lost, '.1f')} %")
+        mk = "-" if not marks else (f"{fmt(marks.get('precision'), '.2f')} / {fmt(marks.get('recall'), '.2f')} / "
+                                    f"{fmt(lost, '.1f')} %")
         ref = f"{r['rule']} ({r['rule_threshold']:.3g})" if r["refinement"] else "none"
-        L.append(f"| {r['model']} | {ref} | " + " | ".join(_fmt(r.get(k), f) for k, _, f in COLUMNS) + f" | {mk} |")
+        L.append(f"| {r['model']} | {ref} | " + " | ".join(fmt(r.get(k), f) for k, _, f in COLUMNS) + f" | {mk} |")
     L += ["", "The paper's Table I (real data, stereo-camera truth, its own RPCDL; not comparable in absolute "
           "terms):", "", "| labels | refinement | RPCDL % | Chamfer m | mod. Hausdorff m |", "|---|---|---:|---:|---:|"]
     for r in doc["paper_table_i"]:
@@ -273,7 +269,7 @@ def _scores(store: Path, pdir: Path, delta_m: float) -> dict[str, dict[str, Any]
 
     out = {}
     for truth in TRUTHS:
-        saved = pdir / ("metrics.json" if truth == "radar" else f"metrics_{truth}.json")
+        saved = metrics_path(pdir, truth)
         if _newer(saved, pdir / "points.json") and json.loads(saved.read_text()).get("delta_m") == delta_m:
             doc = json.loads(saved.read_text())
         else:
@@ -499,10 +495,6 @@ def _table_row(results: dict, store: str, method: str, refined: bool, truth: str
                  == (store, method, refined, truth)), None)
 
 
-def _p(p: float | None) -> str:
-    return "-" if p is None else (f"{p:.1e}" if p < 1e-3 else f"{p:.3f}")
-
-
 def write(results: dict[str, Any], recipe) -> None:
     """``ablation.json``, ``ablation.png`` and ``README.md`` (protocol first) into ``recipe.report_dir``."""
     import matplotlib
@@ -510,7 +502,7 @@ def write(results: dict[str, Any], recipe) -> None:
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from mmemp.studies.common import fmt_ci, fmt_mean_std, fmt_p, protocol_header, write_report_files
+    from mmemp.studies.common import fmt_ci, fmt_mean_std, protocol_header, write_report_files
 
     out = recipe.report_dir
     timings = {k: results.pop(k) for k in ("timings_s", "wall_s", "build") if k in results}
@@ -528,7 +520,7 @@ def write(results: dict[str, Any], recipe) -> None:
                ("Labels", f"{', '.join(results['labels']['sources'])}; DVIR = the `{results['labels']['dvir_variant']}`"
                 " reconstruction, conventional = static triangulation (`mmemp reconstruct`, drifting VIO stand-in)"),
                ("Generator thresholds", f"chosen on validation (best cell F1 against the run's own labels): {thr}"),
-               ("Refinement", f"rule `{rule['rule']}` at {_fmt(rule['threshold'], '.3g')} with `{rule['transforms']}` "
+               ("Refinement", f"rule `{rule['rule']}` at {fmt(rule['threshold'], '.3g')} with `{rule['transforms']}` "
                 "alignment (the shipped classifier's validation operating point); CFAR at its default Pfa"),
                ("Wall time", "in `timings.json` beside this page (no check compares it)"),
                ("Code version", _version(results))])
@@ -577,14 +569,14 @@ def write(results: dict[str, Any], recipe) -> None:
         seeds = " / ".join(str(v) for v in t["n_seeds"].values())
         L.append(f"| {t['claim']} | {t['truth']} | {t['metric']} | {format(t['delta'], '+' + sp)} "
                  f"{fmt_ci(t['ci'], sp)} | {t['n_drives']} | {seeds} | {t['n_frames']} | {fmt_p(t['p_holm'])} | "
-                 f"{_fmt(t['mde'], sp)} | {t['verdict']} | {fmt_p(t.get('frame_level_p'))} |")
+                 f"{fmt(t['mde'], sp)} | {t['verdict']} | {fmt_p(t.get('frame_level_p'))} |")
     L += ["", "## Reading", ""] + _reading(results) + ["", "![Table I under both truths](ablation.png)", "",
           "## Models", "", "| model | labels | seed | threshold | validation F1 | validation AP |",
           "|---|---|---:|---:|---:|---:|"]
     for k, m in results["models"].items():
         v = m.get("validation") or {}
         L.append(f"| {k} | {m['labels']} | {m['seed']} | {m['threshold']:.2f} | "
-                 f"{_fmt(v.get('f1'), '.3f')} | {_fmt(v.get('ap'), '.3f')} |")
+                 f"{fmt(v.get('f1'), '.3f')} | {fmt(v.get('ap'), '.3f')} |")
     L.append("")
     (out / "README.md").write_text("\n".join(L))
 
@@ -632,8 +624,9 @@ def _reading(results: dict[str, Any]) -> list[str]:
             ts = {t["metric"]: t for t in results["tests"] if (t["claim"], t["truth"]) == (claim, truth)}
             v = ts.get("rpcdl_pct", {}).get("verdict")
             holds[truth] = v is not None and verdict_kind(v) == HOLDS
-            parts.append(f"{truth} truth: RPCDL {ts['rpcdl_pct']['verdict']} (Holm p {_p(ts['rpcdl_pct']['p_holm'])}), "
-                         f"Chamfer {ts['chamfer_m']['verdict']} (Holm p {_p(ts['chamfer_m']['p_holm'])})")
+            parts.append(f"{truth} truth: RPCDL {ts['rpcdl_pct']['verdict']} "
+                         f"(Holm p {fmt_p(ts['rpcdl_pct']['p_holm'])}), "
+                         f"Chamfer {ts['chamfer_m']['verdict']} (Holm p {fmt_p(ts['chamfer_m']['p_holm'])})")
         where = {(True, True): "under both truths", (True, False): "under the paper's protocol only (camera "
                  "truth) and vanishes under exact truth", (False, True): "under exact truth only",
                  (False, False): "under neither truth"}[(holds["camera"], holds["radar"])]

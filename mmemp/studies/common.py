@@ -243,6 +243,16 @@ def mean_std(values: Sequence[float | None]) -> dict[str, Any]:
     return {"mean": m, "std": s, "n": len(v), "values": list(values)}
 
 
+def fmt(x: Any, spec: str = ".1f") -> str:
+    """``x`` in ``spec``, ``"-"`` for None."""
+    return "-" if x is None else format(x, spec)
+
+
+def metrics_path(points: Path, truth: str) -> Path:
+    """Where ``mmemp evaluate`` saves a points directory's figures against ``truth`` (``radar`` or ``camera``)."""
+    return points / ("metrics.json" if truth == "radar" else f"metrics_{truth}.json")
+
+
 def fmt_mean_std(ms: dict[str, Any] | None, spec: str = ".1f") -> str:
     """``"12.3 ± 0.4"`` (``"12.3"`` for one value, ``"-"`` for none)."""
     if not ms or ms.get("mean") is None:

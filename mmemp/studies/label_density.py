@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mmemp.errors import MmempError
+from mmemp.studies.common import fmt, fmt_mean_std, metrics_path
 
 if TYPE_CHECKING:
     from mmemp.studies.recipe import Recipe
@@ -354,12 +355,11 @@ def train_run(run_dir: Path, config, train: list[Path], val: list[Path], source:
 
 
 def _metrics(points: Path, protocol: str) -> dict[str, Any]:
-    return json.loads((points / ("metrics.json" if protocol == "radar" else f"metrics_{protocol}.json")).read_text())
+    return json.loads(metrics_path(points, protocol).read_text())
 
 
 def _evaluated(points: Path) -> bool:
-    return (points / "points.json").exists() and all(
-        (points / ("metrics.json" if p == "radar" else f"metrics_{p}.json")).exists() for p in PROTOCOLS)
+    return (points / "points.json").exists() and all(metrics_path(points, p).exists() for p in PROTOCOLS)
 
 
 def score(store: Path, points: Path, delta_m: float) -> dict[str, dict[str, Any]]:
@@ -566,16 +566,6 @@ def _x_of(results: dict[str, Any], name: str) -> float | None:
     return results["labels"][name]["fit"]["labelled_per_frame"]
 
 
-def _fmt(x: Any, spec: str = ".1f") -> str:
-    return "-" if x is None else format(x, spec)
-
-
-def _pm(cell: dict[str, Any], spec: str) -> str:
-    if cell["mean"] is None:
-        return "-"
-    return _fmt(cell["mean"], spec) + ("" if cell["std"] is None else f" ± {cell['std']:{spec}}")
-
-
 def _draw(results: dict[str, Any], path: Path) -> None:
     import matplotlib
 
@@ -698,9 +688,9 @@ def answer(results: dict[str, Any]) -> list[str]:
                   if (c["reference"], c["truth"], c["metric"]) == (ref, p, "rpcdl_pct")}
             shown = [n for n in levels if n in cs and verdict_kind(cs[n]["verdict"]) == HOLDS]
             lines.append(f"- truth = {p}, against {ref.upper()} (RPCDL): " + "; ".join(
-                f"{n} ({_fmt(_x_of(results, n), '.0f')}/frame): {cs[n]['verdict']}, {cs[n]['delta']:+.1f} "
+                f"{n} ({fmt(_x_of(results, n), '.0f')}/frame): {cs[n]['verdict']}, {cs[n]['delta']:+.1f} "
                 f"[{cs[n]['ci'][0]:+.1f}, {cs[n]['ci'][1]:+.1f}]" for n in levels if n in cs)
-                + (f". Lowest density shown to beat it: {_fmt(_x_of(results, shown[0]), '.0f')} labelled points/frame."
+                + (f". Lowest density shown to beat it: {fmt(_x_of(results, shown[0]), '.0f')} labelled points/frame."
                    if shown else ". No density is shown to beat it."))
     return lines
 
@@ -763,13 +753,13 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
         f, t = L[lv["name"]]["fit"], L[lv["name"]]["test"]
         knobs = ", ".join(f"{k} {v}" for k, v in lv["tracker"].items()) or "defaults"
         md.append(f"| {lv['name']} | {knobs} | {', '.join(map(str, lv['seeds']))} | "
-                  f"{_fmt(f['points_per_frame'], '.0f')} | {_fmt(f['labelled_per_frame'], '.0f')} | "
-                  f"{_fmt(f['cells_per_frame'], '.0f')} | "
-                  f"{_fmt(f['precision'], '.2f')} | {_fmt(f['recall'], '.2f')} | "
-                  f"{_fmt(t['labelled_per_frame'], '.0f')} |")
+                  f"{fmt(f['points_per_frame'], '.0f')} | {fmt(f['labelled_per_frame'], '.0f')} | "
+                  f"{fmt(f['cells_per_frame'], '.0f')} | "
+                  f"{fmt(f['precision'], '.2f')} | {fmt(f['recall'], '.2f')} | "
+                  f"{fmt(t['labelled_per_frame'], '.0f')} |")
     f = L[TRUTH]["fit"]
     md += [f"| truth | cell truth | {', '.join(map(str, results['truth_seeds']))} | - | - | "
-           f"{_fmt(f['cells_per_frame'], '.0f')} | 1.00 | 1.00 | - |", ""]
+           f"{fmt(f['cells_per_frame'], '.0f')} | 1.00 | 1.00 | - |", ""]
     md += ["## Training (validation cells against each run's own labels)", "",
            "| labels | seed | best epoch | threshold | val F1 | val AP | train s |",
            "|---|---:|---:|---:|---:|---:|---:|"]
@@ -786,16 +776,17 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
                "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for kind in CFAR_KINDS:
             c, r = doc["methods"][kind]["camera"], doc["methods"][kind]["radar"]
-            md.append(f"| {kind.upper()}, Pfa 1e-4 | - | {_fmt(r['points_per_frame'], '.0f')} | "
-                      f"{_fmt(r['clutter_per_frame'], '.0f')} | "
-                      + " | ".join(_fmt(x[m], ".1f" if m == "rpcdl_pct" else ".2f") for x in (c, r) for m in METRICS)
+            md.append(f"| {kind.upper()}, Pfa 1e-4 | - | {fmt(r['points_per_frame'], '.0f')} | "
+                      f"{fmt(r['clutter_per_frame'], '.0f')} | "
+                      + " | ".join(fmt(x[m], ".1f" if m == "rpcdl_pct" else ".2f") for x in (c, r) for m in METRICS)
                       + " |")
         for name in levels + [TRUTH]:
             c, r = doc["methods"][name]["camera"], doc["methods"][name]["radar"]
             x = _x_of(results, name) if name != TRUTH else None
-            md.append(f"| generator, {name} labels ({c['rpcdl_pct']['n']} seeds) | {_fmt(x, '.0f')} | "
-                      f"{_pm(r['points_per_frame'], '.0f')} | {_pm(r['clutter_per_frame'], '.0f')} | "
-                      + " | ".join(_pm(y[m], ".1f" if m == "rpcdl_pct" else ".2f") for y in (c, r) for m in METRICS)
+            md.append(f"| generator, {name} labels ({c['rpcdl_pct']['n']} seeds) | {fmt(x, '.0f')} | "
+                      f"{fmt_mean_std(r['points_per_frame'], '.0f')} | {fmt_mean_std(r['clutter_per_frame'], '.0f')} | "
+                      + " | ".join(fmt_mean_std(y[m], ".1f" if m == "rpcdl_pct" else ".2f") for y in (c, r)
+                                   for m in METRICS)
                       + " |")
         md += ["", "Superseded per-frame Wilcoxon against CA-CFAR on this drive alone (median difference generator − "
                "CFAR; frames better / worse; p): frames are not independent, so these p are no evidence; the "
@@ -808,8 +799,8 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
                 for m in METRICS:
                     t = doc["tests"][name]["ca-cfar"][p][m]
                     mark = ""
-                    cells.append(f"{_fmt(t['median_diff'], '+.2f')} ({t['frames_better']}/{t['frames_worse']}; "
-                                 f"p {_fmt(t['p'], '.2g')}){mark}")
+                    cells.append(f"{fmt(t['median_diff'], '+.2f')} ({t['frames_better']}/{t['frames_worse']}; "
+                                 f"p {fmt(t['p'], '.2g')}){mark}")
                 md.append(f"| {name} | {p} | " + " | ".join(cells) + " |")
         md.append("")
     md += ["## VI labels against truth labels, and the trend with density", "",
@@ -817,7 +808,7 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
            "in brackets, the paired per-frame test of that level against the generator trained on truth "
            "labels (median difference VI − truth; p).", ""]
     for store, doc in results["test"].items():
-        md += [f"{store}:", "", "| truth | figure | " + " | ".join(f"{n} ({_fmt(_x_of(results, n), '.0f')})"
+        md += [f"{store}:", "", "| truth | figure | " + " | ".join(f"{n} ({fmt(_x_of(results, n), '.0f')})"
                                                                 for n in levels) + " | truth labels |",
                "|---|---|" + "---|" * (len(levels) + 1)]
         for p in PROTOCOLS:
@@ -826,10 +817,10 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
                 cells = []
                 for n in levels:
                     t = doc["tests"][n][TRUTH][p][m]
-                    cells.append(f"{_fmt(doc['methods'][n][p][m]['mean'], spec)} ({_fmt(t['median_diff'], '+.2f')}; "
-                                 f"p {_fmt(t['p'], '.2g')})")
+                    cells.append(f"{fmt(doc['methods'][n][p][m]['mean'], spec)} ({fmt(t['median_diff'], '+.2f')}; "
+                                 f"p {fmt(t['p'], '.2g')})")
                 md.append(f"| {p} | {label} | " + " | ".join(cells) + f" | "
-                          f"{_pm(doc['methods'][TRUTH][p][m], spec)} |")
+                          f"{fmt_mean_std(doc['methods'][TRUTH][p][m], spec)} |")
         md.append("")
     n_drives = {c["n_drives"] for c in results["claims"]}
     md += ["## The answer (generated from the drive-level verdicts)", "",
