@@ -32,7 +32,11 @@ its unfolded velocity is reported. It is on by default where a wrong fold costs 
 Speed: all snapshots and hypotheses go through one batched azimuth FFT in single precision.
 For one row, or two rows half a wavelength apart (``default``), the maximum over elevation
 has a closed form per azimuth bin (``FftBeamformer._profile``), so no elevation grid is
-formed; 200 detections with three folds: ~2 ms (``python benchmarks/baselines.py``). Other
+formed; its arctangent and cosine are evaluated only on the bins where ``|F0|^2 + |F1|^2 + 2
+|F0 conj(F1)|`` (the same power where the best elevation is inside the limit, a bound elsewhere)
+reaches the profile at the bin of the largest bound (``_pair_peak``): 945 detections, three
+folds 9.0 -> 4.2 ms, same folds and peaks, azimuth within 1.4e-4 deg (float rounding of the
+transcendentals, whose vector and scalar paths differ in the last bit). Other
 arrays (``cascade``) search the grid without forming it: rows fed by a single TX (the
 cascade's three raised rows) take every hypothesis' compensation as one phase, so they are
 transformed once per detection instead of once per hypothesis; ``(sum_r |F_r(u_y)|)^2`` bounds
@@ -42,8 +46,8 @@ bin of the largest bound -- ~9 of 512 per detection and hypothesis on the street
 The result is the full grid's argmax and refinement; the sums' order differs from a matrix
 product's by float rounding (ray-traced street-canyon cascade frames, 15689 detections: every
 fold and grid peak the same, azimuth within 3e-5 deg, elevation 4e-5 deg, peak power 1e-6
-relative), and a detection's estimate no longer depends on the batch it came in. 1614
-detections x 192 channels x 5 folds: 600 -> 65 ms on one thread.
+relative), and the elevation sums no longer depend on the batch (a matrix product's blocking
+did). 1614 detections x 192 channels x 5 folds: 600 -> 65 ms on one thread.
 """
 
 from __future__ import annotations
@@ -265,9 +269,54 @@ class FftBeamformer:
 
     def _fold_scores(self, f: np.ndarray) -> np.ndarray:
         """[R, B, m_y] row beams -> [B] fold-test score: peak power within the elevation window."""
+        if self._closed_form and f.shape[0] == 2:
+            return self._pair_peak(f, self._pair_bound(f), np.arange(f.shape[1]), self._window_limit)[0]
         if self._closed_form:
             return self._profile(f, self._window_limit)[0].max(axis=1)
         return self._beam_power(f)[self._window].max(axis=(0, 2))
+
+    @staticmethod
+    def _pair_bound(f: np.ndarray) -> np.ndarray:
+        """[B, m_y] ``|F0|^2 + |F1|^2 + 2 |F0 conj(F1)|``: :meth:`_profile`'s power where the best u_z is within
+        the limit (the same float operations, the cosine being 1), an upper bound of it elsewhere."""
+        f0, f1 = f[0], f[1]
+        p = f0.real**2 + f0.imag**2 + f1.real**2 + f1.imag**2
+        p += 2 * np.abs(f0 * f1.conj())
+        return p
+
+    @staticmethod
+    def _pair_at(f: np.ndarray, beam: np.ndarray, ky: np.ndarray, limit_uz: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`_profile` (power and u_z, each [P]) of row pairs at the grid points (beam [P], ky [P])."""
+        f0, f1 = f[0][beam, ky], f[1][beam, ky]
+        c = f0 * f1.conj()
+        mag = np.abs(c)
+        u_free = np.angle(c) / np.float32(np.pi)
+        limit = limit_uz[ky]
+        u_z = np.clip(u_free, -limit, limit)
+        p = f0.real**2 + f0.imag**2 + f1.real**2 + f1.imag**2
+        p += 2 * mag * np.cos(np.float32(np.pi) * (u_free - u_z))
+        return p, u_z
+
+    def _pair_peak(self, f: np.ndarray, bound: np.ndarray, beam: np.ndarray, limit_uz: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """(max [P], first argmax [P]) over azimuth of :meth:`_profile`'s power of the beams ``beam`` [P].
+
+        The profile (an arctangent and a cosine per bin) is evaluated only where ``bound`` (the
+        beams' :meth:`_pair_bound`) reaches its value at the bin of the largest bound; elsewhere
+        it is below that value, so maximum and argmax are those of the whole profile.
+        """
+        b = bound[beam]
+        rows = np.arange(len(beam))
+        top = b.argmax(axis=1)
+        floor = self._pair_at(f, beam, top, limit_uz)[0]
+        keep = ~(b < floor[:, None])  # NaN stays in
+        keep[rows, top] = True
+        det, ky = np.divmod(np.flatnonzero(keep), self.m_y)
+        p = self._pair_at(f, beam[det], ky, limit_uz)[0]
+        starts = np.flatnonzero(np.r_[True, det[1:] != det[:-1]])
+        peak = np.maximum.reduceat(p, starts)
+        at_peak = (p == peak[det]) | (np.isnan(p) & np.isnan(peak[det]))
+        return peak, np.minimum.reduceat(np.where(at_peak, ky, np.iinfo(np.int64).max), starts)
 
     def _fixed(self) -> FftBeamformer:
         """A shallow copy that tests no folds (fold 0 only), for compensating given velocities."""
@@ -462,19 +511,31 @@ class FftBeamformer:
                 comp = tdm_compensation(vs, self.fold_hypotheses, self.tx_index, wavelength_m=self.wavelength_m,
                                         chirp_period_s=self.chirp_period_s, n_tx=self.n_tx)  # [n, H, C]
                 f = self._row_beams((xs[:, None, :] * comp).reshape(n * n_hyp, -1))  # [R, n H, m_y]
-                h = (choose_fold(self._fold_scores(f).reshape(n, n_hyp), self.fold_hypotheses, self.fold_margin_db)
-                     if n_hyp > 1 else np.zeros(n, dtype=np.int64))
-                f = f.reshape(self._rows.size, n, n_hyp, self.m_y)[:, rows, h, :]  # [R, n, m_y] chosen fold
-                p, uz_at = self._profile(f, self._visible_limit)  # [n, m_y]
-                ky = p.argmax(axis=1)
-                delta = _parabola(p, ky)
+                if self._rows.size == 2:  # the profile's peak and its neighbours only
+                    bound = self._pair_bound(f)
+                    score = self._pair_peak(f, bound, np.arange(n * n_hyp), self._window_limit)[0]
+                    h = (choose_fold(score.reshape(n, n_hyp), self.fold_hypotheses, self.fold_margin_db)
+                         if n_hyp > 1 else np.zeros(n, dtype=np.int64))
+                    beam = rows * n_hyp + h
+                    ky = self._pair_peak(f, bound, beam, self._visible_limit)[1]
+                    three = (ky[:, None] + np.arange(-1, 2)) % self.m_y
+                    p, uz_at = (a.reshape(n, 3) for a in self._pair_at(f, np.repeat(beam, 3), three.ravel(),
+                                                                        self._visible_limit))
+                    at = np.ones(n, dtype=np.int64)  # the peak's column of the three
+                else:
+                    h = (choose_fold(self._fold_scores(f).reshape(n, n_hyp), self.fold_hypotheses,
+                                     self.fold_margin_db) if n_hyp > 1 else np.zeros(n, dtype=np.int64))
+                    f = f.reshape(self._rows.size, n, n_hyp, self.m_y)[:, rows, h, :]  # [R, n, m_y] chosen fold
+                    p, uz_at = self._profile(f, self._visible_limit)  # [n, m_y]
+                    ky = at = p.argmax(axis=1)
+                delta = _parabola(p, at)
                 u_y = self._u_y[ky] + delta * (2.0 / self.m_y)
                 # u_z of the peak, interpolated towards the neighbour on the side of the offset
                 side = np.where(delta >= 0, 1, -1)
-                u0, u1 = uz_at[rows, ky].astype(np.float64), uz_at[rows, (ky + side) % self.m_y]
+                u0, u1 = uz_at[rows, at].astype(np.float64), uz_at[rows, (at + side) % p.shape[1]]
                 du = np.mod(u1 - u0 + 1.0, 2.0) - 1.0  # phi / pi wraps with period 2
                 u_z = u0 + np.abs(delta) * du if self.has_elevation else np.zeros(n)
-                peak = p[rows, ky]
+                peak = p[rows, at]
             norm = np.hypot(u_y, u_z)
             over = norm > 1.0
             u_y[over] /= norm[over]
