@@ -342,6 +342,27 @@ def _read_base_geometry(bt: Table, scene: Path, rel: str) -> tuple[int, tuple[Va
     return instances, varies
 
 
+def subset(campaign: Campaign, bases: list[str] | None = None, *, frames: int | None = None,
+           per_base: int | None = None) -> Campaign:
+    """A smaller campaign: the sequences of ``bases`` (None: every base), the first ``per_base`` of each (None:
+    all), each with ``frames`` radar frames (None: its own). Sequences whose frame count changes are renamed as
+    the expansion names them, so a shortened drive never shares a store with the full one."""
+    known = [b.name for b in campaign.bases]
+    for n in bases or ():
+        if n not in known:
+            raise ScenarioError(f"{campaign.source}: [[base]] no base named {n!r} (bases: {', '.join(known)})")
+    keep = [b for b in campaign.bases if bases is None or b.name in bases]
+    seqs: list[SequenceSpec] = []
+    for b in keep:
+        mine = [q for q in campaign.sequences if q.base == b.name][:per_base]
+        for q in mine:
+            f = frames or q.frames
+            seqs.append(SequenceSpec(_spec_name(q.base, f, q.values, q.geometry), q.base, q.scene, f, q.values,
+                                     q.split, q.geometry))
+    return Campaign(campaign.name, campaign.description, campaign.seed, campaign.source, campaign.sha256,
+                    tuple(keep), tuple(seqs))
+
+
 def load_campaign(path: str | Path) -> Campaign:
     """Read, validate and expand a campaign file; every mistake is one :class:`ScenarioError` line."""
     path = Path(path)
