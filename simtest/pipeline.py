@@ -209,6 +209,7 @@ def _lidar_pass(scenario: Scenario, world, writer, t_lidar: np.ndarray, progress
     """The LiDAR scans without a record yet, one record per scan (:mod:`simtest.lidar`)."""
     from tqdm import tqdm
 
+    from simtest.camera.renderer import mitsuba_variant
     from simtest.lidar import LidarSimulator
     from simtest.lidar import load_preset as load_lidar_preset
 
@@ -216,10 +217,11 @@ def _lidar_pass(scenario: Scenario, world, writer, t_lidar: np.ndarray, progress
     todo = [i for i in range(len(t_lidar)) if i not in writer.done("lidar")]
     if not todo:
         return
-    sim = LidarSimulator(world, load_lidar_preset(scenario.lidar.preset), lidar_mount(scenario), seed=scenario.seed,
-                         rate_hz=scenario.lidar.rate_hz)
-    for i in tqdm(todo, desc=f"lidar  {scenario.name}", unit="scan", disable=not progress):
-        writer.write_lidar_scan(sim.scan(i, float(t_lidar[i])))
+    with mitsuba_variant():  # held for the pass: every switch of variants reloads Mitsuba's modules
+        sim = LidarSimulator(world, load_lidar_preset(scenario.lidar.preset), lidar_mount(scenario),
+                             seed=scenario.seed, rate_hz=scenario.lidar.rate_hz)
+        for i in tqdm(todo, desc=f"lidar  {scenario.name}", unit="scan", disable=not progress):
+            writer.write_lidar_scan(sim.scan(i, float(t_lidar[i])))
 
 
 def _camera_pass_from_file(scene_file: str, out: str, n_frames: int, seed: int, progress: bool) -> None:

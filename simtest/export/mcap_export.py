@@ -2,13 +2,16 @@
 
 Topics (frame ids in brackets)::
 
-    /tf                      tf2_msgs/TFMessage          world -> ego, ego -> radar/camera/imu, world -> objects
+    /tf                      tf2_msgs/TFMessage          world -> ego, ego -> radar/camera/imu(/lidar), world -> objects
     /camera/image            sensor_msgs/Image  rgb8     [camera_optical]
     /camera/depth            sensor_msgs/Image  32FC1    [camera_optical], metres (z)
     /camera/instance_id      sensor_msgs/Image  32SC1    [camera_optical]
     /imu                     sensor_msgs/Imu             [imu]
     /radar/truth_cloud       sensor_msgs/PointCloud2     [radar] single-bounce truth points (x y z snr_db object_id)
     /radar/ghosts            sensor_msgs/PointCloud2     [radar] apparent positions of multipath paths
+    /lidar/points            sensor_msgs/PointCloud2     [lidar] one per scan: x y z intensity ring time object_id
+                                                         (LiDAR frame at each point's firing time; ring the beam,
+                                                         time the firing time after the scan's start [s])
 
 Timestamps are the sequence clock (seconds from the scenario start) as ROS time.
 Written with the ``mcap`` and ``mcap-ros2-support`` packages; ROS itself is not needed.
@@ -98,6 +101,8 @@ def export_mcap(reader, path: str | Path, min_snr_db: float = 0.0) -> dict[str, 
     counts: dict[str, int] = {}
     man = reader.manifest
     mounts = {name: np.asarray(man[f"T_ego_{name}"]) for name in ("radar", "camera", "imu") if f"T_ego_{name}" in man}
+    if "lidar" in man:
+        mounts["lidar"] = np.asarray(man["lidar"]["T_ego_lidar"])
     with open(path, "wb") as fh:
         w = Writer(fh)
         schemas = {k: w.register_msgdef(n, d) for k, n, d in (
@@ -142,6 +147,11 @@ def export_mcap(reader, path: str | Path, min_snr_db: float = 0.0) -> dict[str, 
             put("/camera/depth", "img", _image(cam.depth_m.astype(np.float32), "32FC1", cam.time_s), cam.time_s)
             put("/camera/instance_id", "img", _image(cam.instance_id.astype(np.int32), "32SC1", cam.time_s),
                 cam.time_s)
+        for si in (reader.complete_frames("lidar") if "lidar" in reader.streams else []):
+            scan = reader.lidar(si)
+            put("/lidar/points", "pc", _cloud(np.asarray(scan.xyz_m, float), {
+                "intensity": scan.intensity, "ring": scan.beam, "time": scan.time_offset_s,
+                "object_id": scan.object_id}, scan.time_s, "lidar"), scan.time_s)
         if reader.has("imu/t_s"):
             imu = reader.imu()
             cov = [0.0] * 9

@@ -143,42 +143,47 @@ class LidarSimulator:
         self._steps = np.array_split(np.arange(C), K)
         self._placed = False
 
-    def _cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
+    def _cast(self, mi, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
         """Cast rays [N] (world); range, cos incidence, reflectivity and actor id of each first hit."""
         import drjit as dr
 
-        from simtest.camera.renderer import mitsuba_variant
-
         o32, d32 = origins.astype(np.float32), dirs.astype(np.float32)
-        with mitsuba_variant() as mi:
-            ray = mi.Ray3f(mi.Point3f(o32[:, 0], o32[:, 1], o32[:, 2]), mi.Vector3f(d32[:, 0], d32[:, 1], d32[:, 2]))
-            ray.maxt = mi.Float(2.0 * self.preset.max_range_m)
-            si = self.visual.scene.ray_intersect(ray)
-            valid = si.is_valid()
-            albedo = si.bsdf().eval_diffuse_reflectance(si, valid)
-            rho = (albedo.x + albedo.y + albedo.z) / 3.0
-            cos_i = dr.abs(dr.dot(si.n, ray.d))
-            t = dr.select(valid, si.t, dr.inf)
-            reg = dr.select(valid, dr.reinterpret_array(mi.UInt32, si.shape), 0)
-            dr.eval(t, cos_i, rho, reg, valid)
-            hit = np.asarray(valid, dtype=bool)
-            return {"hit": hit, "range_m": np.asarray(t, dtype=np.float64),
-                    "cos": np.where(hit, np.asarray(cos_i, dtype=np.float64), np.nan),
-                    "reflectivity": np.where(hit, np.asarray(rho, dtype=np.float64), np.nan),
-                    "object_id": self.visual.actor_of(np.asarray(reg), hit)}
+        ray = mi.Ray3f(mi.Point3f(o32[:, 0], o32[:, 1], o32[:, 2]), mi.Vector3f(d32[:, 0], d32[:, 1], d32[:, 2]))
+        ray.maxt = mi.Float(2.0 * self.preset.max_range_m)
+        si = self.visual.scene.ray_intersect(ray)
+        valid = si.is_valid()
+        albedo = si.bsdf().eval_diffuse_reflectance(si, valid)
+        rho = (albedo.x + albedo.y + albedo.z) / 3.0
+        cos_i = dr.abs(dr.dot(si.n, ray.d))
+        t = dr.select(valid, si.t, dr.inf)
+        reg = dr.select(valid, dr.reinterpret_array(mi.UInt32, si.shape), 0)
+        dr.eval(t, cos_i, rho, reg, valid)
+        hit = np.asarray(valid, dtype=bool)
+        return {"hit": hit, "range_m": np.asarray(t, dtype=np.float64),
+                "cos": np.where(hit, np.asarray(cos_i, dtype=np.float64), np.nan),
+                "reflectivity": np.where(hit, np.asarray(rho, dtype=np.float64), np.nan),
+                "object_id": self.visual.actor_of(np.asarray(reg), hit)}
 
     def _place(self, t_s: float) -> None:
-        from simtest.camera.renderer import mitsuba_variant
-
         if self._placed and not self._moving:
             return
         objects = self._moving if self._placed else self.world.objects
-        with mitsuba_variant():
-            self.visual.set_poses({o.object_id: o.motion.pose(t_s) for o in objects})
+        self.visual.set_poses({o.object_id: o.motion.pose(t_s) for o in objects})
         self._placed = True
 
     def scan(self, index: int, t_s: float, keep_grid: bool = False) -> LidarScan:
-        """The turn starting at ``t_s`` (module docstring); ``keep_grid`` keeps every beam's diagnostics."""
+        """The turn starting at ``t_s`` (module docstring); ``keep_grid`` keeps every beam's diagnostics.
+
+        Activates the visual scene's Mitsuba variant for the scan (a switch of variants reloads Mitsuba's
+        modules, about half a second: a caller scanning many times beside another variant's scene holds it
+        around the loop with :func:`~simtest.camera.renderer.mitsuba_variant`).
+        """
+        from simtest.camera.renderer import mitsuba_variant
+
+        with mitsuba_variant() as mi:
+            return self._scan(mi, index, t_s, keep_grid)
+
+    def _scan(self, mi, index: int, t_s: float, keep_grid: bool) -> LidarScan:
         p = self.preset
         C, B = self._dirs.shape[:2]
         t0 = time.perf_counter()
@@ -192,7 +197,7 @@ class LidarSimulator:
         for cols in self._steps:
             self._place(float(t_s + (cols[0] + cols[-1] + 1) * 0.5 * self._col_dt))
             t1 = time.perf_counter()
-            res = self._cast(origins[cols].reshape(-1, 3), d_world[cols].reshape(-1, 3))
+            res = self._cast(mi, origins[cols].reshape(-1, 3), d_world[cols].reshape(-1, 3))
             t_cast += time.perf_counter() - t1
             for k, v in res.items():
                 out[k][cols] = v.reshape(len(cols), B)

@@ -39,6 +39,7 @@ class RecordingSummary:
     objects: int
     trajectories: list[str]
     layers: list[str] = field(default_factory=list)  # entity roots of mmemp results
+    lidar_scans: int = 0
 
 
 def load_world(reader: SequenceReader):
@@ -88,7 +89,8 @@ def record_store(rec: rr.RecordingStream, reader: SequenceReader, *, points: lis
     S.log_radar(rec, reader, frames, times)
     n_cam = S.log_camera(rec, reader, times, frames)
     n_imu = S.log_imu(rec, reader)
-    summary = RecordingSummary(len(frames), n_cam, n_imu, n_obj, traj)
+    summary = RecordingSummary(len(frames), n_cam, n_imu, n_obj, traj, lidar_scans=S.log_lidar(rec, reader, times,
+                                                                                                 frames))
     if points or refine or recon:
         from simtest.view.results import log_results
 
@@ -208,6 +210,7 @@ def view_command(args) -> int:
             else:
                 partial.unlink(missing_ok=True)
     what = (f"{s.radar_frames} radar frames, {s.camera_frames} camera frames, {s.imu_samples} IMU samples, "
-            f"{s.objects} objects" + (f", {', '.join(s.layers)}" if s.layers else ""))
+            + (f"{s.lidar_scans} LiDAR scans, " if s.lidar_scans else "")
+            + f"{s.objects} objects" + (f", {', '.join(s.layers)}" if s.layers else ""))
     print(f"wrote {save}: {what}" if save is not None else f"sent to the viewer: {what}")
     return 0

@@ -1,4 +1,4 @@
-"""The store's own streams in a Rerun recording: scene, poses, camera, RDM, path truth, IMU.
+"""The store's own streams in a Rerun recording: scene, poses, camera, RDM, path truth, IMU, LiDAR.
 
 Entities (world frame: x, y on the ground, z up; every pose is the store's)::
 
@@ -14,6 +14,9 @@ Entities (world frame: x, y on the ground, z up; every pose is the store's)::
     radar/rdm/image               Image per radar frame: channel-integrated RDM [dBW], range up, Doppler right
     radar/rdm/multipath           Points2D per radar frame: multipath-dominated cells
     imu/accel, imu/gyro           Scalars [N, 3] (measured), imu/accel_true, imu/gyro_true (without noise)
+    world/lidar                   Transform3D T_world_lidar per LiDAR scan (at the scan's start)
+    world/lidar/points            Points3D per scan: the measured points (LiDAR frame at each point's firing
+                                  time), coloured and labelled by the exact object id of the surface hit
 
 Timelines: ``time`` (the sequence clock, seconds, on every entry) and ``frame`` (the radar frame
 index; a camera image carries the index of the last radar frame at or before it). IMU samples are
@@ -272,3 +275,26 @@ def log_imu(rec: rr.RecordingStream, reader: SequenceReader) -> int:
                                     colors=[(230, 60, 60), (60, 200, 60), (70, 120, 255)]), static=True)
         rec.send_columns(ent, indexes=[t], columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
     return len(imu.t_s)
+
+
+def log_lidar(rec: rr.RecordingStream, reader: SequenceReader, radar_t: np.ndarray, radar_frames: list[int]) -> int:
+    """The LiDAR pose and points of every scan, coloured by exact object id (the camera's instance colours);
+    returns the scan count."""
+    import rerun as rr
+
+    scans = reader.complete_frames("lidar")
+    if not scans:
+        return 0
+    colours = instance_colours(len(reader.object_names))
+    info = [rr.AnnotationInfo(id=0, label="none", color=(120, 120, 120))]
+    info += [rr.AnnotationInfo(id=j + 1, label=name, color=colours[j]) for j, name in enumerate(reader.object_names)]
+    rec.log("world/lidar/points", rr.AnnotationContext(info), static=True)
+    for si in scans:
+        scan = reader.lidar(si)
+        k = int(np.searchsorted(radar_t, scan.time_s + 1e-9, side="right")) - 1
+        stamp(rec, scan.time_s, radar_frames[max(k, 0)])
+        rec.log("world/lidar", rigid(scan.T_world_lidar))
+        rec.log("world/lidar/points", rr.Points3D(np.asarray(scan.xyz_m, np.float32),
+                                                  class_ids=(scan.object_id + 1).astype(np.uint16),
+                                                  radii=rr.Radius.ui_points(1.5), show_labels=False))
+    return len(scans)
