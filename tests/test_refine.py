@@ -246,6 +246,39 @@ def test_expected_counts_fall_with_range():
     assert 0 < E[1] < E[0] <= 4.0
 
 
+
+def test_shared_tree_and_expected_counts_equal_their_plain_forms():
+    """One tree for both counts gives the counts each builds alone; E_p equals scipy.stats' chi-square cdf sum."""
+    from scipy.stats import chi2
+
+    from mmemp.refine.stability import neighbour_tree
+
+    rng = np.random.default_rng(21)
+    clouds, T, ages, _ = _frames(rng)
+    for include_current in (False, True):
+        cfg = StabilityConfig(include_current=include_current)
+        tree = neighbour_tree(clouds, T, include_current)
+        shared = velocity_adaptive_stability(clouds, T, ages, cfg, tree=tree)
+        alone = velocity_adaptive_stability(clouds, T, ages, cfg)
+        assert np.array_equal(shared.counts, alone.counts) and alone.counts.max() > 0
+        assert np.array_equal(naive_stability(clouds, T, 0.5, include_current=include_current, tree=tree).counts,
+                              naive_stability(clouds, T, 0.5, include_current=include_current).counts)
+    # brute force: neighbours within the radius in frames 1.., the point itself not among them
+    pts = np.concatenate([c @ Ti[:3, :3].T + Ti[:3, 3] for c, Ti in zip(clouds[1:], T[1:])])
+    d = np.linalg.norm(clouds[0][:, None] - pts[None], axis=2)
+    assert np.array_equal(naive_stability(clouds, T, 0.5, include_current=False).counts, (d <= 0.5).sum(1))
+    radius = rng.uniform(0.2, 2.0, len(clouds[0]))
+    a, b = rng.uniform(0, 0.3, len(clouds)), rng.uniform(0, 0.01, len(clouds))
+    E = expected_counts(clouds, T, radius, angle_sigma_rad=0.03, range_sigma_m=0.1, align_sigma_m=a,
+                        align_rot_sigma_rad=b, p_detect=0.9)
+    r = np.linalg.norm(clouds[0], axis=1)
+    var_pt = 2.0 * (2.0 * (r * 0.03) ** 2 + 0.1**2) / 3.0
+    ref = np.zeros(len(r))
+    for i in range(1, len(clouds)):
+        ref += 0.9 * chi2.cdf(radius**2 / np.maximum(var_pt + a[i] ** 2 + (r * b[i]) ** 2, 1e-12), df=3)
+    assert np.array_equal(E, ref)
+
+
 RIG = """
 [scene]
 name = "refine_rig"

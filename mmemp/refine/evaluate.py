@@ -30,6 +30,7 @@ from mmemp.refine.stability import (
     doppler_consistency,
     expected_counts,
     naive_stability,
+    neighbour_tree,
     velocity_adaptive_stability,
 )
 
@@ -188,8 +189,10 @@ def refine_frame(seq: SequenceData, clouds, T_rel: np.ndarray, k: int, config: R
         ids, trans = seq.oracle_objects(k, F)
     elif config.objects is ObjectSource.RECON:
         ids, trans = seq.recon_objects(k, F)
-    res = velocity_adaptive_stability(xyz, T_i0, dt, config.stability, point_object=ids, object_translation_m=trans)
-    nv = naive_stability(xyz, T_i0, config.naive_radius_m, include_current=config.stability.include_current)
+    tree = neighbour_tree(xyz, T_i0, config.stability.include_current)  # both counts look in the same points
+    res = velocity_adaptive_stability(xyz, T_i0, dt, config.stability, point_object=ids, object_translation_m=trans,
+                                      tree=tree)
+    nv = naive_stability(xyz, T_i0, config.naive_radius_m, include_current=config.stability.include_current, tree=tree)
     a, b = _align_sigmas(T_rel_cov, k, F)
     E = expected_counts(xyz, T_i0, res.radius_m, angle_sigma_rad=config.angle_sigma_rad,
                         range_sigma_m=config.range_sigma_m, align_sigma_m=a, align_rot_sigma_rad=b)

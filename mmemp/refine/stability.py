@@ -67,6 +67,7 @@ __all__ = [
     "doppler_consistency",
     "expected_counts",
     "naive_stability",
+    "neighbour_tree",
     "superimpose",
     "velocity_adaptive_stability",
 ]
@@ -191,23 +192,34 @@ def _check(clouds_xyz: Sequence[np.ndarray], T_i0: np.ndarray, dt_s: np.ndarray 
             raise ValueError(f"dt_s must be [{F}] with positive ages for frames 1..F-1, got {dt}")
 
 
-def _count(clouds_xyz: Sequence[np.ndarray], T_i0: np.ndarray, radius_m: np.ndarray, include_current: bool
-           ) -> np.ndarray:
+def neighbour_tree(clouds_xyz: Sequence[np.ndarray], T_i0: np.ndarray, include_current: bool):
+    """cKDTree of the superimposed frames the counts look in (frame 0 too when ``include_current``).
+
+    Built once, it serves every count of a frame (``tree=`` of :func:`velocity_adaptive_stability`
+    and :func:`naive_stability`, which build it themselves otherwise).
+    """
     from scipy.spatial import cKDTree
 
+    start = 0 if include_current else 1
+    pts, _ = superimpose(list(clouds_xyz[start:]), np.asarray(T_i0)[start:])
+    return cKDTree(pts.reshape(-1, 3), **KDTREE_OPTIONS)
+
+
+def _count(clouds_xyz: Sequence[np.ndarray], T_i0: np.ndarray, radius_m: np.ndarray, include_current: bool,
+           tree=None) -> np.ndarray:
     q = np.asarray(clouds_xyz[0], float)
     if len(q) == 0:
         return np.zeros(0, np.int64)
-    start = 0 if include_current else 1
-    pts, _ = superimpose(list(clouds_xyz[start:]), np.asarray(T_i0)[start:])
-    if len(pts) == 0:
+    if tree is None:
+        tree = neighbour_tree(clouds_xyz, T_i0, include_current)
+    if tree.n == 0:
         return np.zeros(len(q), np.int64)
-    n = cKDTree(pts, **KDTREE_OPTIONS).query_ball_point(q, radius_m, return_length=True)
+    n = tree.query_ball_point(q, radius_m, return_length=True)
     return np.asarray(n, np.int64) - (1 if include_current else 0)  # the point itself
 
 
 def naive_stability(clouds_xyz: Sequence[np.ndarray], T_i0: np.ndarray, radius_m: float = 0.5, *,
-                    include_current: bool = True) -> StabilityResult:
+                    include_current: bool = True, tree=None) -> StabilityResult:
     """The paper's first, fixed-radius check: neighbours within ``radius_m`` in the superimposed frames.
 
     Args:
@@ -215,10 +227,11 @@ def naive_stability(clouds_xyz: Sequence[np.ndarray], T_i0: np.ndarray, radius_m
         T_i0: [F, 4, 4] transforms of each frame into the current one.
         radius_m: the fixed neighbourhood radius [m] (the paper's 0.5 m).
         include_current: count neighbours of the current frame too.
+        tree: :func:`neighbour_tree` of these frames with the same ``include_current`` (built here when not given).
     """
     _check(clouds_xyz, T_i0, None)
     r = np.full(len(clouds_xyz[0]), float(radius_m))
-    return StabilityResult(_count(clouds_xyz, T_i0, r, include_current), r, np.zeros(3), float(radius_m))
+    return StabilityResult(_count(clouds_xyz, T_i0, r, include_current, tree), r, np.zeros(3), float(radius_m))
 
 
 def velocity_adaptive_stability(
@@ -229,6 +242,7 @@ def velocity_adaptive_stability(
     *,
     point_object: Sequence[np.ndarray] | None = None,
     object_translation_m: Mapping[int, np.ndarray] | None = None,
+    tree=None,
 ) -> StabilityResult:
     """Algorithm 1: velocity-adaptive neighbourhoods, then neighbour counts of the current points.
 
@@ -242,6 +256,7 @@ def velocity_adaptive_stability(
             oracle run).
         object_translation_m: object id -> [F, 3]: the object's translation from frame i to the
             current frame (``Delta d`` of line 9), expressed in frame-0 coordinates [m]; row 0 unused.
+        tree: :func:`neighbour_tree` of these frames with ``config.include_current`` (built here when not given).
 
     Returns:
         The counts, the radius of every current point and the neighbourhood figures.
@@ -270,7 +285,7 @@ def velocity_adaptive_stability(
     if point_object is not None:
         for j, d in d_j.items():
             radius[np.asarray(point_object[0]) == j] = d
-    counts = _count(clouds_xyz, T, radius, config.include_current)  # lines 20-22
+    counts = _count(clouds_xyz, T, radius, config.include_current, tree)  # lines 20-22
     return StabilityResult(counts, radius, v_b, d_b, d_j, span)
 
 
@@ -296,7 +311,7 @@ def expected_counts(clouds_xyz: Sequence[np.ndarray], T_i0: np.ndarray, radius_m
     Returns:
         [N0] expected counts.
     """
-    from scipy.stats import chi2
+    from scipy.special import chdtr  # scipy.stats.chi2.cdf's own function, without its argument handling
 
     q = np.asarray(clouds_xyz[0], float)
     F = len(clouds_xyz)
@@ -309,7 +324,7 @@ def expected_counts(clouds_xyz: Sequence[np.ndarray], T_i0: np.ndarray, radius_m
     E = np.zeros(len(q))
     for i in range(1, F):
         var = var_pt + a[i] ** 2 + (rng_m * b[i]) ** 2
-        E += p_detect * chi2.cdf(np.asarray(radius_m) ** 2 / np.maximum(var, 1e-12), df=3)
+        E += p_detect * chdtr(3.0, np.asarray(radius_m) ** 2 / np.maximum(var, 1e-12))
     return E
 
 
