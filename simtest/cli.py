@@ -10,7 +10,7 @@ from pathlib import Path
 
 
 def _cmd_radar_info(args) -> int:
-    from simtest.radar.presets import load_preset
+    from simtest.radar.presets import hardware_lines, load_preset
 
     p = load_preset(args.preset)
     print(f"{p.name}: {p.description}")
@@ -21,6 +21,8 @@ def _cmd_radar_info(args) -> int:
     for k, v in p.figures().items():
         name = k.rsplit("_", 1)[0] if units[k] else k
         print(f"  {name:<24} {v:10.4g} {units[k]}")
+    for line in hardware_lines(p):
+        print(line)
     return 0
 
 

@@ -4,6 +4,42 @@ What a real FMCW front end adds to the ideal beat signal of :mod:`simtest.radar.
 each effect with a physical parameter and each absent unless the preset names it (a preset
 without ``[hardware]`` gives the ideal cube bit for bit). Order, as the signal flows:
 
+0. **Channel mismatch** (``mismatch``): the board's fixed per-channel complex gain, what TI's
+   cascade processing calibrates away against a corner reflector before beamforming. Channel
+   c = (tx, rx) is multiplied by
+
+       g_c = 10^((G_tx + G_rx) / 20) exp(j (phi_tx + phi_rx + L_chip(rx) - L_chip(tx)))
+
+   with per-TX gain and phase errors G_tx ~ N(0, ``tx_gain_db_sd``^2) [dB], phi_tx ~
+   N(0, ``tx_phase_deg_sd``^2), per-RX ones alike (``rx_gain_db_sd``, ``rx_phase_deg_sd``), and
+   one LO phase offset L_k ~ N(0, ``chip_lo_phase_deg_sd``^2) per chip of a ``chips``-chip
+   cascade: the LO of chip k reaches its transmitters and its mixers over its own routing, so the
+   echo of its transmitters carries +L_k, which a mixer subtracts (IF = LO x conj(echo)), and
+   its mixers' own LO adds +L_k (a channel whose TX and RX share a chip keeps no LO error). The
+   TX and RX lists of the preset are in chip order, n_tx / chips transmitters
+   and n_rx / chips receivers a chip (TI's MMWCAS order: master, slave 1-3, three TX and four RX
+   each). Optional **mutual coupling** between neighbouring receive elements
+   (``rx_coupling_db``): each RX element picks up c = 10^(rx_coupling_db/20) exp(j psi) of the
+   field of each neighbour (the RX pairs at the array's smallest RX spacing), before its own
+   chain's gain: x_rx <- x_rx + c sum_{neighbours j} x_j. Every error is drawn once per board
+   from ``board_seed`` (:func:`board_errors`: the same board gives the same errors in every
+   frame and every store; the draws are unit normals scaled by the spreads, so changing one
+   spread leaves the others' errors as they were). The sources and their size: TI's cascade
+   application note SPRACV2 (AWR1843, AWR2243; November 2020) names
+   the PCB routing imbalance of the 80 GHz TX and RX lines and of the 20 GHz LO distribution,
+   and the devices' manufacturing variability, as the cause of inter-channel imbalances across
+   the devices of a cascade, which customers measure in a factory calibration and compensate in
+   the field; TI's calibration note (SPRACF4C, section 3.8 "TX Power Calibration", 3.9 "RX Gain
+   Calibration", 4 "Impact of Calibration on Gain and Phase") says that RX gain and TX power
+   differ from device to device with process and temperature, and that some gain differences
+   remain after the on-chip calibration, for the application to account for. Neither gives a
+   distribution; the spreads of ``awr2243_cascade_uncal`` (1 dB per TX and per RX, 20 deg per TX
+   and per RX, 30 deg per chip LO, -25 dB neighbour coupling) are chosen as an uncalibrated
+   board of that kind, not measured on one. Applied to the cube as it reaches the hardware chain,
+   so it multiplies the front-end noise too: right for the RX chain (its noise is referred to
+   the LNA input and its gain error scales signal and noise alike), an approximation for the TX
+   errors (a TX's gain moves the floor of its n_rx channels with its signal; SNR per channel is
+   kept). The TX->RX coupling below is added after it (its per-pair phases are random already).
 1. **TX->RX coupling** (``coupling``): leakage from the transmit to the receive antennas
    over the board and the radome, a tone at each coupling delay ``tau_i`` [s] with
    received power ``level_dbm`` per channel. Its slow-time phase jitters (rms
@@ -111,6 +147,30 @@ class ADC:
 
 
 @dataclass(frozen=True)
+class Mismatch:
+    board_seed: int                 # draws the board's errors (module doc): one board, one seed
+    tx_gain_db_sd: float = 0.0      # spread of the per-TX gain errors [dB]
+    tx_phase_deg_sd: float = 0.0    # spread of the per-TX phase errors [deg]
+    rx_gain_db_sd: float = 0.0      # spread of the per-RX gain errors [dB]
+    rx_phase_deg_sd: float = 0.0    # spread of the per-RX phase errors [deg]
+    chips: int = 1                  # chips of the cascade (TX and RX lists in chip order)
+    chip_lo_phase_deg_sd: float = 0.0   # spread of the per-chip LO phase offsets [deg]
+    rx_coupling_db: float | None = None  # power coupled in from each neighbouring RX element [dB]; None = none
+
+
+@dataclass(frozen=True)
+class BoardErrors:
+    """One board's drawn errors (:func:`board_errors`)."""
+
+    tx_gain_db: np.ndarray          # [n_tx]
+    tx_phase_rad: np.ndarray        # [n_tx]
+    rx_gain_db: np.ndarray          # [n_rx]
+    rx_phase_rad: np.ndarray        # [n_rx]
+    chip_lo_rad: np.ndarray         # [chips]
+    rx_coupling: complex            # coupling coefficient c between neighbouring RX elements (0 for none)
+
+
+@dataclass(frozen=True)
 class Hardware:
     """The hardware model of a preset; every field None = that effect absent."""
 
@@ -121,12 +181,13 @@ class Hardware:
     iq: IQImbalance | None = None
     adc: ADC | None = None
     antenna: Antenna | None = None
+    mismatch: Mismatch | None = None
 
     @property
     def empty(self) -> bool:
         """No effect on the ADC cube (the antenna floor acts on the paths, not here)."""
         return all(v is None for v in (self.coupling, self.interference, self.phase_noise, self.if_filter, self.iq,
-                                       self.adc))
+                                       self.adc, self.mismatch))
 
 
 def hardware_from_dict(d: dict | None) -> Hardware | None:
@@ -134,7 +195,7 @@ def hardware_from_dict(d: dict | None) -> Hardware | None:
     if d is None:
         return None
     kinds = {"coupling": Coupling, "interference": Interference, "phase_noise": PhaseNoise, "if_filter": IFFilter,
-             "iq": IQImbalance, "adc": ADC, "antenna": Antenna}
+             "iq": IQImbalance, "adc": ADC, "antenna": Antenna, "mismatch": Mismatch}
     if not isinstance(d, dict) or set(d) - set(kinds):
         raise ValueError(f"hardware must be a table of {', '.join(kinds)}; got {d!r:.80}")
     parts = {}
@@ -147,6 +208,71 @@ def hardware_from_dict(d: dict | None) -> Hardware | None:
                 value[k] = tuple(float(x) for x in value[k])
         parts[key] = kinds[key](**value)
     return Hardware(**parts)
+
+
+def board_errors(m: Mismatch, n_tx: int, n_rx: int) -> BoardErrors:
+    """The errors of board ``m.board_seed``: unit normals (and one uniform phase) scaled by the spreads.
+
+    The draws come in a fixed order from ``default_rng(board_seed)``: n_tx TX gains, n_tx TX phases,
+    n_rx RX gains, n_rx RX phases, ``chips`` LO phases, then the coupling phase psi ~ U[0, 2 pi).
+    """
+    if n_tx % m.chips or n_rx % m.chips:
+        raise ValueError(f"mismatch: {m.chips} chips do not divide {n_tx} TX and {n_rx} RX")
+    rng = np.random.default_rng(m.board_seed)
+    z = rng.standard_normal(2 * n_tx + 2 * n_rx + m.chips)
+    psi = rng.uniform(0.0, 2 * np.pi)
+    tg, tp, rg, rp, lo = np.split(z, np.cumsum([n_tx, n_tx, n_rx, n_rx]))
+    c = 0j if m.rx_coupling_db is None else 10 ** (m.rx_coupling_db / 20) * complex(np.exp(1j * psi))
+    return BoardErrors(tx_gain_db=tg * m.tx_gain_db_sd, tx_phase_rad=np.radians(tp * m.tx_phase_deg_sd),
+                       rx_gain_db=rg * m.rx_gain_db_sd, rx_phase_rad=np.radians(rp * m.rx_phase_deg_sd),
+                       chip_lo_rad=np.radians(lo * m.chip_lo_phase_deg_sd), rx_coupling=c)
+
+
+def channel_gains(m: Mismatch, n_tx: int, n_rx: int) -> np.ndarray:
+    """[C] complex gain g_c of each virtual channel c = tx n_rx + rx (module doc), coupling left out."""
+    e = board_errors(m, n_tx, n_rx)
+    chip_tx = np.arange(n_tx) // (n_tx // m.chips)
+    chip_rx = np.arange(n_rx) // (n_rx // m.chips)
+    t = 10 ** (e.tx_gain_db / 20) * np.exp(1j * (e.tx_phase_rad - e.chip_lo_rad[chip_tx]))
+    r = 10 ** (e.rx_gain_db / 20) * np.exp(1j * (e.rx_phase_rad + e.chip_lo_rad[chip_rx]))
+    return (t[:, None] * r[None, :]).reshape(-1)
+
+
+def rx_neighbours(rx_positions_m: np.ndarray) -> np.ndarray:
+    """[n_rx, n_rx] 0/1: the RX pairs at the array's smallest RX spacing (to 1e-6 of it)."""
+    d = np.linalg.norm(rx_positions_m[:, None, :] - rx_positions_m[None, :, :], axis=2)
+    off = d[~np.eye(len(d), dtype=bool)]
+    if not len(off):
+        return np.zeros_like(d)
+    return (np.abs(d - off.min()) <= 1e-6 * off.min()).astype(float) * (1 - np.eye(len(d)))
+
+
+def rx_coupling_matrix(m: Mismatch, n_tx: int, rx_positions_m: np.ndarray) -> np.ndarray | None:
+    """[n_rx, n_rx] I + c A (A: :func:`rx_neighbours`), what each RX element receives of its neighbours; None
+    without ``rx_coupling_db``."""
+    if m.rx_coupling_db is None:
+        return None
+    c = board_errors(m, n_tx, len(rx_positions_m)).rx_coupling
+    return np.eye(len(rx_positions_m)) + c * rx_neighbours(rx_positions_m)
+
+
+def apply_mismatch(x: np.ndarray, n_tx: int, gains: np.ndarray, coupling: np.ndarray | None,
+                   adjoint: bool = False) -> np.ndarray:
+    """The board's channel errors on a cube [C, K, S]: RX coupling (per TX slot), then the gains g_c.
+
+    ``adjoint``: the conjugate transpose, gains first. Returns a new array of x's dtype.
+    """
+    C = x.shape[0]
+    n_rx = C // n_tx
+    g = (np.conj(gains) if adjoint else gains).astype(x.dtype)
+    if adjoint:
+        x = x * g[:, None, None]
+    if coupling is not None:
+        M = (np.conj(coupling).T if adjoint else coupling).astype(x.dtype)
+        x = np.einsum("ij,tjks->tiks", M, x.reshape(n_tx, n_rx, *x.shape[1:])).reshape(x.shape)
+    if not adjoint:
+        x = x * g[:, None, None]
+    return x
 
 
 def beat_frequencies_hz(n_samples: int, sample_rate_hz: float) -> np.ndarray:
@@ -311,9 +437,14 @@ class LinearStages:
     fast_factor: np.ndarray | None = None
     image_gain: float | None = None
     image_rot: np.ndarray | None = None
+    channel_gains: np.ndarray | None = None    # [C] g_c of the channel mismatch
+    rx_coupling: np.ndarray | None = None      # [n_rx, n_rx] its neighbour coupling
+    n_tx: int = 1
 
     def apply(self, x: np.ndarray) -> np.ndarray:
-        """The stages on a cube x [C, K, S] (a derivative of the path signal): phase noise, IF, IQ."""
+        """The stages on a cube x [C, K, S] (a derivative of the path signal): mismatch, phase noise, IF, IQ."""
+        if self.channel_gains is not None:
+            x = apply_mismatch(x, self.n_tx, self.channel_gains, self.rx_coupling)
         if self.fast_factor is not None:
             x = np.fft.ifft(np.fft.fft(x, axis=2) * self.fast_factor[None], axis=2)
         if self.image_gain is not None:
@@ -328,6 +459,8 @@ class LinearStages:
             g = add_image(g, self.image_gain, self.image_rot)
         if self.fast_factor is not None:
             g = np.fft.ifft(np.fft.fft(g, axis=2) * np.conj(self.fast_factor)[None], axis=2)
+        if self.channel_gains is not None:
+            g = apply_mismatch(g, self.n_tx, self.channel_gains, self.rx_coupling, adjoint=True)
         return g
 
 
@@ -344,6 +477,11 @@ def hardware_stages(adc: np.ndarray, preset, rng: np.random.Generator) -> tuple[
     # temporaries; the FFTs over fast time share out the C K chirps (the same bits for any thread count)
     out = np.array(adc, copy=True)
     cdt = out.dtype
+    gains = coupling = None
+    if hw.mismatch is not None:
+        gains = channel_gains(hw.mismatch, preset.n_tx, preset.n_rx)
+        coupling = rx_coupling_matrix(hw.mismatch, preset.n_tx, preset.rx_positions_m)
+        out = apply_mismatch(out, preset.n_tx, gains, coupling)
     if hw.coupling is not None:
         out += coupling_signal(adc.shape, preset.n_tx, preset.sample_rate_hz, preset.slope_hz_per_s,
                                preset.fc_hz, hw.coupling, rng)
@@ -377,7 +515,8 @@ def hardware_stages(adc: np.ndarray, preset, rng: np.random.Generator) -> tuple[
         out += im
     if hw.adc is not None:
         out = quantise(out, hw.adc)
-    return out, LinearStages(fast_factor=factor, image_gain=gain, image_rot=rot)
+    return out, LinearStages(fast_factor=factor, image_gain=gain, image_rot=rot, channel_gains=gains,
+                             rx_coupling=coupling, n_tx=preset.n_tx)
 
 
 def apply_hardware(adc: np.ndarray, preset, rng: np.random.Generator) -> np.ndarray:

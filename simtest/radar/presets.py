@@ -23,7 +23,9 @@ from simtest.radar.hardware import (
     IFFilter,
     Interference,
     IQImbalance,
+    Mismatch,
     PhaseNoise,
+    board_errors,
     hardware_from_dict,
 )
 
@@ -172,6 +174,29 @@ class RadarPreset:
         }
 
 
+def hardware_lines(p: RadarPreset) -> list[str]:
+    """What ``simtest radar-info`` prints of a preset's channel mismatch: the spreads and the board's draws."""
+    m = p.hardware.mismatch if p.hardware is not None else None
+    if m is None:
+        return []
+    e = board_errors(m, p.n_tx, p.n_rx)
+
+    def rng(x, scale=1.0):
+        return f"{np.min(x) * scale:+.1f} .. {np.max(x) * scale:+.1f}"
+
+    out = [f"  mismatch (board_seed {m.board_seed}, {m.chips} chip{'s' if m.chips > 1 else ''}):",
+           f"    tx gain   sd {m.tx_gain_db_sd:g} dB, drawn {rng(e.tx_gain_db)} dB; "
+           f"phase sd {m.tx_phase_deg_sd:g} deg, drawn {rng(e.tx_phase_rad, 180 / math.pi)} deg",
+           f"    rx gain   sd {m.rx_gain_db_sd:g} dB, drawn {rng(e.rx_gain_db)} dB; "
+           f"phase sd {m.rx_phase_deg_sd:g} deg, drawn {rng(e.rx_phase_rad, 180 / math.pi)} deg",
+           f"    chip LO   phase sd {m.chip_lo_phase_deg_sd:g} deg, drawn "
+           + ", ".join(f"{math.degrees(x):+.1f}" for x in e.chip_lo_rad) + " deg"]
+    if m.rx_coupling_db is not None:
+        out.append(f"    rx coupling {m.rx_coupling_db:g} dB to each neighbour, phase "
+                   f"{math.degrees(np.angle(e.rx_coupling)):+.1f} deg")
+    return out
+
+
 def available_presets() -> list[str]:
     return preset_names(PRESET_DIR)
 
@@ -217,6 +242,11 @@ def load_preset(name_or_path: str | Path) -> RadarPreset:
     )
     for t in (top, rf, pw, arr):
         t.done()
+    m = preset.hardware.mismatch if preset.hardware is not None else None
+    if m is not None and (preset.n_tx % m.chips or preset.n_rx % m.chips):
+        top.table("hardware").table("mismatch").fail(
+            f"{m.chips} chips do not divide the array's {preset.n_tx} TX and {preset.n_rx} RX: give the number of "
+            "chips of the cascade (its TX and RX lists in chip order)", "chips")
     ramp = preset.samples_per_chirp / preset.sample_rate_hz
     if ramp > preset.chirp_period_s:
         rf.fail(f"sampling takes {ramp * 1e6:.1f} us, longer than the chirp period "
@@ -285,6 +315,16 @@ def _hardware(top: Table, rf: Table) -> Hardware | None:
     if hw.has("antenna"):
         t = hw.table("antenna")
         parts["antenna"] = Antenna(t.float("pattern_floor_db", max=0.0, min=-100.0, unit="dB"))
+        t.done()
+    if hw.has("mismatch"):
+        t = hw.table("mismatch")
+        spread = {k: t.float(k, 0.0, min=0.0, max=mx, unit=u) for k, mx, u in (
+            ("tx_gain_db_sd", 20.0, "dB"), ("tx_phase_deg_sd", 360.0, "deg"), ("rx_gain_db_sd", 20.0, "dB"),
+            ("rx_phase_deg_sd", 360.0, "deg"), ("chip_lo_phase_deg_sd", 360.0, "deg"))}
+        parts["mismatch"] = Mismatch(
+            board_seed=t.int("board_seed", min=0, max=2**63 - 1), chips=t.int("chips", 1, min=1, max=MAX_ELEMENTS),
+            rx_coupling_db=t.float("rx_coupling_db", None, min=-100.0, max=-3.0, unit="dB")
+            if t.has("rx_coupling_db") else None, **spread)
         t.done()
     if hw.has("adc"):
         t = hw.table("adc")
