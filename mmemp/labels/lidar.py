@@ -9,23 +9,30 @@ VI poses. Per sequence:
 1. **Pose source.** :class:`~mmemp.recon.pose_source.DriftingPoseSource` over the exact poses of
    the VI body frame (the camera's mount, or the IMU's without a camera) at the radar and scan
    times, with the default drift and ``pose_seed``; the LiDAR's pose at any firing time is the
-   source's pose there (interpolated) times the mount ``T_vio_lidar``, so each scan is
-   de-skewed by the drifting estimate, not by the truth.
+   source's pose there (interpolated; past the last sample, at the last samples' constant
+   velocity) times the mount ``T_vio_lidar``, so each scan is de-skewed by the drifting
+   estimate, not by the truth.
 2. **Ground.** A point lower than ``ground_height_m`` above the road in the ego frame (the ego
    origin is on the road; only the mount is used) is ground. Ground points are labelled static
    (``include_ground``) or left out.
-3. **Euclidean clustering** of the non-ground points of each scan in the estimated world frame:
-   points closer than ``cluster_radius_m`` join one cluster (connected components of the radius
-   graph, :class:`scipy.spatial.cKDTree` and :func:`scipy.sparse.csgraph.connected_components`).
+3. **Euclidean clustering** of the non-ground points of each scan in the estimated world frame,
+   on the ground plane (bird's-eye view: a 16-beam LiDAR's rings lie 2 deg apart, 0.7 m at 20 m,
+   so in 3-D one car falls apart into one cluster per ring): points closer than
+   ``cluster_radius_m`` in x, y join one cluster (connected components of the radius graph,
+   :class:`scipy.spatial.cKDTree` and :func:`scipy.sparse.csgraph.connected_components`).
    A cluster of at least ``min_cluster_points`` points whose horizontal extent is at most
    ``max_mover_extent_m`` and whose height is at most ``max_mover_height_m`` may be a mover;
    larger ones (facades, walls) are static.
 4. **Association** of mover candidates between consecutive scans: one-to-one by nearest centroid
    (:func:`scipy.optimize.linear_sum_assignment` on centroid distances, gated at
    ``gate_speed_mps`` times the time between the clusters' mean firing times plus
-   ``gate_margin_m``). A cluster's velocity is the difference of the matched centroids over the
-   difference of their mean firing times, from the previous scan or, for a cluster new in this
-   scan, the next. Under ``min_speed_mps`` (or unmatched) a cluster is static.
+   ``gate_margin_m``). A cluster's displacement between the two scans starts as the difference of
+   the matched centroids and is refined by a translation-only ICP in the bird's-eye view
+   (``icp_iterations`` steps of the median offset to the nearest neighbours, which the changing
+   visible part of an approaching car biases less than the centroid); its velocity is that
+   displacement over the difference of the clusters' mean firing times, horizontal (road users
+   move on the road), from the previous scan or, for a cluster new in this scan, the next.
+   Under ``min_speed_mps`` (or unmatched) a cluster is static.
 5. **Label.** Radar frame ``i`` at time ``t`` takes the scan whose middle is nearest ``t`` (the
    earlier on a tie); static points keep their estimated world position, a mover's points move
    by its velocity to ``t``; all are carried into the radar frame by the pose source's radar
@@ -34,12 +41,14 @@ VI poses. Per sequence:
    (``fov_azimuth_deg``, ``fov_elevation_deg``) and mark their cells
    (:func:`mmemp.labels.matrix.label_from_points`).
 
-Failure modes (measured in ``tests/test_lidar.py`` only where named): a centroid moves when the
-visible part of an object changes (occlusion, a car turning its side to the sensor), which
-reads as velocity, up to ``min_speed_mps``' worth of it is suppressed; two objects closer than
-``cluster_radius_m`` merge (a pedestrian beside a parked car) and one large merged cluster is
-taken as static; a mover entering or leaving the view has a half-seen cluster whose centroid
-shifts; the flat-road ground test fails on slopes and kerbs higher than ``ground_height_m``;
+Failure modes (none of them is measured yet beyond the two-object scene of ``tests/test_lidar.py``):
+a centroid moves when the visible part of an object changes (occlusion, a car turning its side
+to the sensor), which reads as velocity, and only ``min_speed_mps``' worth of it is suppressed;
+two objects closer than ``cluster_radius_m`` merge (a pedestrian beside a parked car) and one
+large merged cluster is taken as static, as is anything under an overhang that joins it in the
+bird's-eye view; a mover entering or leaving the view has a half-seen cluster whose centroid
+shifts; a cluster seen in one scan only is static; the parts of a mover lower than
+``ground_height_m`` (wheels) are ground; the flat-road ground test fails on slopes and kerbs;
 objects seen by the LiDAR but occluded for the radar (another mount) are labelled all the same.
 """
 
@@ -69,13 +78,14 @@ class LidarLabelConfig:
 
     ground_height_m: float = 0.25
     include_ground: bool = False
-    cluster_radius_m: float = 0.6
+    cluster_radius_m: float = 1.0
     min_cluster_points: int = 5
     max_mover_extent_m: float = 8.0
     max_mover_height_m: float = 3.5
     gate_speed_mps: float = 25.0
     gate_margin_m: float = 0.5
     min_speed_mps: float = 0.5
+    icp_iterations: int = 10
     fov_azimuth_deg: float = 60.0
     fov_elevation_deg: float = 30.0
     pose_seed: int = 0
@@ -104,7 +114,8 @@ class ScanClusters:
 
 def cluster_scan(points_world_m: np.ndarray, time_s: np.ndarray, ground: np.ndarray,
                  config: LidarLabelConfig) -> ScanClusters:
-    """Euclidean clustering of the non-ground points of one scan (module docstring, step 3)."""
+    """Euclidean clustering of the non-ground points of one scan in the bird's-eye view (module docstring,
+    step 3)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
@@ -114,7 +125,7 @@ def cluster_scan(points_world_m: np.ndarray, time_s: np.ndarray, ground: np.ndar
     idx = np.flatnonzero(~ground)
     K = 0
     if len(idx):
-        pairs = cKDTree(p[idx]).query_pairs(config.cluster_radius_m, output_type="ndarray")
+        pairs = cKDTree(p[idx, :2]).query_pairs(config.cluster_radius_m, output_type="ndarray")
         graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(idx), len(idx)))
         K, comp = connected_components(graph, directed=False)
         cluster[idx] = comp
@@ -154,6 +165,22 @@ def _associate(a: ScanClusters, b: ScanClusters, config: LidarLabelConfig) -> li
     return [(int(ia[i]), int(ib[j])) for i, j in zip(r, c) if cost[i, j] < 1e9]
 
 
+def _displacement(a: np.ndarray, b: np.ndarray, init: np.ndarray, iterations: int) -> np.ndarray:
+    """Translation [3] taking cluster ``a`` [N, 3] onto cluster ``b`` [M, 3] in the bird's-eye view: ``init``
+    refined by ``iterations`` steps of the median offset of ``b``'s points to their nearest shifted ``a`` point."""
+    from scipy.spatial import cKDTree
+
+    d = np.asarray(init, dtype=np.float64).copy()
+    tree = cKDTree(a[:, :2])
+    for _ in range(iterations):
+        _, j = tree.query(b[:, :2] - d[:2])
+        step = np.median(b[:, :2] - d[:2] - a[j, :2], axis=0)
+        d[:2] += step
+        if np.linalg.norm(step) < 1e-4:
+            break
+    return d
+
+
 def _set_velocities(scans: list[ScanClusters], config: LidarLabelConfig) -> None:
     """Each mover candidate's velocity from its match in the previous scan, else in the next (step 4)."""
     for k, s in enumerate(scans):
@@ -169,7 +196,9 @@ def _set_velocities(scans: list[ScanClusters], config: LidarLabelConfig) -> None
                 dt = s.centroid_time_s[mine] - o.centroid_time_s[theirs]
                 if abs(dt) < 1e-6:
                     continue
-                v = (s.centroid[mine] - o.centroid[theirs]) / dt
+                d = _displacement(o.points_world_m[o.cluster == theirs], s.points_world_m[s.cluster == mine],
+                                  s.centroid[mine] - o.centroid[theirs], config.icp_iterations)
+                v = np.append(d[:2] / dt, 0.0)
                 s.velocity[mine] = v if np.linalg.norm(v[:2]) >= config.min_speed_mps else 0.0
                 done[mine] = True
 
@@ -192,9 +221,18 @@ def _vio_source(reader, config: LidarLabelConfig):
 
 
 def _poses(source, times: np.ndarray) -> np.ndarray:
-    """The source's poses at ``times``, held at the ends of its span (the last scan's tail)."""
+    """The source's poses at ``times``; beyond the ends of its span (the last scan's turn runs past the last
+    sample) at constant velocity from its two outermost samples, orientation held, as an IMU-propagated VIO
+    would continue."""
     span = source.times_s
-    return source.poses(np.clip(times, span[0], span[-1]))
+    t = np.asarray(times, dtype=np.float64)
+    T = source.poses(np.clip(t, span[0], span[-1]))
+    if len(span) > 1:
+        ends = source.poses(np.array([span[0], span[1], span[-2], span[-1]]))
+        v0 = (ends[1, :3, 3] - ends[0, :3, 3]) / (span[1] - span[0])
+        v1 = (ends[3, :3, 3] - ends[2, :3, 3]) / (span[-1] - span[-2])
+        T[:, :3, 3] += np.minimum(t - span[0], 0.0)[:, None] * v0 + np.maximum(t - span[-1], 0.0)[:, None] * v1
+    return T
 
 
 def lidar_labels(store: str | Path, config: LidarLabelConfig | None = None,
@@ -236,7 +274,7 @@ def lidar_labels(store: str | Path, config: LidarLabelConfig | None = None,
         p = s.points_world_m + v * (t_r - s.time_s)[:, None]
         h = 0.01
         Ts = _poses(source, np.array([t_r, t_r - h, t_r + h])) @ T_vio_radar
-        v_radar = (Ts[2, :3, 3] - Ts[1, :3, 3]) / (2 * h)
+        v_radar = (Ts[2, :3, 3] - Ts[1, :3, 3]) / (2 * h)  # central, on the extrapolated ends too
         p_radar, vr = to_radar(p[keep], v[keep], Ts[0], v_radar)
         az = np.degrees(np.arctan2(p_radar[:, 1], p_radar[:, 0]))
         el = np.degrees(np.arctan2(p_radar[:, 2], np.hypot(p_radar[:, 0], p_radar[:, 1])))
