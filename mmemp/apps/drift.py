@@ -27,6 +27,17 @@ __all__ = ["SEGMENT_M", "drift", "trajectory_errors"]
 SEGMENT_M = 10.0
 
 
+def _se3(T: np.ndarray) -> np.ndarray:
+    """Poses [K, 4, 4] with each rotation replaced by its nearest rotation matrix (SVD): a chain of float32
+    transforms leaves SO(3) by rounding, and evo refuses such matrices."""
+    T = np.array(T, dtype=float)
+    U, _, Vt = np.linalg.svd(T[:, :3, :3])
+    D = np.ones((len(T), 3))
+    D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+    T[:, :3, :3] = (U * D[:, None, :]) @ Vt
+    return T
+
+
 def drift(T_est: np.ndarray, T_true: np.ndarray, time_s: np.ndarray, segment_m: float = SEGMENT_M,
           rel_tol: float = 0.1) -> dict:
     """Drift over segments of ``segment_m`` of true path (module notes): ``drift_m``, ``drift_pct``,
@@ -34,7 +45,7 @@ def drift(T_est: np.ndarray, T_true: np.ndarray, time_s: np.ndarray, segment_m: 
     from evo.core import metrics
     from evo.core.trajectory import PoseTrajectory3D
 
-    T_est, T_true = np.asarray(T_est, float), np.asarray(T_true, float)
+    T_est, T_true = _se3(T_est), _se3(T_true)
     path = float(np.linalg.norm(np.diff(T_true[:, :3, 3], axis=0), axis=1).sum())
     out = {"segment_m": float(segment_m), "path_m": path, "n_segments": 0, "drift_m": None, "drift_pct": None,
            "drift_deg": None}
@@ -71,5 +82,5 @@ def trajectory_errors(T_est: np.ndarray, T_true: np.ndarray, time_s: np.ndarray,
     """ATE (``ate_rmse_m``, ``ate_alignment``) and :func:`drift` of poses [K, 4, 4] against truth [K, 4, 4]."""
     from mmemp.odometry.metrics import ate
 
-    a = ate(T_est, T_true, time_s, align=align)
+    a = ate(_se3(T_est), _se3(T_true), time_s, align=align)
     return {"ate_rmse_m": a["rmse_m"], "ate_alignment": a["alignment"], **drift(T_est, T_true, time_s, segment_m)}
