@@ -471,7 +471,7 @@ def hardware_stages(adc: np.ndarray, preset, rng: np.random.Generator) -> tuple[
         return adc, LinearStages()
     import scipy.fft
 
-    from simtest.radar.synthesis import synthesis_threads
+    from simtest.radar.threads import synthesis_threads
 
     # one new cube, then every stage in place in its precision (complex64 for a frame): no complex128
     # temporaries; the FFTs over fast time share out the C K chirps (the same bits for any thread count)

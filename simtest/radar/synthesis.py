@@ -33,6 +33,7 @@ import numpy as np
 
 from simtest.radar.paths import RadarPaths
 from simtest.radar.presets import RadarPreset
+from simtest.radar.threads import THREADS_ENV, synthesis_threads  # noqa: F401 - re-exported
 
 
 def element_gain(u_radar: np.ndarray, preset: RadarPreset, peak_gain_dbi: float) -> np.ndarray:
@@ -167,8 +168,6 @@ def migration_orders(x_max: float, eps: float) -> int:
     return n
 
 
-THREADS_ENV = "SIMTEST_THREADS"  # threads of the synthesis NUFFTs (:func:`synthesis_threads`)
-
 # NUFFT accuracy (relative l2) by output precision. A complex64 cube is a frame's ADC: 1e-6 puts the
 # transform's error 126 dB under the strongest return and 68 dB under the thermal noise of one RD cell
 # in the worst cell of a street_canyon cascade frame (strongest cell 58 dB over that noise), so a return
@@ -177,24 +176,6 @@ THREADS_ENV = "SIMTEST_THREADS"  # threads of the synthesis NUFFTs (:func:`synth
 # takes 0.31 s against 0.48 s of CPU on one thread for 2e4 paths x 192 channels. A complex128 cube
 # (references, adjoint checks) keeps 1e-9.
 NUFFT_EPS = {np.dtype(np.complex64): 1e-6, np.dtype(np.complex128): 1e-9}
-
-
-def synthesis_threads() -> int:
-    """Threads of the synthesis NUFFTs: ``$SIMTEST_THREADS``, else ``$OMP_NUM_THREADS`` (which Ray sets to a
-    task's CPUs, 1 in a campaign worker), else the cores this process may run on.
-
-    The cube does not depend on it: FINUFFT spreads every transform of a batch on one thread and the
-    threads share out the C channels, so 1, 2 or more threads give the same bits
-    (``tests/test_synthesis.py``).
-    """
-    for name in (THREADS_ENV, "OMP_NUM_THREADS"):
-        v = os.environ.get(name, "").strip()
-        if v.isdigit() and int(v) >= 1:
-            return int(v)
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def _finufft():
