@@ -373,6 +373,10 @@ class FftBeamformer:
                     g[r][:, y] = vals  # the first pass of a row that fills a run of bins
                 elif j < n_rows:  # the first pass of each row
                     g[r][:, y] = vals
+                elif g[r].flags.c_contiguous:  # coincident channels: add by flat index (take + put of a view)
+                    row = g[r].reshape(-1)
+                    at = (np.arange(len(values))[:, None] * self.m_y + y[None, :]).ravel()
+                    row.put(at, row.take(at) + vals.ravel())
                 else:
                     g[r][:, y] += vals
             out.append(fft.ifft(g, axis=2, norm="forward") if n_rows else g)
@@ -401,11 +405,14 @@ class FftBeamformer:
         value does not depend on which other columns are computed with it.
         """
         coherent, phased, phase = beams
-        f = np.empty((self._rows.size, len(det)), dtype=np.complex64)
-        f[self._coherent_rows] = coherent[:, det * len(self.fold_hypotheses) + hyp, ky]
-        f[self._phased_rows] = phased[:, det, ky] * phase[:, det, hyp]
+        n_hyp = len(self.fold_hypotheses)
+        f = np.empty((self._rows.size, len(det)), dtype=np.complex64)  # flat takes: cheaper than fancy indexing
+        f[self._coherent_rows] = coherent.reshape(len(coherent), -1).take((det * n_hyp + hyp) * self.m_y + ky, axis=1)
+        f[self._phased_rows] = (phased.reshape(len(phased), -1).take(det * self.m_y + ky, axis=1)
+                                * phase.reshape(len(phase), -1).take(det * n_hyp + hyp, axis=1))
         dft = self._elev_dft[elevation]
-        b = dft[:, 0, None] * f[0]
+        # row 0 lies at z = 0: its factor is exactly 1
+        b = np.repeat(f[:1], len(dft), axis=0) if self._rows[0] == 0 else dft[:, 0, None] * f[0]
         for r in range(1, self._rows.size):
             b += dft[:, r, None] * f[r]
         p = b.real**2
