@@ -41,7 +41,7 @@ Measured with the correction: 1.01x (one channel), 0.91x (12 channels). OS-CFAR 
 correction: scaling N and k to effective values over-corrects (0.74x), so none is offered.
 
 Both detectors are vectorised: CA by separable box sums on cumulative sums (float64), OS by an
-exact selection (``np.partition`` on integer ranks in a contiguous copy of the ring).
+exact selection (``partition`` on integer ranks in a contiguous copy of each window box).
 """
 
 from __future__ import annotations
@@ -299,57 +299,46 @@ def _ca_noise(power: np.ndarray, window: CfarWindow) -> np.ndarray:
     return (outer - inner) / window.n_train
 
 
-def _ring_rectangles(window: CfarWindow) -> list[tuple[int, int, int, int]]:
-    """The training ring as disjoint rectangles (row0, col0, height, width) of the window box.
-
-    Two full-width bands above and below the guard rows, and two strips left and right of the
-    guard box; empty ones are dropped.
-    """
-    (hr, hd), (gr, gd), (tr, td) = window.half, window.guard, window.train
-    width = 2 * hd + 1
-    rects = [(0, 0, tr, width), (hr + gr + 1, 0, tr, width),
-             (tr, 0, 2 * gr + 1, td), (tr, hd + gd + 1, 2 * gr + 1, td)]
-    return [r for r in rects if r[2] > 0 and r[3] > 0]
-
-
 def _os_noise(power: np.ndarray, window: CfarWindow, rank: int) -> np.ndarray:
     """k-th smallest training cell of every cell, exact.
 
-    Values are replaced by their rank in the padded map (uint32); the ring of every cell is
-    copied, rectangle by rectangle, into a C-contiguous [rows, n_doppler, N] array, and
-    ``np.partition`` along the last axis selects the k-th rank, which maps back to the value.
-    Ties get distinct ranks, so the value is the k-th order statistic whatever the ties.
-    Layout and dtype decide the speed: numpy's SIMD selection works on a contiguous last axis
-    (a strided one is several times slower), and for 32-bit integers it has both AVX2 and
-    AVX-512 paths (float32 is 1.4x slower; 16-bit ranks are faster only with AVX-512 and 8x
-    slower without). Blocks of range rows bound the gathered array to a few MB.
+    Values are replaced by their rank in the padded map (uint32); the whole window box of every
+    cell is copied, in blocks of range rows, into a C-contiguous [rows, n_doppler, H W] array, the
+    guard box's ranks set to the dtype's maximum (above every real rank, so with k <= N the k-th
+    smallest of the box is the ring's), and ``partition`` along the last axis selects the k-th
+    rank, which maps back to the value. Ties get distinct ranks, so the value is the k-th order
+    statistic whatever the ties. Layout and dtype decide the speed: numpy's SIMD selection works
+    on a contiguous last axis (a strided one is several times slower), and for 32-bit integers it
+    has both AVX2 and AVX-512 paths (float32 is 1.4x slower; 16-bit ranks are faster only with
+    AVX-512 and 8x slower without). One sliding-window copy of the box is cheaper than four of the
+    ring's rectangles, and blocks of ~2 MB stay in cache between the copy and the selection:
+    256 x 64 float32 map, default window, one thread, interleaved (load 6.0): 17.0 -> 12.6 ms CPU
+    (the four-rectangle ring in one 16 MB block), same bits.
     """
     padded = _pad(power, window.half)
     flat = padded.ravel()
     order = np.argsort(flat)
-    rank_dtype = np.uint32 if flat.size <= np.iinfo(np.uint32).max else np.uint64
+    rank_dtype = np.uint32 if flat.size < np.iinfo(np.uint32).max else np.uint64
     ranks = np.empty(flat.size, dtype=rank_dtype)
     ranks[order] = np.arange(flat.size, dtype=rank_dtype)
     ranks = ranks.reshape(padded.shape)
     sorted_values = flat[order]
 
+    (hr, hd), (gr, gd) = window.half, window.guard
+    height, width = 2 * hr + 1, 2 * hd + 1
     n_r, n_d = power.shape
-    n = window.n_train
-    rects = _ring_rectangles(window)
-    rows_per_block = max(1, min(n_r, (1 << 22) // max(1, n_d * n)))
+    rows_per_block = max(1, min(n_r, (1 << 19) // max(1, n_d * height * width)))
     out = np.empty(power.shape, dtype=power.dtype)
-    ring = np.empty((rows_per_block, n_d, n), dtype=rank_dtype)
+    box = np.empty((rows_per_block, n_d, height, width), dtype=rank_dtype)
+    above = np.iinfo(rank_dtype).max
     for start in range(0, n_r, rows_per_block):
         rows = min(rows_per_block, n_r - start)
-        col = 0
-        for r0, c0, height, width in rects:
-            dst = ring[:rows, :, col : col + height * width].reshape(rows, n_d, height, width)
-            src = ranks[start + r0 : start + r0 + rows + height - 1, c0 : c0 + n_d + width - 1]
-            dst[...] = sliding_window_view(src, (height, width))
-            col += height * width
-        block = ring[:rows]
-        block.partition(rank - 1, axis=-1)  # in place: np.partition would copy the block first
-        out[start : start + rows] = sorted_values[block[..., rank - 1]]
+        block = box[:rows]
+        block[...] = sliding_window_view(ranks[start : start + rows + height - 1], (height, width))
+        block[:, :, hr - gr : hr + gr + 1, hd - gd : hd + gd + 1] = above
+        cells = block.reshape(rows, n_d, height * width)
+        cells.partition(rank - 1, axis=-1)  # in place: np.partition would copy the block first
+        out[start : start + rows] = sorted_values[cells[..., rank - 1]]
     return out
 
 
