@@ -36,6 +36,11 @@ def _cmd_check(args) -> int:
     parts += [s for s, on in (("camera", sc.camera), ("imu", sc.imu)) if on is not None]
     if sc.traffic is not None:
         parts.append(f"traffic {sc.traffic.env_id} for {sc.traffic.duration_s:g} s")
+    if any(o.shape.value == "point" for o in sc.objects) or any(a.kind == "pedestrian" for a in sc.actors):
+        from simtest.world.model import build_world
+        from simtest.world.radio_scene import warn_point_shadows
+
+        warn_point_shadows(sc, build_world(sc))   # one line on stderr when a point target hides another
     print(f"{args.scene}: ok: {', '.join(parts)}")
     return 0
 

@@ -20,6 +20,12 @@ box, cylinder or point-target occluder contains a fixed or constant-velocity rad
 path runs through an included building, and that a solver with meshes to trace follows
 specular or diffuse reflections. A pedestrian given a ``material`` or ``scattering_coefficient``
 is legal but warned of: it returns as a point scatterer of its ``rcs_m2``.
+
+A point target (``shape = "point"``, ``rcs_m2``) stands in the ray tracer as an absorbing cube of
+edge ``occluder_m`` around the point (default :data:`~simtest.scenario.limits.POINT_OCCLUDER_M`,
+0.1 m; ``0`` for none), which hides from the radar what lies behind it, other point targets
+included: ``simtest check`` and the simulation warn when one point target is shadowed by
+another's occluder at some frame (:func:`simtest.world.objects.point_shadows`).
 """
 
 from __future__ import annotations
@@ -99,6 +105,7 @@ class ObjectConfig:
     mesh_transform: tuple[float, ...] = ()  # included shape: T_world_file [4, 4] row-major (else: centred)
     color_rgb: tuple[float, float, float] | None = None  # included shape: the file's own colour (linear)
     rcs_m2: float = 0.0                     # point
+    occluder_m: float = L.POINT_OCCLUDER_M  # point: edge of its absorbing cube in the ray tracer (0: none)
     material: str = ""
     scattering_coefficient: float = 0.0
     thickness_m: float = 0.1
@@ -216,6 +223,7 @@ def _read_object(t: Table, object_id: int, fc_hz: float, base_dir: Path) -> Obje
         kw["scale"] = t.float("scale", 1.0, positive=True, max=L.MAX_MESH_SCALE)
     if shape is Shape.POINT:
         kw["rcs_m2"] = t.float("rcs_m2", positive=True, max=L.MAX_RCS_M2, unit="m^2")
+        kw["occluder_m"] = t.float("occluder_m", L.POINT_OCCLUDER_M, min=0.0, max=L.MAX_SIZE_M, unit="m")
     else:
         kw["material"] = read_material(t, "material", fc_hz)
         kw["scattering_coefficient"] = t.float("scattering_coefficient", 0.3, min=0.0, max=1.0)
@@ -502,10 +510,12 @@ def _check_radar_clear(sc: Scenario, tables: list[Table]) -> None:
         a = R.T @ (p_radar0 + v_radar * t0 - obj.position_at(t0))
         d = R.T @ (dv * (t1 - t0))
         if obj.shape is Shape.POINT:
-            s = segment_enters(a, d, Shape.BOX, (L.POINT_OCCLUDER_M,) * 3)
-            what = (f"point target '{obj.name}' is closer to the radar than its {L.POINT_OCCLUDER_M:g} m "
+            if obj.occluder_m == 0:
+                continue
+            s = segment_enters(a, d, Shape.BOX, (obj.occluder_m,) * 3)
+            what = (f"point target '{obj.name}' is closer to the radar than its {obj.occluder_m:g} m "
                     "occluder cube (which would enclose the radar)")
-            fix = f"move it at least {L.POINT_OCCLUDER_M:g} m away from the radar"
+            fix = f"move it at least {obj.occluder_m:g} m away from the radar or give it a smaller occluder_m"
         else:
             dims = obj.size_m if obj.shape is Shape.BOX else (obj.radius_m, obj.height_m)
             s = segment_enters(a, d, obj.shape, dims)

@@ -15,7 +15,10 @@ import trimesh
 from simtest.scenario import Shape
 from simtest.world.meshes import POINT_TARGET_SIZE_M
 
-__all__ = ["ConstantVelocityMotion", "Motion", "RadioModel", "TrajectoryMotion", "World", "WorldObject", "point_cube"]
+__all__ = ["ConstantVelocityMotion", "Motion", "NO_OCCLUDER_BOX_M", "RadioModel", "TrajectoryMotion", "World",
+           "WorldObject", "point_cube", "point_occluder", "point_shadows"]
+
+NO_OCCLUDER_BOX_M = 1e-3   # bounding box of a point target without an occluder (occluder_m = 0), see point_occluder
 
 
 class Motion:
@@ -159,3 +162,59 @@ def point_cube(centre) -> trimesh.Trimesh:
     m = trimesh.creation.box(extents=[POINT_TARGET_SIZE_M] * 3)
     m.apply_translation(centre)
     return m
+
+
+def point_occluder(centre, size_m: float) -> trimesh.Trimesh:
+    """The ray tracer's mesh of a point target at ``centre`` [3] whose occluder is a cube of edge ``size_m``.
+
+    Sionna places a sensing target at the centre of its mesh's bounding box and lets the mesh absorb every ray
+    that meets it, so a cube of edge s hides what lies behind it from the radar. ``size_m = 0`` (no occluder):
+    one triangle of zero area along the diagonal of a :data:`NO_OCCLUDER_BOX_M` cube, a bounding box with the
+    target at its centre that no ray can hit (a degenerate triangle has no intersection).
+    """
+    if size_m > 0:
+        m = trimesh.creation.box(extents=[size_m] * 3)
+        m.apply_translation(centre)
+        return m
+    h = NO_OCCLUDER_BOX_M / 2
+    v = np.asarray(centre, dtype=float) + np.array([[-h, -h, -h], [0.0, 0.0, 0.0], [h, h, h]])
+    return trimesh.Trimesh(vertices=v, faces=[[0, 1, 2]], process=False)
+
+
+def point_shadows(world: World, times_s: np.ndarray, occluders_m: dict[int, float]) -> list[tuple[int, int, list[int]]]:
+    """Point targets hidden from the radar by another point target's occluder cube, frame by frame.
+
+    ``occluders_m``: object id -> occluder edge [m] of every point target (0: none). At each time of
+    ``times_s`` the segment from the radar to target i is tested against the cube of every other target j
+    (centred on j, turned with j's pose; closed, so a target on a cube's face counts as hidden). Returns
+    (hidden id, occluding id, [frame indices]) for every pair that meets at some frame, in id order.
+    """
+    ids = [o.object_id for o in world.objects if o.object_id in occluders_m]
+    if len(ids) < 2:
+        return []
+    objs = {o.object_id: o for o in world.objects}
+    centre = {i: objs[i].radio.mesh_local.bounds.mean(axis=0) for i in ids}
+    hits: dict[tuple[int, int], list[int]] = {}
+    for k, t in enumerate(np.asarray(times_s, dtype=float)):
+        r = world.T_world_radar(float(t))[:3, 3]
+        poses = {i: objs[i].motion.pose(float(t)) for i in ids}
+        p = np.array([poses[i][:3, :3] @ centre[i] + poses[i][:3, 3] for i in ids])   # [n, 3] world
+        for jj, j in enumerate(ids):
+            half = occluders_m[j] / 2
+            if half <= 0:
+                continue
+            R = poses[j][:3, :3]
+            a = R.T @ (r - p[jj])                 # radar in j's frame
+            d = (p - r) @ R                       # [n, 3] radar -> target i, in j's frame
+            lo, hi = np.zeros(len(ids)), np.ones(len(ids))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                for ax in range(3):
+                    s0, s1 = (-half - a[ax]) / d[:, ax], (half - a[ax]) / d[:, ax]
+                    flat = d[:, ax] == 0
+                    s0 = np.where(flat, np.where(abs(a[ax]) <= half, -np.inf, np.inf), s0)
+                    s1 = np.where(flat, np.where(abs(a[ax]) <= half, np.inf, -np.inf), s1)
+                    lo, hi = np.maximum(lo, np.minimum(s0, s1)), np.minimum(hi, np.maximum(s0, s1))
+            for ii in np.flatnonzero(lo <= hi):
+                if ii != jj:
+                    hits.setdefault((ids[ii], j), []).append(k)
+    return [(i, j, frames) for (i, j), frames in sorted(hits.items())]

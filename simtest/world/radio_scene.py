@@ -24,6 +24,7 @@ Sionna dispatch over one callable per target, whose kernels grow with the batch.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -44,9 +45,11 @@ from simtest.radar.paths import RadarPaths, vertex_path_rate
 from simtest.radar.processing import noise_cell_power_w
 from simtest.radar.scatterers import merge_diffuse
 from simtest.scenario import Scenario, Shape
-from simtest.scenario.loader import DiffuseModel
+from simtest.scenario.loader import DiffuseModel, ScenarioWarning
 from simtest.world.actors import ACTOR_SIZES, vehicle_wheels, wheel_velocity
+from simtest.world.meshes import POINT_TARGET_SIZE_M
 from simtest.world.model import World, build_world
+from simtest.world.objects import point_occluder, point_shadows
 
 _INVALID = 0xFFFFFFFF
 _SENSING = 16
@@ -87,6 +90,42 @@ def _batched_rcs_solver():
     return BatchedRCSSolver(deterministic=True)
 
 
+def point_occluders(scenario: Scenario, world: World) -> dict[int, float]:
+    """Object id -> occluder edge [m] of every point target: the scene file's ``occluder_m``, the default for actors."""
+    declared = {o.object_id: o.occluder_m for o in scenario.objects if o.shape is Shape.POINT}
+    return {o.object_id: declared.get(o.object_id, POINT_TARGET_SIZE_M) for o in world.objects
+            if o.radio.shape is Shape.POINT}
+
+
+def point_shadow_message(scenario: Scenario, world: World, occluders: dict[int, float] | None = None) -> str | None:
+    """One line naming each point target hidden behind another point target's occluder at some radar frame."""
+    occluders = point_occluders(scenario, world) if occluders is None else occluders
+    found = point_shadows(world, scenario.frames.times_s(), occluders)
+    if not found:
+        return None
+    names = {o.object_id: o.name for o in world.objects}
+    n = scenario.frames.count
+    by_hidden: dict[int, list[tuple[int, list[int]]]] = {}
+    for hidden, front, frames in found:
+        by_hidden.setdefault(hidden, []).append((front, frames))
+    parts = []
+    for hidden, fronts in by_hidden.items():
+        frames = sorted({k for _, f in fronts for k in f})
+        when = "every frame" if len(frames) == n else f"{len(frames)} of {n} frames from frame {frames[0]}"
+        parts.append(f"'{names[hidden]}' behind " + ", ".join(
+            f"'{names[f]}' ({occluders[f]:g} m)" for f, _ in fronts) + f" at {when}")
+    return (f"{scenario.source}: point targets hidden from the radar by another point target's occluder cube, "
+            f"so they give no direct path: {'; '.join(parts)}; set occluder_m = 0 on the target in front (no "
+            "occluder) or move the targets off each other's line of sight")
+
+
+def warn_point_shadows(scenario: Scenario, world: World, occluders: dict[int, float] | None = None) -> None:
+    """Warn (:class:`ScenarioWarning`, one line) when a point target is shadowed by another's occluder."""
+    msg = point_shadow_message(scenario, world, occluders)
+    if msg is not None:
+        warnings.warn(msg, ScenarioWarning, stacklevel=3)
+
+
 class RadioScene:
     """Sionna scene of a :class:`~simtest.world.model.World`; call :meth:`paths_at` per radar frame."""
 
@@ -107,14 +146,19 @@ class RadioScene:
         self._sionna: dict[int, object] = {}
         self._targets: list[int] = []  # our ids of sensing targets, in sionna's order
         self._rcs_m2: dict[int, float] = {}
+        occluders = point_occluders(scenario, self.world)
+        warn_point_shadows(scenario, self.world, occluders)
         for obj in self.world.objects:
             radio = obj.radio
-            self._local[obj.object_id] = np.asarray(radio.mesh_local.vertices, dtype=np.float64)
+            local = radio.mesh_local
+            if radio.shape is Shape.POINT and occluders[obj.object_id] != POINT_TARGET_SIZE_M:
+                local = point_occluder(local.bounds.mean(axis=0), occluders[obj.object_id])
+            self._local[obj.object_id] = np.asarray(local.vertices, dtype=np.float64)
             verts = transform_points(obj.motion.pose(0.0), self._local[obj.object_id])
             # Sionna and Mitsuba know an object by a safe id only: a user's name may hold '.',
             # which Mitsuba reads as a parameter path separator. The truth keeps the user's names.
             sid = f"obj{obj.object_id}"
-            mesh = self._mi_mesh(sid, verts, np.asarray(radio.mesh_local.faces))
+            mesh = self._mi_mesh(sid, verts, np.asarray(local.faces))
             if radio.shape is Shape.POINT:
                 so = ConstantRCSSensingTarget(name=sid, sigma=1.0, mi_mesh=mesh)
                 if self._targets:  # one shared unit-RCS model: see _point_target_paths
