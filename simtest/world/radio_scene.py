@@ -20,6 +20,11 @@ of other batches still shadow and block legs exactly as in one call. All point t
 share one unit-RCS scattering model and each path's field is scaled by sqrt(sigma) of its
 target afterwards (the field is linear in sqrt(sigma)): per-target models would make
 Sionna dispatch over one callable per target, whose kernels grow with the batch.
+
+A point target's mesh is its occluder: a cube of the scene file's ``occluder_m`` (0.1 m by default,
+the mesh the world model builds), or for ``occluder_m = 0`` a zero-area triangle that no ray hits
+(:func:`~simtest.world.objects.point_occluder`). A target behind another one's cube gives no direct
+path; building the scene warns of it in one line (:func:`point_shadow_message`).
 """
 
 from __future__ import annotations
