@@ -259,3 +259,13 @@ def test_radar_info_prints_the_mismatch(capsys):
     assert "mismatch (board_seed 2243, 4 chips)" in out and "rx coupling -25 dB" in out
     assert main(["radar-info", "awr2243_cascade"]) == 0
     assert "mismatch" not in capsys.readouterr().out
+
+
+def test_linear_stages_carry_the_mismatch_and_its_adjoint():
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((UNCAL.n_virtual, 4, 8)) + 1j * rng.standard_normal((UNCAL.n_virtual, 4, 8))
+    y = rng.standard_normal(x.shape) + 1j * rng.standard_normal(x.shape)
+    out, stages = hardware.hardware_stages(x.astype(np.complex64), only(BARE), np.random.default_rng(0))
+    np.testing.assert_allclose(stages.apply(x), out, rtol=1e-5, atol=1e-5)
+    # dot-product test over the reals: Re<A x, y> = Re<x, A^H y>
+    assert np.vdot(y, stages.apply(x)).real == pytest.approx(np.vdot(stages.adjoint(y), x).real, rel=1e-12)
