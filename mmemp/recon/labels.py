@@ -49,6 +49,7 @@ class LabelSource(StrEnum):
     TRUTH = "truth"
     DVIR = "dvir"
     CONVENTIONAL = "conventional"
+    LIDAR = "lidar"  # a simulated LiDAR's own returns (mmemp.labels.lidar; `python -m mmemp.labels.lidar STORE`)
 
     @classmethod
     def parse(cls, value: str | LabelSource) -> LabelSource:
@@ -79,7 +80,8 @@ def stored_source(store: str | Path, source: LabelSource | str) -> str:
             return name
     raise LabelsUnavailable(f"{store}: no '{source.value}' label matrices under labels/ (the store has "
                             f"{', '.join(have) if have else 'none'}); make them with the reconstruction stage "
-                            "or train with --labels truth")
+                            "(DVIR / conventional; `python -m mmemp.labels.lidar STORE` for lidar) or train with "
+                            "--labels truth")
 
 
 def label_matrix(reader: SequenceReader, index: int, source: LabelSource | str,
