@@ -76,6 +76,37 @@ def test_os_exact_with_ties():
     assert np.array_equal(res.threshold, want_thr) and np.array_equal(res.mask, want_mask)
 
 
+def sorted_rings(power: np.ndarray, guard, train) -> np.ndarray:
+    """[n_r, n_d, N] every cell's training ring sorted: the footprint's cells of the padded map."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    (gr, gd), (tr, td) = guard, train
+    hr, hd = gr + tr, gd + td
+    padded = np.pad(np.pad(power, ((hr, hr), (0, 0)), mode="symmetric"), ((0, 0), (hd, hd)), mode="wrap")
+    footprint = np.ones((2 * hr + 1, 2 * hd + 1), bool)
+    footprint[hr - gr : hr + gr + 1, hd - gd : hd + gd + 1] = False
+    ring = sliding_window_view(padded, footprint.shape)[:, :, footprint]  # [n_r, n_d, N]
+    return np.sort(ring, axis=-1)
+
+
+@pytest.mark.parametrize("values", ["exponential", "ties"])
+def test_os_noise_on_full_maps_equals_sorted_rings(values):
+    """Maps of the radar's size (several blocks of range rows) with the default and another window."""
+    rng = np.random.default_rng(17)
+    cases = (((256, 64), (2, 2), (8, 4), np.float32), ((300, 32), (1, 3), (6, 2), np.float64))
+    for shape, guard, train, dtype in cases:
+        if values == "ties":
+            power = rng.integers(0, 6, size=shape).astype(dtype)
+        else:
+            power = rng.gamma(12.0, size=shape).astype(dtype)
+            power[rng.integers(0, shape[0], 30), rng.integers(0, shape[1], 30)] *= 1e3  # targets
+        rings = sorted_rings(power, guard, train)
+        for rank in (1, 17, int(round(0.75 * rings.shape[-1])), rings.shape[-1]):
+            res = run_cfar(power, CfarKind.OS, guard, train, threshold_db=3.0, rank=rank)
+            assert res.noise.dtype == np.float64
+            assert np.array_equal(res.noise, rings[..., rank - 1].astype(np.float64)), rank
+
+
 # -- threshold factors ---------------------------------------------------------------------------
 
 
