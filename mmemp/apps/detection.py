@@ -1,13 +1,14 @@
 """Object detection on radar clouds: DBSCAN clusters with an oriented box each, scored against the exact actor boxes.
 
-**Detector** (:func:`detect`, :class:`DetectorConfig`). Per radar frame, scikit-learn's DBSCAN groups the points
-in the radar's bird's-eye view (x, y [m]; with ``doppler_weight_s > 0`` the radial velocity times that weight
-is a third coordinate, so two objects side by side at different speeds split); noise points of DBSCAN are no
-detection. Each cluster gets OpenCV's minimum-area rectangle of its x-y points (``cv2.minAreaRect``), each side
-at least ``min_size_m`` (a cluster of collinear points has a zero-width rectangle, whose IoU with anything is
-0), and a score: its point count (``score = "points"``) or the sum of its points' SNR in dB
-(``"snr_sum"``). The cluster's *ghost fraction* is the share of its points whose class is ghost (the points'
-exact multipath labels, :attr:`mmemp.pointcloud.PointCloud.point_class`).
+**Detector** (:func:`detect`, :class:`DetectorConfig`). Per radar frame, the points below ``min_z_m`` (radar frame;
+the road: a study sets it from the radar's mount height) are dropped as ground, then scikit-learn's DBSCAN groups
+the points in the radar's bird's-eye view (x, y [m]; with ``doppler_weight_s > 0`` the radial velocity times that
+weight is a third coordinate, so two objects side by side at different speeds split); noise points of DBSCAN are no
+detection. Each cluster gets OpenCV's minimum-area rectangle of its x-y points (``cv2.minAreaRect``), each side at
+least ``min_size_m`` (a cluster of collinear points has a zero-width rectangle, whose IoU with anything is 0), and a
+score: its point count (``score = "points"``) or the sum of its points' SNR in dB (``"snr_sum"``). The cluster's
+*ghost fraction* is the share of its points whose class is ghost (the points' exact multipath labels,
+:attr:`mmemp.pointcloud.PointCloud.point_class`).
 
 **Truth** (:func:`truth_boxes`). Every actor and traffic vehicle's footprint (the x-y bounds of the mesh the
 simulator traced, :func:`mmemp.apps.scene.actor_boxes`) at its exact pose at the radar frame's time (the
@@ -30,7 +31,7 @@ points are mostly ghosts (ghost fraction > 0.5).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -96,13 +97,14 @@ def iou_matrix(a: Sequence[Box], b: Sequence[Box]) -> np.ndarray:
 @dataclass(frozen=True)
 class DetectorConfig:
     """The clustering detector (module notes): DBSCAN radius [m] and core size, the radial-velocity weight
-    [s] (0: x-y only), the score, the smallest box side [m]."""
+    [s] (0: x-y only), the score, the smallest box side [m], the lowest radar-frame z kept [m] (None: all)."""
 
     eps_m: float = 1.0
     min_samples: int = 3
     doppler_weight_s: float = 0.0
     score: str = "points"
     min_size_m: float = 0.2
+    min_z_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.eps_m <= 0 or self.min_samples < 1 or self.doppler_weight_s < 0 or self.min_size_m < 0:
@@ -129,6 +131,10 @@ def detect(cloud, config: DetectorConfig = DetectorConfig()) -> list[Detection]:
     import cv2
     from sklearn.cluster import DBSCAN
 
+    if config.min_z_m is not None:
+        keep = np.nonzero(np.asarray(cloud.xyz_m)[:, 2] >= config.min_z_m)[0]
+        return [Detection(d.box, d.score, d.n_points, d.ghost_fraction, keep[d.points])
+                for d in detect(cloud.select(keep), replace(config, min_z_m=None))]
     xy = np.asarray(cloud.xyz_m, float)[:, :2]
     if len(xy) < config.min_samples:
         return []

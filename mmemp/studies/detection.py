@@ -98,9 +98,11 @@ def _methods(recipe: Recipe) -> dict[str, list[tuple[int, str]]]:
 # --- one drive ----------------------------------------------------------------------------------------------
 
 
-def drive_frames(store: Path, points: str, config, min_truth_points: int = 1) -> list[dict] | None:
+def drive_frames(store: Path, points: str, config, min_truth_points: int = 1,
+                 min_height_m: float | None = 0.2) -> list[dict] | None:
     """Every radar frame of one method on one store scored by :func:`mmemp.apps.detection.score_frame`
-    (None when the method's points are missing)."""
+    (None when the method's points are missing). Points lower than ``min_height_m`` over the ground (the radar's
+    mount height, the ego on a flat road) are dropped unless ``config`` sets its own ``min_z_m``."""
     from mmemp.apps.detection import detect, score_frame, truth_boxes
     from mmemp.apps.drives import TRUTH, ensure_points, method_clouds
     from mmemp.apps.scene import actor_boxes, store_world
@@ -108,8 +110,12 @@ def drive_frames(store: Path, points: str, config, min_truth_points: int = 1) ->
     ensure_points(store, "os-cfar")
     if points != TRUTH and ensure_points(store, points) is None:
         return None
+    from dataclasses import replace
+
     seq, clouds = method_clouds(store, points)
     reader = seq.reader
+    if config.min_z_m is None and min_height_m is not None:  # the road: below min_height_m over the ground
+        config = replace(config, min_z_m=float(min_height_m) - float(seq.T_ego_radar[2, 3]))
     actors = actor_boxes(store_world(reader.manifest, store))
     T_obj = np.asarray(reader.truth("radar").T_world_object)
     frames = []
@@ -135,12 +141,12 @@ def summarise_frames(frames: list[dict]) -> dict:
                           "detections": [f["n_detections"] for f in frames]}}
 
 
-def drive_results(store: Path, meths: dict, configs: dict) -> dict:
+def drive_results(store: Path, meths: dict, configs: dict, min_height_m: float | None = 0.2) -> dict:
     """Every method on one store at its radius: rows of drive figures; methods whose points are missing listed."""
     out: dict = {"rows": [], "missing": []}
     for method, entries in meths.items():
         for seed, pts in entries:
-            frames = drive_frames(store, pts, configs[method])
+            frames = drive_frames(store, pts, configs[method], min_height_m=min_height_m)
             if frames is None:
                 out["missing"].append(f"{method}:{pts}")
                 continue
@@ -148,7 +154,8 @@ def drive_results(store: Path, meths: dict, configs: dict) -> dict:
     return out
 
 
-def choose_eps(val: dict[str, Path], meths: dict, base, grid: list[float]) -> dict[str, dict]:
+def choose_eps(val: dict[str, Path], meths: dict, base, grid: list[float], min_height_m: float | None = 0.2
+               ) -> dict[str, dict]:
     """Per method, the radius of ``grid`` with the best mean AP at IoU 0.3 over the validation stores (the first
     on ties); each grid point's mean AP is kept."""
     from dataclasses import replace
@@ -163,7 +170,7 @@ def choose_eps(val: dict[str, Path], meths: dict, base, grid: list[float]) -> di
             aps = []
             for store in val.values():
                 for _, pts in entries:
-                    fr = drive_frames(store, pts, cfg)
+                    fr = drive_frames(store, pts, cfg, min_height_m=min_height_m)
                     if fr is not None:
                         ap = evaluate_frames(fr).get("ap_30")
                         if ap is not None:
@@ -196,9 +203,10 @@ def run(recipe: Recipe) -> dict:
                           score=recipe.get("detector.score", "points", str),
                           min_size_m=recipe.get("detector.min_size_m", 0.2, float))
     grid = recipe.get("detector.eps_grid", [], list)
+    min_h = recipe.get("detector.min_height_m", 0.2, float)
     if val and grid:
         log(recipe, f"choosing the DBSCAN radius on {len(val)} validation drives")
-        chosen = choose_eps(val, meths, base, grid)
+        chosen = choose_eps(val, meths, base, grid, min_h)
         how = f"chosen per method on the validation drives ({', '.join(val)}) by mean AP at IoU 0.3 over {grid}"
     else:
         chosen = {m: {"eps_m": base.eps_m, "validation_ap_30": None} for m in meths}
@@ -207,9 +215,9 @@ def run(recipe: Recipe) -> dict:
     drives = {}
     for name, store in test.items():
         log(recipe, f"detection {name}")
-        drives[name] = drive_results(store, meths, configs)
+        drives[name] = drive_results(store, meths, configs, min_h)
     results = {"n_test_drives": len(drives), "preset": _preset(test), "drives": drives,
-               "detector": {**asdict(base), "eps_choice": how, "chosen": chosen},
+               "detector": {**asdict(base), "min_height_m": min_h, "eps_choice": how, "chosen": chosen},
                "methods": {m: [p for _, p in v] for m, v in meths.items()}, "small": recipe.small,
                "validation": list(val), "provenance": provenance(recipe.seeds, test),
                "timings": {"run_s": round(time.perf_counter() - t0, 1)}, "paper": "qualitative only (figures)"}
@@ -287,7 +295,8 @@ def write(results: dict, recipe: Recipe) -> None:
     det = results["detector"]
     extra = [("Methods", ", ".join(f"`{m}` = {', '.join(f'`{p}`' for p in ps)}" for m, ps in results["methods"].items())
               + " (points directories of each store; `truth`: the radar-visible truth cloud, a reference row)"),
-             ("Detector", f"DBSCAN (min_samples {det['min_samples']}, radial-velocity weight "
+             ("Detector", f"points below {det['min_height_m']:g} m over the road dropped, "
+                          f"DBSCAN (min_samples {det['min_samples']}, radial-velocity weight "
                           f"{det['doppler_weight_s']:g} s) + minimum-area rectangle (sides >= {det['min_size_m']:g} "
                           f"m), score `{det['score']}`; radius {det['eps_choice']}: "
                           + ", ".join(f"{m} {c['eps_m']:g} m" for m, c in det["chosen"].items())),
