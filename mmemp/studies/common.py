@@ -354,11 +354,15 @@ def provenance(seeds: Sequence[int], stores: dict[str, Path] | None = None, *,
 def geometry_categories(names: Sequence[str], split_file: str | Path | None = None) -> dict[str, Any]:
     """Each test drive's declared geometry category (:meth:`mmemp.split.Split.geometry_status`: ``seen`` when a
     train or validation drive of a study whose model it is scored with, shipped networks included, shares its
-    family or static world); a name the split does not hold is None."""
+    family or static world); a name the split does not hold is None, and so is every name when the split
+    file is not in this checkout (a split outside the project, recorded by its name only)."""
     from mmemp.split import DEFAULT_SPLIT, SplitError, load_split
 
     path = Path(split_file) if split_file else DEFAULT_SPLIT
-    split = load_split(path if path.is_absolute() else Path(__file__).resolve().parents[2] / path)
+    path = path if path.is_absolute() else Path(__file__).resolve().parents[2] / path
+    if not path.is_file():  # a split outside the project (a report keeps only its name): nothing to declare
+        return dict.fromkeys(names)
+    split = load_split(path)
     out: dict[str, Any] = {}
     for n in names:
         try:
