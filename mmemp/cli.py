@@ -17,7 +17,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from mmemp.command import command_line, run
+from mmemp.command import add_force, add_quiet, command_line, progress, refuse_existing, replace_output, run
 from mmemp.command import print_table as _print_table
 from mmemp.errors import MmempError
 
@@ -64,7 +64,9 @@ def _baseline_once(args) -> int:
     if args.pfa is not None:
         kw["pfa"] = args.pfa
     config = BaselineConfig(args.method, guard=args.guard, train=args.train, **kw)
-    pdir = run_baseline(args.data, config, args.output, progress=not args.quiet)
+    out = Path(args.output) if args.output else Path(args.data) / "points" / config.tag
+    replace_output(out, args.force, "points.json")
+    pdir = run_baseline(args.data, config, out, progress=progress(args))
     frames = pdir.doc["frames"]
     n = sum(f["n_points"] for f in frames)
     n_mp = sum(f["n_multipath"] for f in frames)
@@ -79,19 +81,13 @@ def _baseline_sweep(args) -> int:
     from mmemp.report import find_sweeps, write_sweep_figures
 
     thresholds = parse_sweep(args.sweep)
-    sweep = run_sweep(args.data, args.method, thresholds, args.output, guard=args.guard, train=args.train,
+    sweep_dir = Path(args.output) if args.output else Path(args.data) / "points" / f"{args.method}_sweep"
+    replace_output(sweep_dir, args.force, "sweep.json")
+    sweep = run_sweep(args.data, args.method, thresholds, sweep_dir, guard=args.guard, train=args.train,
                       delta_m=1.0 if args.delta_m is None else args.delta_m, truth_snr_db=args.truth_snr_db,
-                      progress=not args.quiet)
-    sweep_dir = Path(args.output) if args.output else Path(args.data) / "points" / f"{sweep.method}_sweep"
-    _print_table(
-        ["thr_dB", "Pfa", "pts/frame", "clutter/frame", "RPCDL_%", "CD_m", "MHD_m", "multipath/frame", "ghosts/frame",
-         "ghost_%", "noise_%"],
-        [[f"{r['threshold_db']:g}", f"{r['pfa']:.1e}", _fmt(r["points_per_frame"], ".1f"),
-          _fmt(r["clutter_per_frame"], ".1f"), _fmt(r["rpcdl_pct"], ".1f"), _fmt(r["chamfer_m"]),
-          _fmt(r["modified_hausdorff_m"]), _fmt(r["multipath_per_frame"], ".1f"), _fmt(r["ghost_per_frame"], ".1f"),
-          _pct(r["ghost_fraction"]), _pct(r["noise_fraction"])] for r in sweep.rows])
-    print("multipath: cell multipath fraction >= 0.5; ghost: multipath and not noise; noise: cell path energy "
-          "below the noise")
+                      progress=progress(args))
+    if not args.quiet:
+        _sweep_table(sweep)
     figures = write_sweep_figures(find_sweeps(sweep_dir.parent), sweep_dir.parent)
     if args.report:
         report = Path(args.report)
@@ -104,6 +100,18 @@ def _baseline_sweep(args) -> int:
     return 0
 
 
+def _sweep_table(sweep) -> None:
+    _print_table(
+        ["thr_dB", "Pfa", "pts/frame", "clutter/frame", "RPCDL_%", "CD_m", "MHD_m", "multipath/frame", "ghosts/frame",
+         "ghost_%", "noise_%"],
+        [[f"{r['threshold_db']:g}", f"{r['pfa']:.1e}", _fmt(r["points_per_frame"], ".1f"),
+          _fmt(r["clutter_per_frame"], ".1f"), _fmt(r["rpcdl_pct"], ".1f"), _fmt(r["chamfer_m"]),
+          _fmt(r["modified_hausdorff_m"]), _fmt(r["multipath_per_frame"], ".1f"), _fmt(r["ghost_per_frame"], ".1f"),
+          _pct(r["ghost_fraction"]), _pct(r["noise_fraction"])] for r in sweep.rows])
+    print("multipath: cell multipath fraction >= 0.5; ghost: multipath and not noise; noise: cell path energy "
+          "below the noise")
+
+
 # -- evaluate ---------------------------------------------------------------------------------------
 
 
@@ -112,8 +120,9 @@ def _cmd_evaluate(args) -> int:
     from mmemp.pipeline.evaluate import format_evaluation
 
     m = evaluate_points(args.data, args.points, delta_m=args.delta_m, truth_snr_db=args.truth_snr_db,
-                        truth=args.truth, progress=not args.quiet)
-    print(format_evaluation(m))
+                        truth=args.truth, progress=progress(args))
+    if not args.quiet:
+        print(format_evaluation(m))
     print(f"wrote {Path(args.points) / ('metrics.json' if args.truth == 'radar' else 'metrics_camera.json')}")
     return 0
 
@@ -121,7 +130,8 @@ def _cmd_evaluate(args) -> int:
 def _cmd_report(args) -> int:
     from mmemp.report.summary import write_summary
 
-    print(f"wrote {write_summary(args.data, args.output)}")
+    out = Path(args.output) if args.output else Path(args.data) / "report"
+    print(f"wrote {write_summary(args.data, out, force=args.force)}")
     return 0
 
 
@@ -139,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="CFAR on the channel-integrated RDM, FFT beamforming, labels from the cell "
                                    "truth. Writes a points directory (NNNNNN.npz per frame + points.json).")
     p.add_argument("data", metavar="DATA", help="sequence store (made by `simtest radar` / `simtest generate`)")
-    p.add_argument("--method", required=True, choices=METHODS, help="CFAR kind")
+    p.add_argument("--method", required=True, choices=METHODS, help="CFAR kind: ca-cfar or os-cfar")
     thr = p.add_mutually_exclusive_group()
     thr.add_argument("--threshold-db", type=float, help="threshold above the noise estimate [dB]")
     thr.add_argument("--pfa", type=float, help="false-alarm probability per cell (default 1e-4)")
@@ -149,15 +159,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guard", type=_pair, default=(2, 2), metavar="R,D", help="guard cells per side (default 2,2)")
     p.add_argument("--train", type=_pair, default=(8, 4), metavar="R,D",
                    help="training cells per side (default 8,4)")
-    p.add_argument("-o", "--output", metavar="POINTS_DIR",
-                   help="output directory (default DATA/points/<method>[_<threshold>], "
+    p.add_argument("-o", "--output", metavar="OUT",
+                   help="output directory, a points directory (default DATA/points/<method>[_<threshold>], "
                         "with --sweep DATA/points/<method>_sweep)")
+    add_force(p)
     p.add_argument("--delta-m", type=float, help="with --sweep: clutter / coverage radius [m] (default 1)")
     p.add_argument("--truth-snr-db", type=float,
                    help="with --sweep: truth visibility, per-path SNR [dB] (default: the preset's ideal-detector "
                         "SNR at Pd 0.5, Pfa 1e-4)")
     p.add_argument("--report", metavar="DIR", help="with --sweep: also copy the figures and sweep.json here")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_quiet(p)
     p.set_defaults(func=_cmd_baseline)
 
     p = sub.add_parser("evaluate", help="score a points directory against the store's truth",
@@ -166,22 +177,48 @@ def build_parser() -> argparse.ArgumentParser:
                                    "POINTS/metrics.json and POINTS/metrics/.")
     p.add_argument("data", metavar="DATA", help="sequence store")
     p.add_argument("--truth", choices=("radar", "camera"), default="radar",
-                   help="radar-visible truth cloud (default) or the paper-style camera feature cloud "
-                        "(writes metrics_camera.json)")
+                   help="radar: the radar-visible truth cloud (default); camera: the paper-style camera feature "
+                        "cloud (writes metrics_camera.json)")
     p.add_argument("--points", required=True, metavar="P", help="points directory")
     p.add_argument("--delta-m", type=float, default=1.0, help="clutter / coverage radius [m] (default 1)")
     p.add_argument("--truth-snr-db", type=float,
                    help="truth visibility, per-path SNR [dB] (default: the preset's ideal-detector SNR at "
                         "Pd 0.5, Pfa 1e-4)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_quiet(p)
     p.set_defaults(func=_cmd_evaluate)
-    p = sub.add_parser("report", help="one markdown page of every scored points directory of a store")
+    p = sub.add_parser("report", help="one markdown page of every scored points directory of a store",
+                       description="Writes OUT/README.md (the pipeline page) from the results on disk; "
+                                   "`simtest report`'s truth.md and pictures may sit beside it.")
     p.add_argument("data", metavar="DATA", help="sequence store")
-    p.add_argument("-o", "--output", required=True, help="report directory")
+    p.add_argument("-o", "--output", metavar="OUT",
+                   help="output directory of the page (default DATA/report); writes README.md and baselines/")
+    add_force(p, "OUT/README.md")
+    add_quiet(p)
     p.set_defaults(func=_cmd_report)
     for name in COMMAND_MODULES:
         importlib.import_module(name).add_commands(sub)
+    _ablation_grammar(sub.choices["ablation"])
     return ap
+
+
+def _ablation_grammar(p: argparse.ArgumentParser) -> None:
+    """``mmemp ablation`` in the shared grammar (docs/cli.md): its -q's help and the overwrite policy."""
+    for a in p._actions:
+        if a.dest == "quiet":
+            a.help = "no progress bars, tables or notes: errors, warnings and the closing line only"
+        if a.dest == "output":
+            a.help = "output directory, the report (required, no default)"
+        if a.dest in ("rule", "transforms") and a.choices:
+            a.help = (f"refinement {'decision rule' if a.dest == 'rule' else 'frame alignment'}: "
+                      f"{', '.join(a.choices)} (default {a.default}; as `mmemp refine`)")
+    add_force(p)
+    run_ablation = p.get_default("func")
+
+    def guarded(args) -> int:
+        refuse_existing(args.output, args.force)  # a report folder: written over with --force, never emptied
+        return run_ablation(args)
+
+    p.set_defaults(func=guarded)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -200,12 +200,33 @@ def add_commands(subparsers) -> None:
     p.add_argument("points", nargs="+", metavar="DIR[=METHOD[:SEED]]", help="scored points directories")
     p.add_argument("--truth", choices=("radar", "camera"), default="radar",
                    help="which scores to read: metrics.json (radar, default) or metrics_camera.json")
-    p.add_argument("--metric", action="append", metavar="NAME",
-                   help=f"a per-frame figure to compare (repeatable; default {', '.join(DEFAULT_METRICS)}; "
-                        f"one of {', '.join(METRICS)})")
+    p.add_argument("--metric", nargs="+", action="extend", metavar="NAME",
+                   help=f"per-frame figures to compare (one or more; default {', '.join(DEFAULT_METRICS)}; "
+                        f"each one of {', '.join(METRICS)})")
     p.add_argument("--baseline", metavar="METHOD",
                    help="the method every other is compared against (default: the last method named)")
     p.add_argument("--boot", type=int, default=2000, help="bootstrap replicates (default 2000)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed (default 0)")
     p.add_argument("--json", metavar="FILE", help="write the estimates and comparisons as JSON")
-    p.set_defaults(func=_cmd_compare)
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress bars, tables or notes: errors, warnings and the closing line only (one verdict "
+                        "line per comparison)")
+    p.set_defaults(func=_cmd_compare_quiet)
+
+
+def _cmd_compare_quiet(args) -> int:
+    """``compare``; with ``-q`` one verdict line per comparison in place of the two tables."""
+    global _print
+    if not args.quiet:
+        return _cmd_compare(args)
+    tables = _print
+
+    def verdicts(doc: dict) -> None:
+        for r in doc["comparisons"]:
+            print(f"{r['a']} vs {r['b']}: {r['metric']}: {r['verdict']}")
+
+    _print = verdicts
+    try:
+        return _cmd_compare(args)
+    finally:
+        _print = tables

@@ -174,7 +174,7 @@ def compare_to_baseline(current: dict[str, Any], baseline: dict[str, Any], toler
         worse = (float(base) - float(cur)) if higher_better else (float(cur) - float(base))
         rows.append({"figure": name, "baseline": float(base), "current": float(cur), "tolerance": tol,
                      "change": float(cur) - float(base), "regressed": worse > tol,
-                     "moved": abs(float(cur) - float(base)) > 1e-12 * max(1.0, abs(float(base)))})
+                     "moved": abs(float(cur) - float(base)) > 1e-9 * max(1.0, abs(float(base)))})
     return rows
 
 
@@ -657,10 +657,11 @@ def add_commands(subparsers) -> None:
     p.add_argument("--points", required=True, metavar="P", help="the pipeline's points directory")
     p.add_argument("--baseline", required=True, metavar="FILE", help="baseline JSON (written by --update)")
     p.add_argument("--update", action="store_true", help="record the current figures as the baseline")
-    p.add_argument("--tolerance", nargs="+", metavar="FIGURE=VALUE",
+    p.add_argument("--tolerance", nargs="+", action="extend", metavar="FIGURE=VALUE",
                    help=f"absolute tolerances overriding the defaults; figures: {', '.join(FIGURES)}")
     p.add_argument("-q", "--quiet", action="store_true",
-                   help="no progress bar and no table: only the verdict line (and the regressed figures on stderr)")
+                   help="no progress bars, tables or notes: errors, warnings and the closing line only (the verdict, "
+                        "and the regressed figures on stderr)")
     p.set_defaults(func=_cmd_regress)
 
 

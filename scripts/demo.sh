@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job: a short default scenario (radar + camera + IMU) through the pipeline to a
-# report under reports/<scene>/. Safe to rerun: finished stages are kept (--resume).
+# report under reports/<scene>/. Safe to rerun: the simulation resumes (--resume), every later stage
+# replaces its own output (--force; without it a command refuses an existing output).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -13,32 +14,27 @@ BIN=.venv/bin
 
 # 1. simulate: radar, camera, IMU and their truth
 $BIN/simtest generate "$SCENE" -o "$OUT" --frames "$FRAMES" --resume
-$BIN/simtest report "$OUT" -o "$REPORT"
+$BIN/simtest report "$OUT" -o "$REPORT" --force
 # 2. baselines: CFAR point clouds scored against the truth, and the threshold trade-off
 for method in ca-cfar os-cfar; do
-  rm -rf "$OUT/points/$method"
-  $BIN/mmemp baseline "$OUT" --method "$method" -q
+  $BIN/mmemp baseline "$OUT" --method "$method" --force -q
   $BIN/mmemp evaluate "$OUT" --points "$OUT/points/$method" -q
-  rm -rf "$OUT/points/${method}_sweep"
-  $BIN/mmemp baseline "$OUT" --method "$method" --sweep 1:8 --report "$REPORT/baselines" -q
+  $BIN/mmemp baseline "$OUT" --method "$method" --sweep 1:8 --report "$REPORT/baselines" --force -q
 done
 # 3. dynamic visual-inertial reconstruction and the label matrices it gives the generator
-$BIN/mmemp reconstruct "$OUT" --variant ground-plane -q
+$BIN/mmemp reconstruct "$OUT" --variant ground-plane --force -q
 # 4. generator: the shipped RDM -> point-cloud network, scored like the baselines
-rm -rf "$OUT/points/generator"
-$BIN/mmemp enhance "$OUT" -q
+$BIN/mmemp enhance "$OUT" --force -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/generator" -q
 # 5. refinement, Algorithm 1 with the expected-count rule and per-object radii from the reconstruction;
 #    score the marks and the refined cloud
-rm -rf "$OUT/points/os-cfar_refined"
-$BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" --rule expected -o "$OUT/points/os-cfar_refined"
+$BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" --rule expected -o "$OUT/points/os-cfar_refined" --force -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_refined" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_refined/refined" -q
 # 5b. the default rule: the learned ghost classifier over the same evidence and Doppler consistency
-rm -rf "$OUT/points/os-cfar_learned"
-$BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" -o "$OUT/points/os-cfar_learned"
+$BIN/mmemp refine "$OUT" --points "$OUT/points/os-cfar" -o "$OUT/points/os-cfar_learned" --force -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_learned" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_learned/refined" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar" --truth camera -q
-$BIN/mmemp report "$OUT" -o "$REPORT"
+$BIN/mmemp report "$OUT" -o "$REPORT" --force
 echo "report: $REPORT/README.md"

@@ -79,15 +79,25 @@ def truth_summary(reader) -> dict:
     return {"scene": reader.manifest.get("scene"), "preset": p.name, "figures": p.figures(), "frames": frames}
 
 
-def write_radar_report(reader, out_dir: Path) -> list[Path]:
+def write_radar_report(reader, out_dir: Path, frame: int | None = None) -> list[Path]:
+    """The simulator's pages of a store in ``out_dir``: ``truth.md`` (its own name, so that `mmemp report`'s
+    ``README.md`` beside it is never overwritten), ``rdm_truth.png`` of radar frame ``frame`` (default: the middle
+    one, the frame of the preview) and ``truth_summary.json``."""
+    from simtest.errors import UsageError
+
     out_dir.mkdir(parents=True, exist_ok=True)
     done = reader.complete_frames()
-    paths = [plot_rdm_truth(reader, done[0], out_dir / "rdm_truth.png")]
+    if frame is None:
+        frame = done[len(done) // 2]
+    elif frame not in done:
+        raise UsageError(f"--frame {frame}: not a complete radar frame of {reader.root} (frames {done[0]} to "
+                         f"{done[-1]})")
+    paths = [plot_rdm_truth(reader, frame, out_dir / "rdm_truth.png")]
     summary = truth_summary(reader)
     (out_dir / "truth_summary.json").write_text(json.dumps(summary, indent=1))
     lines = [f"# Radar truth summary: {summary['scene']}", "",
              f"Preset `{summary['preset']}`: " + ", ".join(f"{k} {v:.3g}" for k, v in summary["figures"].items()),
-             "", "![RDM and truth](rdm_truth.png)", "",
+             "", f"![RDM and truth, radar frame {frame}](rdm_truth.png)", "",
              *(["![camera, RDM and bird's-eye view](preview.png)", ""] if reader.complete_frames("camera") else []),
              "| frame | t [s] | paths | single-bounce | multipath | multipath energy | cells > noise+6 dB "
              "| multipath-dominated cells |", "|---|---|---|---|---|---|---|---|"]
@@ -95,5 +105,5 @@ def write_radar_report(reader, out_dir: Path) -> list[Path]:
         lines.append(f"| {f['frame']} | {f['time_s']:.2f} | {f['paths']} | {f['paths_single_bounce']} | "
                      f"{f['paths_multipath']} | {100 * f['energy_multipath_fraction']:.1f} % | "
                      f"{f['cells_above_noise_6db']} | {f['cells_multipath_dominated']} |")
-    (out_dir / "README.md").write_text("\n".join(lines) + "\n")
-    return paths + [out_dir / "truth_summary.json", out_dir / "README.md"]
+    (out_dir / "truth.md").write_text("\n".join(lines) + "\n")
+    return paths + [out_dir / "truth_summary.json", out_dir / "truth.md"]

@@ -102,6 +102,8 @@ def _naive(pred: np.ndarray, truth: np.ndarray, delta: float) -> dict[str, float
 
 def test_evaluate_matches_recomputation(store, ca_points, capsys):
     assert main(["evaluate", str(store), "--points", str(ca_points), "--delta-m", "0.8", "-q"]) == 0
+    assert capsys.readouterr().out == f"wrote {ca_points / 'metrics.json'}\n"  # -q: no table, the closing line
+    assert main(["evaluate", str(store), "--points", str(ca_points), "--delta-m", "0.8"]) == 0
     out = capsys.readouterr().out
     assert "RPCDL" in out and "all" in out
     assert "left out: 0 with no points, 0 with no truth" in out  # the empty frames beside the medians
@@ -249,7 +251,9 @@ def test_bad_input_is_one_line(store, tmp_path, capsys):
     # a non-empty directory that is not a points directory is not overwritten
     (tmp_path / "keep.txt").write_text("x")
     assert main(["baseline", str(store), "--method", "ca-cfar", "-o", str(tmp_path), "-q"]) == 2
-    assert "points.json" in _one_error_line(capsys) and (tmp_path / "keep.txt").exists()
+    assert "--force to replace it" in _one_error_line(capsys) and (tmp_path / "keep.txt").exists()
+    assert main(["baseline", str(store), "--method", "ca-cfar", "-o", str(tmp_path), "--force", "-q"]) == 2
+    assert "points.json" in _one_error_line(capsys) and (tmp_path / "keep.txt").exists()  # --force: outputs only
     # the console script itself: one line, exit 2
     proc = subprocess.run([sys.executable, "-m", "mmemp.cli", "evaluate", str(tmp_path / "missing"), "--points",
                            str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
@@ -277,3 +281,15 @@ def test_visible_truth_frame(store):
     raw = reader.truth_cloud(0)
     assert t["xyz_m"].shape == (len(raw["snr_db"]), 3) and t["xyz_m"].dtype == np.float64
     np.testing.assert_allclose(t["xyz_m"], raw["xyz_radar_m"], atol=1e-5)
+
+
+def test_an_existing_output_is_refused_and_force_replaces_it(store, tmp_path, capsys):
+    out = tmp_path / "pts"
+    assert main(["baseline", str(store), "--method", "ca-cfar", "-o", str(out), "-q"]) == 0
+    assert main(["evaluate", str(store), "--points", str(out), "-q"]) == 0
+    capsys.readouterr()
+    assert main(["baseline", str(store), "--method", "ca-cfar", "-o", str(out), "-q"]) == 2
+    assert "--force to replace it" in _one_error_line(capsys)
+    assert (out / "metrics.json").is_file()  # refused: nothing touched
+    assert main(["baseline", str(store), "--method", "ca-cfar", "-o", str(out), "--force", "-q"]) == 0
+    assert (out / "points.json").is_file() and not (out / "metrics.json").exists()  # replaced, not mixed

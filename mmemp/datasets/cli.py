@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mmemp.command import add_force, add_quiet, progress, refuse_existing, replace_output
 from mmemp.errors import MmempError
 
 __all__ = ["add_commands"]
@@ -26,6 +27,8 @@ def _cmd_export(args) -> int:
 
     if detect_layout(args.data) is not Layout.STORE:
         raise MmempError(f"{args.data}: export reads a sequence store (manifest.json)")
+    if args.layout not in ("ghost", "parquet") or Path(args.output).suffix in (".h5", ".hdf5", ".parquet"):
+        refuse_existing(args.output, args.force)  # an export is written over with --force, never emptied
     if args.layout == "ghost":
         if args.points is None:
             raise MmempError("--layout ghost needs --points P (the detections to label: `mmemp baseline DATA`)")
@@ -34,7 +37,8 @@ def _cmd_export(args) -> int:
         out = Path(args.output)
         if out.suffix not in (".h5", ".hdf5"):
             out = out / (Path(args.points).name + ".h5")
-        path = export_ghost(args.data, args.points, out, main_object=args.main_object, progress=not args.quiet)
+        refuse_existing(out, args.force)
+        path = export_ghost(args.data, args.points, out, main_object=args.main_object, progress=progress(args))
         import h5py
         import numpy as np
 
@@ -59,6 +63,7 @@ def _cmd_export(args) -> int:
             out = out / (Path(args.points).name + ".parquet")
         import pyarrow.parquet as pq
 
+        refuse_existing(out, args.force)
         path = export_parquet(args.points, out)
         print(f"wrote {path}: {pq.read_metadata(path).num_rows} detections, one row each")
         return 0
@@ -69,7 +74,7 @@ def _cmd_export(args) -> int:
         from mmemp.datasets.mmemp_layout import export_mmemp
 
         out = export_mmemp(args.data, args.output, args.labels, db_offset=args.db_offset,
-                           doppler_flip=args.doppler_flip, progress=not args.quiet)
+                           doppler_flip=args.doppler_flip, progress=progress(args))
         n = len(list((out / "data").glob("*.mat")))
         print(f"wrote {out}: {n} frames (data/*.mat DopplerFFTOutinte, label/*.mat binary_matrix from "
               f"'{args.labels}' labels, poses.txt, vinspointcloudout/)")
@@ -80,8 +85,6 @@ def _cmd_export(args) -> int:
 
     reader = open_sequence(args.data)
     out = Path(args.output)
-    if out.exists() and any(out.iterdir()):
-        raise MmempError(f"{out}: exists and is not empty; choose a new output folder")
     frames = reader.complete_frames()
     period = float(reader.time_s(frames[1]) - reader.time_s(frames[0])) if len(frames) > 1 else None
     write_cube_folder(out, {i: reader.rd_cube(i) for i in frames}, preset_to_dict(reader.preset),
@@ -108,12 +111,11 @@ def _evaluate_folder(args) -> int:
     o = res["overall"]
     rows.append(["all", str(o["marked"]), str(o["labelled"]), str(o["true_positive"]), f(o["precision"]),
                  f(o["recall"]), f(o["f1"])])
-    header = ["frame", "marked", "labelled", "both", "precision", "recall", "F1"]
-    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(header)]
-    print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
-    print(f"note: {res['labels_note']}")
+    if not args.quiet:
+        from mmemp.command import print_table
+
+        print_table(["frame", "marked", "labelled", "both", "precision", "recall", "F1"], rows)
+        print(f"note: {res['labels_note']}")
     print(f"wrote {Path(args.points) / 'metrics_cells.json'}")
     return 0
 
@@ -144,6 +146,7 @@ def _baseline_folder(args) -> int:
             raise MmempError(f"{flag} needs a sequence store's truth; {args.data} is a frame folder (one threshold)")
     if args.output is None:  # recorded data often sits on read-only or shared disks: never write beside it unasked
         raise MmempError(f"{args.data}: a frame folder; name the output directory (-o OUT)")
+    replace_output(args.output, args.force, "cells.json")
     reader = open_folder(args.data)
     if reader.preset is None:
         raise MmempError(f"{args.data}: {reader.layout} maps come from a radar that is no testbed preset; the FFT "
@@ -159,7 +162,7 @@ def _baseline_folder(args) -> int:
     det = Detector(p, config)
     out = Path(args.output)
     writer, n_points, params = None, 0, {}
-    for i in progress_bar(frames, len(frames), config.kind.value, not args.quiet):
+    for i in progress_bar(frames, len(frames), config.kind.value, progress(args)):
         fr = reader.frame(i)
         if tuple(fr.rdm_db.shape) != (p.samples_per_chirp, p.chirps_per_tx):
             raise MmempError(f"{args.data}: frame {fr.name} is {list(fr.rdm_db.shape)}, preset '{p.name}' makes "
@@ -224,12 +227,13 @@ def add_commands(subparsers) -> None:
                     ".npy RD cube per frame and radar.json. parquet: a points directory as one Arrow/Parquet "
                     "table (docs/datasets.md).")
     p.add_argument("data", metavar="DATA", help="sequence store")
-    p.add_argument("--layout", required=True, choices=LAYOUTS, help="output layout")
+    p.add_argument("--layout", required=True, choices=LAYOUTS, help="output layout: mmemp, ghost, cube or parquet")
     p.add_argument("-o", "--output", required=True, metavar="OUT",
-                   help="output folder (ghost / parquet: a .h5 / .parquet file, or a folder to hold POINTS_NAME.h5 / "
-                        ".parquet)")
+                   help="output directory (required, no default; ghost / parquet: a .h5 / .parquet file, or a "
+                        "directory to hold POINTS_NAME.h5 / .parquet)")
+    add_force(p)
     p.add_argument("--labels", choices=("truth", "dvir", "conventional"), default="truth",
-                   help="mmemp: source of label/*.mat (default truth)")
+                   help="mmemp: source of label/*.mat: truth (default), dvir or conventional")
     p.add_argument("--db-offset", type=float, default=0.0,
                    help="mmemp: dB added to every map (default 0: dBW; the public code min-max normalises)")
     p.add_argument("--doppler-flip", action="store_true",
@@ -238,7 +242,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--points", metavar="P", help="ghost / parquet: the points directory to write")
     p.add_argument("--main-object", metavar="NAME",
                    help="ghost: the main object (default: the road user with the most real detections)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_quiet(p)
     p.set_defaults(func=_cmd_export)
     preset_help = ("capture folder: read it with this radar preset (name or .toml) as its chirp configuration, "
                    "e.g. xwr1642_openradar (default: the configuration file beside the frames)")

@@ -12,6 +12,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from mmemp.command import add_force, add_quiet, print_table, progress, replace_output
 from mmemp.errors import MmempError
 
 __all__ = ["add_commands", "main", "training_stores"]
@@ -77,8 +78,12 @@ def _cmd_train_generator(args) -> int:
     argv = getattr(args, "argv", None) or sys.argv[1:]
     command = "mmemp " + " ".join(shlex.quote(a) for a in argv)
     data, val = training_stores(args.data, args.val, args.index)
+    if args.force and args.resume:
+        raise MmempError("--force and --resume exclude each other: --force replaces RUN_DIR, --resume continues it")
+    if not args.resume:
+        replace_output(args.output, args.force, "config.json")
     result = train_generator(data, args.output, config, val_stores=val, resume=args.resume,
-                             progress=not args.quiet, command=command)
+                             progress=progress(args), command=command)
     last = result.history[-1] if result.history else None
     best = next((h for h in result.history if h["epoch"] == result.best_epoch), None)
     if last is not None:
@@ -109,8 +114,10 @@ def _cmd_enhance(args) -> int:
     if args.sweep is None:
         if args.delta_m is not None or args.truth_snr_db is not None:
             raise MmempError("--delta-m and --truth-snr-db go with --sweep (to score one run, `mmemp evaluate`)")
-        pdir = enhance_sequence(args.data, args.model, args.output, threshold=args.threshold, device=args.device,
-                                progress=not args.quiet)
+        out = Path(args.output) if args.output else Path(args.data) / "points" / "generator"
+        replace_output(out, args.force, "points.json")
+        pdir = enhance_sequence(args.data, args.model, out, threshold=args.threshold, device=args.device,
+                                progress=progress(args))
         frames = pdir.doc["frames"]
         n = sum(f["n_points"] for f in frames)
         n_mp = sum(f["n_multipath"] or 0 for f in frames)
@@ -120,19 +127,18 @@ def _cmd_enhance(args) -> int:
         return 0
     if args.threshold is not None:
         raise MmempError("--threshold and --sweep exclude each other")
-    sweep = sweep_sequence(args.data, args.model, parse_thresholds(args.sweep), args.output,
+    out = Path(args.output) if args.output else Path(args.data) / "points" / "generator_sweep"
+    replace_output(out, args.force, "sweep.json")
+    sweep = sweep_sequence(args.data, args.model, parse_thresholds(args.sweep), out,
                            delta_m=1.0 if args.delta_m is None else args.delta_m, truth_snr_db=args.truth_snr_db,
-                           device=args.device, progress=not args.quiet)
+                           device=args.device, progress=progress(args))
     header = ["p_thr", "pts/frame", "clutter/frame", "RPCDL_%", "CD_m", "MHD_m", "ghost_%"]
     rows = [[f"{r['threshold_db']:g}", _fmt(r["points_per_frame"], ".1f"), _fmt(r["clutter_per_frame"], ".1f"),
              _fmt(r["rpcdl_pct"], ".1f"), _fmt(r["chamfer_m"]), _fmt(r["modified_hausdorff_m"]),
              _fmt(None if r["multipath_fraction"] is None else 100 * r["multipath_fraction"], ".1f")]
             for r in sweep.rows]
-    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(header)]
-    print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
-    out = Path(args.output) if args.output else Path(args.data) / "points" / "generator_sweep"
+    if not args.quiet:
+        print_table(header, rows)
     print(f"wrote {out / 'sweep.json'}")
     return 0
 
@@ -144,8 +150,11 @@ def _enhance_folder(args) -> int:
     for flag, value in (("--sweep", args.sweep), ("--delta-m", args.delta_m), ("--truth-snr-db", args.truth_snr_db)):
         if value is not None:
             raise MmempError(f"{flag} needs a sequence store (its truth); {args.data} is a frame folder")
+    if args.output is None:  # recorded data often sits on read-only or shared disks: never write beside it unasked
+        raise MmempError(f"{args.data}: a frame folder; name the output directory (-o OUT)")
+    replace_output(args.output, args.force, "cells.json")
     doc = enhance_folder(args.data, args.model, args.output, threshold=args.threshold, device=args.device,
-                         progress=not args.quiet)
+                         progress=progress(args))
     frames = doc["frames"]
     n = [f["n_cells"] for f in frames]
     p = doc["parameters"]
@@ -174,10 +183,12 @@ def add_commands(subparsers) -> None:
     g.add_argument("--index", metavar="DIR/index.json",
                    help="a campaign's index (`simtest campaign`): its train split trains, its validation split "
                         "validates (instead of DATA and --val)")
-    g.add_argument("-o", "--output", required=True, metavar="RUN_DIR", help="run directory")
+    g.add_argument("-o", "--output", required=True, metavar="RUN_DIR",
+                   help="output directory, the run (required, no default)")
+    add_force(g, "RUN_DIR")
     g.add_argument("--labels", choices=("truth", "dvir", "conventional"), default="truth",
-                   help="label matrices: exact cell truth, or the (dynamic / conventional) VI reconstruction "
-                        "(default truth)")
+                   help="label matrices: truth, the exact cell truth (default), or dvir / conventional, the dynamic "
+                        "/ conventional VI reconstruction")
     g.add_argument("--val", nargs="+", metavar="VAL",
                    help="validation stores (default: the --index validation split, else hold out --val-fraction "
                         "of the training stores, by sequence)")
@@ -185,7 +196,8 @@ def add_commands(subparsers) -> None:
     g.add_argument("--mode", choices=("gan", "plain"), default="gan",
                    help="gan: focal loss + adversarial critic (the paper's); plain: focal loss only (default gan)")
     g.add_argument("--features", choices=("rdm", "cube"),
-                   help="input: integrated RDM, or RDM + azimuth phase coherence from the RD cube (default cube)")
+                   help="input: rdm, the integrated RDM, or cube, RDM + azimuth phase coherence from the RD cube "
+                        "(default cube)")
     g.add_argument("--epochs", type=_positive_int, help="epochs (default 12)")
     g.add_argument("--batch-size", type=_positive_int, help="frames per step (default 8)")
     g.add_argument("--lr", type=float, help="generator learning rate (default 2e-3, cosine decay)")
@@ -209,7 +221,7 @@ def add_commands(subparsers) -> None:
     g.add_argument("--device", help="torch device: cpu, cuda, cuda:1 (default cpu)")
     g.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
     g.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its last.pt")
-    g.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    add_quiet(g)
     g.set_defaults(func=_cmd_train_generator)
 
     e = subparsers.add_parser(
@@ -225,9 +237,10 @@ def add_commands(subparsers) -> None:
     e.add_argument("--model", metavar="CKPT",
                    help="generator checkpoint (best.pt of a run; default: the shipped model that fits the input: "
                         "'cube' features for stores and cube folders, the RDM-only model for integrated maps)")
-    e.add_argument("-o", "--output", metavar="POINTS_DIR",
-                   help="output directory (default DATA/points/generator, with --sweep DATA/points/generator_sweep; "
-                        "required for a frame folder: its cells directory)")
+    e.add_argument("-o", "--output", metavar="OUT",
+                   help="output directory, a points directory (default DATA/points/generator, with --sweep "
+                        "DATA/points/generator_sweep; required for a frame folder: its cells directory)")
+    add_force(e)
     e.add_argument("--threshold", type=float, help="probability threshold (default: the checkpoint's)")
     e.add_argument("--sweep", metavar="A:B:STEP|T1,T2,...",
                    help="probability thresholds to sweep; writes one points directory each, metrics and sweep.json")
@@ -236,7 +249,7 @@ def add_commands(subparsers) -> None:
     e.add_argument("--device", default="cpu", help="torch device (default cpu)")
     e.add_argument("--threads", type=_positive_int,
                    help="CPU threads of the network (default: all cores; 1 is faster on a busy machine)")
-    e.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_quiet(e)
     e.set_defaults(func=_cmd_enhance)
 
 

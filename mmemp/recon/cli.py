@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from mmemp.command import print_table
+from mmemp.command import add_force, add_quiet, print_table, progress, refuse_existing
 from mmemp.errors import MmempError
 
 VARIANT_NAMES = ("paper-literal", "paper-rays", "const-velocity", "ground-plane")
@@ -24,11 +24,13 @@ def add_commands(subparsers) -> None:
                     "points, velocities and RDM label matrices for every radar frame (OUT/recon/<source>/, "
                     "OUT/labels/<source>/), with a summary of errors against the truth.")
     p.add_argument("data", metavar="DATA", help="sequence store with camera frames (simtest generate)")
-    p.add_argument("--variant", action="append", choices=(*VARIANT_NAMES, "all"), metavar="V",
-                   help=f"DVIR variant, repeatable: {', '.join(VARIANT_NAMES)} or all (default ground-plane)")
-    p.add_argument("-o", "--output", metavar="OUT", help="output root (default DATA)")
+    p.add_argument("--variant", nargs="+", action="extend", choices=(*VARIANT_NAMES, "all"), metavar="V",
+                   help=f"DVIR variants, one or more: {', '.join(VARIANT_NAMES)} or all (default ground-plane)")
+    p.add_argument("-o", "--output", metavar="OUT",
+                   help="output directory, into which recon/<source>/ and labels/<source>/ go (default DATA)")
     p.add_argument("--pose", choices=("drift", "truth"), default="drift",
-                   help="pose source: VIO-like drift over the recorded camera poses (default) or none")
+                   help="pose source: drift, VIO-like drift over the recorded camera poses (default), or truth, "
+                        "the recorded poses as they are")
     p.add_argument("--pose-seed", type=int, default=0, help="seed of the pose drift (default 0)")
     p.add_argument("--pixel-noise", type=float, default=0.5, help="pixel noise added to the tracks [px] (0.5)")
     p.add_argument("--noise-seed", type=int, default=0, help="seed of the pixel noise (default 0)")
@@ -37,10 +39,11 @@ def add_commands(subparsers) -> None:
     p.add_argument("--dilate", type=int, default=0, metavar="PX", help="dilate every instance mask by PX")
     p.add_argument("--miss-prob", type=float, default=0.0, metavar="P",
                    help="miss each object in each frame with probability P")
-    p.add_argument("--force", action="store_true",
+    p.add_argument("--solve-degenerate", action="store_true",
                    help="solve objects that fail a degeneracy check anyway (marked forced) instead of leaving them out")
+    add_force(p, "OUT/recon/<variant>")
     p.add_argument("--no-eval", action="store_true", help="do not open the truth (no truth labels, no summary)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_quiet(p)
     p.set_defaults(func=cmd_reconstruct)
 
 
@@ -82,17 +85,19 @@ def cmd_reconstruct(args) -> int:
         raise MmempError(str(exc)) from None
     reader = open_sequence(args.data)
     out = Path(args.output) if args.output else Path(args.data)
+    for v in variants:
+        refuse_existing(out / "recon" / v.value, args.force)
     inputs = ReconInputs.from_store(reader, pose=PoseConfig(kind=args.pose, seed=args.pose_seed), masks=masks)
-    config = ReconConfig(variants=variants, dvir=DvirConfig(window=args.window, strict=not args.force),
+    config = ReconConfig(variants=variants, dvir=DvirConfig(window=args.window, strict=not args.solve_degenerate),
                          tracker=TrackerConfig(pixel_noise_px=args.pixel_noise, seed=args.noise_seed))
-    progress = None
-    if not args.quiet:
+    bar = None
+    if progress(args):
         from tqdm import tqdm
 
-        def progress(it, desc="reconstruct"):
+        def bar(it, desc="reconstruct"):
             return tqdm(it, desc=desc, unit="frame", leave=False)
-    rec = reconstruct(inputs, config, progress=progress)
-    root = write_reconstruction(rec, out, progress=progress)
+    rec = reconstruct(inputs, config, progress=bar)
+    root = write_reconstruction(rec, out, progress=bar)
     print(f"wrote {root} and {out / 'labels'}: {len(inputs.radar_indices)} radar frames, sources "
           f"{', '.join(rec.sources)}")
     for s in rec.sources:
@@ -101,7 +106,7 @@ def cmd_reconstruct(args) -> int:
             for o in fp.objects:
                 if not o["ok"]:
                     reasons[o["reason"].split(":")[0]] = reasons.get(o["reason"].split(":")[0], 0) + 1
-        if reasons:
+        if reasons and not args.quiet:
             print(f"  {s}: objects left out or forced -- " + "; ".join(f"{k} x{v}" for k, v in reasons.items()))
     if args.no_eval:
         return 0
@@ -111,9 +116,10 @@ def cmd_reconstruct(args) -> int:
     write_truth_labels(reader, out, inputs.radar_indices)
     ev = evaluate(reader, rec)
     (root / "summary.json").write_text(json.dumps(_jsonable(ev), indent=1))
-    print("errors against the truth (medians; 3-D error of features on moving objects, in the camera frame and "
-          "in world; translation over one camera interval):")
-    print_table(*summary_rows(ev))
+    if not args.quiet:
+        print("errors against the truth (medians; 3-D error of features on moving objects, in the camera frame "
+              "and in world; translation over one camera interval):")
+        print_table(*summary_rows(ev))
     print(f"wrote {root / 'summary.json'}")
     return 0
 

@@ -10,6 +10,7 @@ import json
 import sys
 from pathlib import Path
 
+from mmemp.command import Deprecated, add_force, add_quiet, refuse_existing, replace_output
 from mmemp.errors import MmempError
 
 __all__ = ["add_commands", "main"]
@@ -21,7 +22,10 @@ RULES = ("percentile", "absolute", "expected", "doppler", "combined", "learned")
 def _cmd_refine(args) -> int:
     from mmemp.refine.run import refine_points
 
-    out, doc = refine_points(args.data, args.points, args.output, frames=args.frames, d0_m=args.d0,
+    points = Path(args.points) if args.points else Path(args.data) / "points" / "ca-cfar"
+    output = Path(args.output) if args.output else points.parent / f"{points.name}_refined"
+    replace_output(output, args.force, "points.json")
+    out, doc = refine_points(args.data, args.points, output, frames=args.window, d0_m=args.d0,
                              time_span=args.time_span, previous_only=args.previous_only, rule=args.rule,
                              threshold=args.threshold, classifier=args.classifier, objects=args.objects,
                              transforms=args.transforms, seed=args.seed)
@@ -40,6 +44,8 @@ def _cmd_odometry(args) -> int:
     from mmemp.refine.evaluate import TransformSource, frame_transforms
     from mmemp.refine.sequence import load_sequence
 
+    out = Path(args.output) if args.output else Path(args.data) / "odometry"
+    refuse_existing(out, args.force)  # before the work; the old output goes once the new one is ready
     seq = load_sequence(args.data, args.points)
     src = TransformSource(args.transforms)
     if src in (TransformSource.TRUTH, TransformSource.PSEUDO_GT):
@@ -49,6 +55,7 @@ def _cmd_odometry(args) -> int:
     radar = chain(T_rel, seq.T_world_radar[0])
     pseudo = chain(fused.T_rel, seq.T_world_radar[0])
     out = Path(args.output) if args.output else Path(args.data) / "odometry"
+    replace_output(out, args.force, "odometry.json")
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "trajectories.npz", time_s=seq.time_s, frames=np.asarray(seq.frames),
              T_world_radar_radar_only=radar, T_world_radar_pseudo_gt=pseudo, T_world_radar_truth=seq.T_world_radar,
@@ -75,16 +82,19 @@ def add_commands(subparsers) -> None:
                     "and OUT/refine.json.")
     p.add_argument("data", metavar="DATA", help="sequence store")
     p.add_argument("--points", metavar="P", help="points directory (default DATA/points/ca-cfar, made if absent)")
-    p.add_argument("-o", "--output", metavar="OUT", help="output points directory (default <P>_refined)")
-    p.add_argument("--frames", type=int,
-                   help="F, frames superimposed (default 5; learned rule: its classifier's, which it must match)")
+    p.add_argument("-o", "--output", metavar="OUT", help="output directory, a points directory (default <P>_refined)")
+    add_force(p)
+    p.add_argument("--window", type=int, metavar="F",
+                   help="F, the refinement window: frames superimposed (default 5; learned rule: its classifier's, "
+                        "which it must match)")
+    p.add_argument("--frames", type=int, dest="window", action=Deprecated, new="--window")
     p.add_argument("--d0", type=float,
                    help="minimum neighbourhood radius d0 [m] (default 0.5; learned rule: its classifier's)")
     p.add_argument("--rule", choices=RULES, default="learned",
                    help="decision rule (default learned: the ghost classifier over the stability and Doppler "
-                        "evidence, the best measured; the paper's is percentile; expected: fewer neighbours than "
-                        "a static point would get; doppler: radial velocity inconsistent with a static world; "
-                        "combined: expected or doppler)")
+                        "evidence, the best measured; percentile: the paper's, fewest neighbours; absolute: fewer "
+                        "than n_min neighbours; expected: fewer neighbours than a static point would get; doppler: "
+                        "radial velocity inconsistent with a static world; combined: expected or doppler)")
     p.add_argument("--threshold", type=float,
                    help="rule parameter: percentile q (default 5), count n_min (default 2), alpha (expected 0.75, "
                         "combined 0.25), Doppler z (default 4), ghost probability (default: the classifier's own)")
@@ -92,18 +102,21 @@ def add_commands(subparsers) -> None:
                    help="ghost classifier (.skops) for --rule learned (default: the shipped one); the features "
                         "are computed with the settings stored in it")
     p.add_argument("--transforms", choices=("flow", "pseudo-gt", "truth", "icp", "doppler"),
-                   help="frame alignment: radar scene-flow network (default; learned rule: its classifier's), EKF "
-                        "pseudo ground truth, exact, ICP, Doppler translation")
+                   help="frame alignment: flow, the radar scene-flow network (default; learned rule: its "
+                        "classifier's); pseudo-gt, the EKF pseudo ground truth; truth, exact; icp; doppler, "
+                        "translation from the radial velocities")
     p.add_argument("--objects", choices=("recon", "none", "oracle"),
                    help="per-object neighbourhoods: from the dynamic reconstruction (recon; the default when "
                         "DATA/recon/ground-plane exists and the rule is not learned, else none), none, or from the "
                         "truth (oracle: an upper bound for comparison, not the method)")
     p.add_argument("--time-span", choices=("span", "sum-of-ages"),
-                   help="reading of Algorithm 1's time span (default: t0 - t_{F-1}; learned rule: its classifier's)")
+                   help="reading of Algorithm 1's time span: span, t0 - t_{F-1} (default; learned rule: its "
+                        "classifier's), or sum-of-ages")
     p.add_argument("--previous-only", action=argparse.BooleanOptionalAction,
                    help="count neighbours in the F-1 earlier frames only (default: no, the current frame counts "
                         "too; learned rule: as its classifier was trained)")
     p.add_argument("--seed", type=int, default=0, help="seed of the VI drift draw (pseudo-gt)")
+    add_quiet(p)
     p.set_defaults(func=_cmd_refine)
 
     p = subparsers.add_parser(
@@ -111,10 +124,13 @@ def add_commands(subparsers) -> None:
         description="Writes DIR/odometry.json (ATE via evo) and DIR/trajectories.npz.")
     p.add_argument("data", metavar="DATA", help="sequence store with radar and IMU")
     p.add_argument("--points", metavar="P", help="points directory (default DATA/points/ca-cfar)")
-    p.add_argument("-o", "--output", metavar="DIR", help="output directory (default DATA/odometry)")
+    p.add_argument("-o", "--output", metavar="OUT", help="output directory (default DATA/odometry)")
+    add_force(p)
     p.add_argument("--transforms", choices=("flow", "icp", "doppler"), default="flow",
-                   help="radar ego-motion method (doppler: translation from the radial velocities, no rotation)")
+                   help="radar ego-motion method: flow (scene-flow network, default), icp, doppler (translation "
+                        "from the radial velocities, no rotation)")
     p.add_argument("--seed", type=int, default=0, help="seed of the VI drift draw")
+    add_quiet(p)
     p.set_defaults(func=_cmd_odometry)
 
 

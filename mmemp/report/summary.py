@@ -2,7 +2,8 @@
 
 Reads ``DATA/points/*/metrics.json`` (every scored points directory: baselines, generator,
 refined clouds), the sweep figures, and the simulator's report, and writes ``REPORT/README.md``
-with a table of methods side by side.
+with a table of methods side by side. ``simtest report`` writes its own page, ``truth.md``, so the two
+share a folder without either overwriting the other.
 """
 
 from __future__ import annotations
@@ -83,8 +84,14 @@ def _split_note(man: dict) -> list[str]:
     return [note, ""]
 
 
-def write_summary(data: str | Path, report: str | Path) -> Path:
+def write_summary(data: str | Path, report: str | Path, force: bool = False) -> Path:
+    """Write ``report/README.md``; an existing one is refused unless ``force`` (the overwrite policy)."""
+    from mmemp.errors import MmempError
+
     data, report = Path(data), Path(report)
+    out = report / "README.md"
+    if out.exists() and not force:
+        raise MmempError(f"-o {report}: {out} exists; give a new -o, or --force to replace it")
     report.mkdir(parents=True, exist_ok=True)
     from simtest.store import open_sequence
 
@@ -92,8 +99,8 @@ def write_summary(data: str | Path, report: str | Path) -> Path:
     lines = [f"# {man.get('scene')}: pipeline report", "",
              f"Sequence `{data}`: {man.get('n_frames')} radar frames, seed {man.get('seed')}, "
              f"scene file sha256 `{man.get('scene_sha256', '')[:12]}`.", ""] + _split_note(man)
-    if (report / "README.md").exists() and (report / "rdm_truth.png").exists():
-        lines += ["Simulator truth: [RDM with truth](rdm_truth.png), [preview](preview.png), "
+    if (report / "truth.md").exists() and (report / "rdm_truth.png").exists():
+        lines += ["Simulator truth: [truth page](truth.md), [RDM with truth](rdm_truth.png), [preview](preview.png), "
                   "[truth summary](truth_summary.json).", "", "![preview](preview.png)", ""]
     rows = collect_metrics(data)
     if rows:
@@ -134,12 +141,7 @@ def write_summary(data: str | Path, report: str | Path) -> Path:
         for f in figs:
             shutil.copy2(f, report / "baselines" / f.name)
             lines += [f"![{f.stem}](baselines/{f.name})", ""]
-    out = report / "README.md"
-    if out.exists() and (report / "truth_summary.json").exists():
-        # keep the simulator's truth section below the pipeline summary
-        sim = out.read_text()
-        if not sim.startswith(f"# {man.get('scene')}: pipeline report"):
-            (report / "truth.md").write_text(sim)
-            lines += ["## Simulator truth summary", "", "See [truth.md](truth.md).", ""]
+    if (report / "truth.md").exists():
+        lines += ["## Simulator truth summary", "", "See [truth.md](truth.md) (`simtest report`).", ""]
     out.write_text("\n".join(lines) + "\n")
     return out

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import time
 
+from mmemp.command import add_quiet
+
 __all__ = ["add_commands"]
 
 
@@ -43,4 +45,5 @@ def add_commands(subparsers) -> None:
     p.add_argument("--stats-only", action="store_true",
                    help="recompute the verdicts from the report's metrics.parquet alone (seconds; no data, no "
                         "training) and rewrite its JSON and README")
+    add_quiet(p)
     p.set_defaults(func=_cmd_study)
