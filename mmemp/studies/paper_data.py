@@ -105,6 +105,10 @@ def run(recipe: Recipe) -> dict[str, Any]:
     out = recipe.data_dir / "campaigns" / camp.name
     index = out / "index.json"
     log(recipe, f"campaign {camp.name}: {len(camp.sequences)} drives into {recipe.display(out)}, {workers} workers")
+    before = set()
+    if index.is_file():
+        before = {r["name"] for r in json.loads(index.read_text()).get("sequences", []) if r.get("status") == "done"}
+    load0 = os.getloadavg()
     t0 = time.perf_counter()
     rows = run_campaign(camp, out, workers=workers, resume=index.is_file(), progress=True)
     wall = time.perf_counter() - t0
@@ -112,13 +116,15 @@ def run(recipe: Recipe) -> dict[str, Any]:
     if failed:
         raise PaperDataError(f"{recipe.display(index)}: {len(failed)} drives failed ({failed[0]}); rerun "
                              f"`mmemp study {recipe.display(recipe.path)}` to resume them")
+    # every run that simulated something adds its wall time: the step's time is their sum
     timing_file = out / TIMING_FILE
-    load = os.getloadavg()
-    simulated = [n for n, r in rows.items() if r.get("pid") is not None]
-    if wall > 60 or not timing_file.is_file():  # this run simulated: its wall time is the step's
-        timing_file.write_text(json.dumps({"wall_s": round(wall, 1), "workers": workers,
-                                           "load_average_end": [round(x, 2) for x in load]}) + "\n")
-    timing = json.loads(timing_file.read_text())
+    runs = json.loads(timing_file.read_text())["runs"] if timing_file.is_file() else []
+    simulated = sorted(set(rows) - before)
+    if simulated:
+        runs.append({"wall_s": round(wall, 1), "drives": len(simulated), "workers": workers,
+                     "load_average_start": [round(x, 2) for x in load0],
+                     "load_average_end": [round(x, 2) for x in os.getloadavg()]})
+        timing_file.write_text(json.dumps({"runs": runs}, indent=1) + "\n")
 
     unseen_bases = set(recipe.get("data.unseen", [], list))
     ordered = [rows[q.name] for q in camp.sequences]
@@ -160,9 +166,10 @@ def run(recipe: Recipe) -> dict[str, Any]:
     return {"drives": drives, "fingerprints": fingerprints if with_fp else None,
             "campaign": {"name": camp.name, "file": str(camp.source), "sha256": camp.sha256, "seed": camp.seed,
                          "index": str(index), "bases": [b.name for b in camp.bases]},
-            "workers": workers, "wall_s_this_run": round(wall, 1), "simulation_wall_s": timing["wall_s"],
-            "simulated_this_run": len(simulated), "load_average_end": timing.get("load_average_end"),
-            "disk_bytes": _disk_bytes(out), "code_version": code_version()}
+            "workers": workers, "wall_s_this_run": round(wall, 1),
+            "simulation_wall_s": round(sum(r["wall_s"] for r in runs), 1), "simulation_runs": runs,
+            "simulated_this_run": len(simulated),
+            "campaign_dir_bytes": _disk_bytes(out), "code_version": code_version()}
 
 
 def _worlds(drives: list[dict], split: str) -> set[str]:
@@ -210,6 +217,7 @@ def summarise(results: dict[str, Any]) -> dict[str, Any]:
         "cpu_seconds": round(sum(d["cpu_seconds"] or 0.0 for d in drives), 1),
         "task_seconds": round(sum(d["seconds"] or 0.0 for d in drives), 1),
         "task_seconds_per_frame": round(sum(d["seconds"] or 0.0 for d in drives) / max(frames, 1), 2),
+        "cpu_seconds_per_frame": round(sum(d["cpu_seconds"] or 0.0 for d in drives) / max(frames, 1), 2),
         "requirements": req, "requirements_met": all(v["met"] for v in req.values()),
     }
 
@@ -231,10 +239,11 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
            "small": recipe.small, **summary, **doc}
     (out / RESULTS_FILE).write_text(json.dumps(doc, indent=1) + "\n")
     (out / "timings.json").write_text(json.dumps({"simulation_wall_s": doc["simulation_wall_s"],
-                                                  "workers": doc["workers"],
-                                                  "load_average_end": doc["load_average_end"],
+                                                  "simulation_runs": doc["simulation_runs"],
                                                   "task_seconds": summary["task_seconds"],
-                                                  "cpu_seconds": summary["cpu_seconds"]}, indent=1) + "\n")
+                                                  "cpu_seconds": summary["cpu_seconds"],
+                                                  "cpu_seconds_per_frame": summary["cpu_seconds_per_frame"]},
+                                                 indent=1) + "\n")
     cmd = f"mmemp study {recipe.display(recipe.path)}" + (" --small" if recipe.small else "")
     L = ["# The paper's experiment on the paper's radar: the shared data", "", "## Protocol", ""]
     text = recipe.get("protocol.summary", None, str)
@@ -261,10 +270,12 @@ def write(results: dict[str, Any], recipe: Recipe) -> None:
     for k, v in summary["requirements"].items():
         L.append(f"| {k} | {v['value']} | {v['goal']} | {'yes' if v['met'] else 'no'} |")
     L += ["", "## Cost", "",
-          f"- simulation wall time {doc['simulation_wall_s']:.0f} s with {doc['workers']} Ray workers (load average "
-          f"at the end {doc['load_average_end']}); task seconds {summary['task_seconds']:.0f} "
-          f"({summary['task_seconds_per_frame']:.1f} s a frame, first-frame compilation included), CPU seconds "
-          f"{summary['cpu_seconds']:.0f}",
+          f"- simulation wall time {doc['simulation_wall_s']:.0f} s with {doc['workers']} Ray workers over "
+          f"{len(doc['simulation_runs'])} run(s) (load average "
+          + "; ".join(f"{r['load_average_start'][0]} -> {r['load_average_end'][0]}" for r in doc["simulation_runs"])
+          + f"); task seconds {summary['task_seconds']:.0f} ({summary['task_seconds_per_frame']:.1f} s a frame, "
+          f"imports and first-frame compilation included), CPU seconds of the tasks {summary['cpu_seconds']:.0f} "
+          f"({summary['cpu_seconds_per_frame']:.2f} s a frame)",
           f"- disk {_mb(summary['disk_bytes'])} for {summary['frames']} frames: {_mb(summary['disk_bytes_per_frame'])} "
           f"a frame, of which the radar group (RD cube + RDM) {_mb(summary['radar_bytes_per_frame'])}", "",
           "## Every drive", "",
