@@ -47,7 +47,7 @@ The result is the full grid's argmax and refinement; the sums' order differs fro
 product's by float rounding (ray-traced street-canyon cascade frames, 15689 detections: every
 fold and grid peak the same, azimuth within 3e-5 deg, elevation 4e-5 deg, peak power 1e-6
 relative), and the elevation sums no longer depend on the batch (a matrix product's blocking
-did). 1614 detections x 192 channels x 5 folds: 600 -> 65 ms on one thread.
+did). 1614 detections x 192 channels x 5 folds: 598 -> 59 ms of CPU on one thread.
 """
 
 from __future__ import annotations
