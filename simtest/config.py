@@ -5,17 +5,30 @@ it came from, so each mistake is reported as one line::
 
     scenes/x.toml: [radar] unknown key 'prest' (known: mount, preset, ...)
 
-Unknown keys are errors, not warnings: a typo must never pass silently.
+Unknown keys are errors, not warnings: a typo must never pass silently. A missing required key
+that an unknown key of the same table resembles is reported as that typo (``unknown key 'matrial'
+(did you mean 'material'?)``), not as a missing key.
+
+Inside :func:`collecting`, a file's problems are gathered rather than raised one by one: every unknown
+key of a table read to its end, a bad value of a key with a default (the default stands in, so reading
+goes on), and each unit a reader guards with :meth:`Problems.guard` (one object, one actor). They are
+raised at the end as one :class:`ScenarioError`, one line per problem: unknown keys first, then
+missing keys, then values.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import difflib
+import functools
+import inspect
 import math
 import os
 import re
 import stat
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +44,90 @@ MAX_ABS = 1e9
 
 NAME_RE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
 """Names that become file names or scene ids: letters, digits, ``_ - .``; no leading ``.``, <= 64."""
+
+
+UNKNOWN, MISSING, VALUE = 0, 1, 2
+"""Ranks of a problem: the order in which :class:`Problems` reports them."""
+
+
+def _rank(exc: ScenarioError) -> int:
+    return getattr(exc, "rank", VALUE)
+
+
+class Problems:
+    """The problems of one file, gathered by :func:`collecting`."""
+
+    def __init__(self, file: Path):
+        self.file = Path(file)
+        self.items: list[tuple[int, str]] = []
+
+    def add(self, exc: ScenarioError) -> None:
+        for line in getattr(exc, "problems", None) or [(_rank(exc), str(exc))]:
+            if line not in self.items:
+                self.items.append(line)
+
+    @contextlib.contextmanager
+    def guard(self) -> Iterator[None]:
+        """Record a ScenarioError raised in the block and go on after it (the block is one independent unit)."""
+        try:
+            yield
+        except ScenarioError as exc:
+            self.add(exc)
+
+    def raise_if_any(self) -> None:
+        """Raise every problem so far as one ScenarioError: one line each, unknown keys, missing keys, values."""
+        if self.items:
+            raise problems_error(sorted(self.items, key=lambda item: item[0]))
+
+
+def problems_error(items: list[tuple[int, str]]) -> ScenarioError:
+    """One ScenarioError of several problems; its text is their lines joined so that a caller printing
+    ``error: {exc}`` prints ``error: `` before each (``exc.problems`` holds them as (rank, line))."""
+    exc = ScenarioError("\nerror: ".join(line for _, line in items))
+    exc.problems = list(items)  # type: ignore[attr-defined]
+    exc.rank = items[0][0]  # type: ignore[attr-defined]
+    return exc
+
+
+_COLLECTOR: contextvars.ContextVar[Problems | None] = contextvars.ContextVar("simtest_config_problems", default=None)
+
+
+@contextlib.contextmanager
+def collecting(file: Path) -> Iterator[Problems]:
+    """Gather the problems of ``file`` (see the module docstring) and raise them all when the block ends.
+
+    A ScenarioError escaping the block (a problem the reader cannot go on after) joins those gathered.
+    """
+    problems = Problems(file)
+    token = _COLLECTOR.set(problems)
+    try:
+        yield problems
+    except ScenarioError as exc:
+        problems.add(exc)
+    finally:
+        _COLLECTOR.reset(token)
+    problems.raise_if_any()
+
+
+def _recovering(method):
+    """A typed reader that, while its file's problems are collected, records a bad value of a key that has
+    a default and returns the default, so that reading goes on to the next key."""
+    signature = inspect.signature(method)
+
+    @functools.wraps(method)
+    def read(self: Table, *args, **kw):
+        try:
+            return method(self, *args, **kw)
+        except ScenarioError as exc:
+            problems = self._problems()
+            bound = signature.bind(self, *args, **kw)
+            default = bound.arguments.get("default", _REQUIRED)
+            if problems is None or default is _REQUIRED or _rank(exc) != VALUE:
+                raise
+            problems.add(exc)
+            return default
+
+    return read
 
 
 def show(value: Any, limit: int = 60) -> str:
@@ -107,19 +204,53 @@ class Table:
         file = _printable(str(self.file))
         return f"{file}: [{full}]" if full else f"{file}:"
 
-    def fail(self, message: str, key: str | None = None) -> None:
-        raise ScenarioError(_printable(f"{self.where(key)} {message}"))
+    def fail(self, message: str, key: str | None = None, rank: int = VALUE) -> None:
+        exc = ScenarioError(_printable(f"{self.where(key)} {message}"))
+        exc.rank = rank  # type: ignore[attr-defined]
+        raise exc
+
+    def _problems(self) -> Problems | None:
+        """The active collector when it gathers this table's file."""
+        problems = _COLLECTOR.get()
+        return problems if problems is not None and problems.file == Path(self.file) else None
+
+    def _typo_of(self, key: str) -> str | None:
+        """An unread key of this table that looks like a misspelling of ``key``."""
+        unread = [k for k in self._data if k not in self._seen and isinstance(k, str)]
+        hint = difflib.get_close_matches(key, unread, n=1, cutoff=0.75)
+        return hint[0] if hint else None
+
+    def record(self, exc: ScenarioError) -> None:
+        """Record ``exc`` when this table's file's problems are being collected; else raise it."""
+        problems = self._problems()
+        if problems is None:
+            raise exc
+        problems.add(exc)
+
+    def require(self, key: str, message: str | None = None) -> None:
+        """Fail unless ``key`` is present: as an unknown key when another key is its misspelling, else with
+        ``message`` (default ``missing required key 'KEY'``)."""
+        if key in self._data:
+            return
+        typo = self._typo_of(key)
+        if typo is not None:
+            self._seen.add(typo)
+            self.fail(f"unknown key {show(typo)} (did you mean '{key}'?)", rank=UNKNOWN)
+        if message is None:
+            self.fail(f"missing required key '{key}'", rank=MISSING)
+        self.fail(message, key, rank=MISSING)
 
     # -- access ----------------------------------------------------------------
     def has(self, key: str) -> bool:
         return key in self._data
 
     def raw(self, key: str, default: Any = _REQUIRED) -> Any:
-        self._seen.add(key)
         if key not in self._data:
             if default is _REQUIRED:
-                self.fail(f"missing required key '{key}'")
+                self.require(key)
+            self._seen.add(key)
             return default
+        self._seen.add(key)
         return self._data[key]
 
     def table(self, key: str, required: bool = False) -> Table:
@@ -161,6 +292,7 @@ class Table:
         if max is not None and value > max:
             self.fail(f"must be <= {max:g}{u}, got {value:g}", key)
 
+    @_recovering
     def float(self, key: str, default: Any = _REQUIRED, *, min: float | None = None,
               max: float | None = None, positive: bool = False, unit: str = "") -> float:
         """A finite number, ``-MAX_ABS <= x <= MAX_ABS`` unless ``min``/``max`` say otherwise."""
@@ -168,6 +300,7 @@ class Table:
         self._bounds(value, key, -MAX_ABS if min is None else min, MAX_ABS if max is None else max, positive, unit)
         return value
 
+    @_recovering
     def int(self, key: str, default: Any = _REQUIRED, *, min: int | None = None,
             max: int | None = None, unit: str = "") -> int:
         value = self.raw(key, default)
@@ -184,12 +317,14 @@ class Table:
             self.fail(f"must be <= {max}{u}, got {value}", key)
         return value
 
+    @_recovering
     def bool(self, key: str, default: Any = _REQUIRED) -> bool:
         value = self.raw(key, default)
         if not isinstance(value, bool):
             self.fail(f"must be true or false, got {show(value)}", key)
         return value
 
+    @_recovering
     def str(self, key: str, default: Any = _REQUIRED, *, choices: tuple[str, ...] | None = None,
             max_len: int = 1000) -> str:
         value = self.raw(key, default)
@@ -205,6 +340,7 @@ class Table:
             self.fail(f"must not contain control characters, got {show(value)}", key)
         return value
 
+    @_recovering
     def name(self, key: str, default: Any = _REQUIRED) -> str:
         """A name that may become a file name or scene id (see :data:`NAME_RE`)."""
         value = self.raw(key, default)
@@ -215,6 +351,7 @@ class Table:
                       "(not first, no '..'), e.g. 'parked_car_1'", key)
         return value
 
+    @_recovering
     def vec(self, key: str, n: int, default: Any = _REQUIRED, *, min: float | None = None,
             max: float | None = None, positive: bool = False, unit: str = "") -> tuple[float, ...]:
         """``n`` finite numbers, each within the bounds of :meth:`float`."""
@@ -230,12 +367,15 @@ class Table:
         return tuple(out)
 
     def done(self) -> None:
-        unknown = sorted(set(self._data) - self._seen)
-        if unknown:
-            key = unknown[0]
+        """Reject the keys no reader took: the first raises, or (collecting) every one is recorded."""
+        problems = self._problems()
+        for key in sorted(set(self._data) - self._seen, key=str):
             hint = difflib.get_close_matches(key, sorted(self._seen), n=1)
             fix = f"did you mean '{hint[0]}'?" if hint else f"known keys: {', '.join(sorted(self._seen))}"
-            self.fail(f"unknown key {show(key)} ({fix})")
+            if problems is None:
+                self.fail(f"unknown key {show(key)} ({fix})", rank=UNKNOWN)
+            with problems.guard():
+                self.fail(f"unknown key {show(key)} ({fix})", rank=UNKNOWN)
 
 
 def preset_names(directory: Path) -> list[str]:

@@ -283,3 +283,45 @@ def test_cli_option_mistakes_are_one_line(tmp_path, monkeypatch, capsys, args, m
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and err.startswith("error: ") and message in err, err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_documented_example_errors_are_the_real_ones(tmp_path):
+    """docs/scenes.md's example error lines, reproduced by `simtest check` on a scene with both mistakes: every
+    problem of the file in one run, one line each, unknown keys first, exit status 2."""
+    import os
+    import re
+
+    documented = [line for line in (Path(__file__).parents[1] / "docs" / "scenes.md").read_text().splitlines()
+                  if line.startswith("error: scenes/x.toml: ")]
+    assert len(documented) == 2
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "x.toml").write_text(
+        '[scene]\nname = "x"\n[frames]\ncount = 2\nperiod_s = 0.1\n[radar]\nposition_m = [0, 0, 1]\n'
+        '[[objects]]\nname = "wall"\nshape = "plane"\nsize_m = [4, 3]\nmaterial = "brick"\nposition_m = [10, 0, 1]\n'
+        '[[objects]]\nname = "car"\nshape = "box"\nsize_m = [4, 2, 1.5]\nmaterial = "metal"\n'
+        'position_m = [12, 4, 0.75]\n'
+        '[[objects]]\nname = "van"\nshape = "box"\nsise_m = [5, 2, 2]\nmaterial = "metal"\nposition_m = [15, -4, 1]\n')
+    r = subprocess.run([sys.executable, "-m", "simtest.cli", "check", "scenes/x.toml"], cwd=tmp_path,
+                       capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    assert r.returncode == 2 and r.stdout == "" and "Traceback" not in r.stderr
+    assert r.stderr.splitlines() == documented
+    assert re.search(r"unknown key 'sise_m' \(did you mean 'size_m'\?\)", documented[0])
+
+
+def test_a_misspelt_required_key_is_named_and_every_problem_listed(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(
+        '[scene]\nname = "t"\n[frames]\ncount = 2\nperiod_s = 0.1\n[radar]\nposition_m = [0, 0, 1]\n'
+        '[[objects]]\nname = "wall"\nshape = "box"\nmatrial = "metal"\nsize_m = [1, 1, 1]\nposition_m = [10, 0, 1]\n'
+        '[[objects]]\nname = "car"\nshape = "box"\nsize_m = [1, 1, 1]\nmaterial = "metal"\nposition_m = [10, 5, 1]\n'
+        'scattering_coefficient = 3\n[solver]\nmax_dpth = 3\n')
+    with pytest.raises(ScenarioError) as exc:
+        load_scene(path)
+    lines = str(exc.value).split("\nerror: ")
+    assert lines == [f"{path}: [objects[0]] unknown key 'matrial' (did you mean 'material'?)",
+                     f"{path}: [solver] unknown key 'max_dpth' (did you mean 'max_depth'?)",
+                     f"{path}: [objects[1].scattering_coefficient] must be <= 1, got 3"]
+    path.write_text(path.read_text().replace("[radar]", "[rader]"))
+    with pytest.raises(ScenarioError, match=r"unknown key 'rader' \(did you mean 'radar'\?\)"):
+        load_scene(path)

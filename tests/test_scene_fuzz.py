@@ -9,8 +9,8 @@ whether its result must be refused (``fail``), must load (``accept``) or may do 
 
     valid     loaded, and the scenario passes the sanity walk (finite numbers, positive
               sizes, bounded counts, safe names)
-    clean     ScenarioError whose text is one line naming the file
-    traceback any other exception, or a ScenarioError of several lines / without the file
+    clean     ScenarioError whose text is one line per problem, each naming the file
+    traceback any other exception, or a ScenarioError of a line that is broken or without the file
     hang      no answer within the time limit
     nonsense  loaded although the mutation must fail, or a loaded scenario fails the walk
 
@@ -404,7 +404,8 @@ def classify(case: Case, directory: Path) -> tuple[str, str]:
         return "hang", ""
     except ScenarioError as exc:
         text = str(exc)
-        if "\n" in text or str(path) not in text or not text.strip():
+        lines = text.split("\nerror: ")  # one line per problem of the file, each printed after 'error: '
+        if any("\n" in line or str(path) not in line or not line.strip() for line in lines):
             return "traceback", f"unclean ScenarioError {text!r}"
         return "clean", text
     except (Exception, RecursionError, MemoryError) as exc:  # noqa: BLE001  (the point is to catch all)

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simtest.config import Table, read_toml_bytes, show
+from simtest.config import Problems, Table, collecting, read_toml_bytes, show
 from simtest.errors import ScenarioError
 from simtest.radar.presets import RadarPreset, load_preset
 from simtest.scenario import limits as L
@@ -201,9 +201,19 @@ def _read_object(t: Table, object_id: int, fc_hz: float, base_dir: Path) -> Obje
         object_id=object_id, name=name, shape=shape, position_m=read_position(t), rpy_rad=_rpy(t),
         velocity_mps=read_velocity(t),
     )
+    missing = []
     for key in _SHAPE_KEYS[shape]:
-        if not t.has(key):
-            t.fail(f"a '{shape.value}' object needs '{key}'", key)
+        try:
+            t.require(key, f"a '{shape.value}' object needs '{key}'")
+        except ScenarioError as exc:
+            t.record(exc)  # collecting: go on, so that the keys below are judged too
+            missing.append(exc)
+    if shape is not Shape.POINT:
+        kw["material"] = read_material(t, "material", fc_hz)
+        kw["scattering_coefficient"] = t.float("scattering_coefficient", 0.3, min=0.0, max=1.0)
+        kw["thickness_m"] = t.float("thickness_m", 0.1, positive=True, max=L.MAX_THICKNESS_M, unit="m")
+    if missing:
+        raise missing[0]
     if shape is Shape.BOX:
         kw["size_m"] = _size(t, "size_m", 3)
     elif shape is Shape.PLANE:
@@ -224,10 +234,6 @@ def _read_object(t: Table, object_id: int, fc_hz: float, base_dir: Path) -> Obje
     if shape is Shape.POINT:
         kw["rcs_m2"] = t.float("rcs_m2", positive=True, max=L.MAX_RCS_M2, unit="m^2")
         kw["occluder_m"] = t.float("occluder_m", L.POINT_OCCLUDER_M, min=0.0, max=L.MAX_SIZE_M, unit="m")
-    else:
-        kw["material"] = read_material(t, "material", fc_hz)
-        kw["scattering_coefficient"] = t.float("scattering_coefficient", 0.3, min=0.0, max=1.0)
-        kw["thickness_m"] = t.float("thickness_m", 0.1, positive=True, max=L.MAX_THICKNESS_M, unit="m")
     t.done()
     return ObjectConfig(**kw)
 
@@ -244,12 +250,19 @@ def _check_name(t: Table, name: str, names: set[str], what: str) -> None:
 def load_scene(path: str | Path) -> Scenario:
     """Read ``path`` into a :class:`Scenario`; raises ScenarioError, warns ScenarioWarning.
 
-    Total: for any file this returns a valid scenario or raises one ScenarioError line
-    naming the file, the key path and the fix (see :mod:`simtest.scenario.limits` for the
+    Total: for any file this returns a valid scenario or raises one ScenarioError naming the
+    file, the key path and the fix, one line per problem of the file (:func:`simtest.config.collecting`:
+    unknown keys first, then missing keys, then values; see :mod:`simtest.scenario.limits` for the
     bounds). Warnings are issued only once the whole file has been validated.
     """
     path = Path(path)
     raw, data = read_toml_bytes(path)
+    with collecting(path) as problems:
+        return _read_scene(path, raw, data, problems)
+
+
+def _read_scene(path: Path, raw: dict, data: bytes, problems: Problems) -> Scenario:
+    """:func:`load_scene` of a parsed file, its problems gathered in ``problems``."""
     top = Table(raw, path)
     s = top.table("scene", required=True)
     scene_name = s.name("name")
@@ -320,15 +333,19 @@ def load_scene(path: str | Path) -> Scenario:
         top.fail("[ego] source = \"traffic\" needs a [traffic] table")
     names: set[str] = set()
     objects = []
-    for i, ot in enumerate(top.tables("objects", max_count=L.MAX_OBJECTS)):
-        obj = _read_object(ot, i, preset.fc_hz, path.parent)
-        _check_name(ot, obj.name, names, "object")
-        objects.append(obj)
+    for ot in top.tables("objects", max_count=L.MAX_OBJECTS):
+        with problems.guard():  # each object on its own: a bad one does not hide the next one's problems
+            obj = _read_object(ot, len(objects), preset.fc_hz, path.parent)
+            _check_name(ot, obj.name, names, "object")
+            objects.append(obj)
     actors = []
-    actor_tables = top.tables("actors", max_count=L.MAX_OBJECTS)
-    for at in actor_tables:
-        actors.append(read_actor(at, preset.fc_hz))
-        _check_name(at, actors[-1].name, names, "actor")
+    actor_tables = []
+    for at in top.tables("actors", max_count=L.MAX_OBJECTS):
+        with problems.guard():
+            actor = read_actor(at, preset.fc_hz)
+            _check_name(at, actor.name, names, "actor")
+            actors.append(actor)
+            actor_tables.append(at)
     rig_kw["actors"] = tuple(actors)
     include_files = []
     for it in top.tables("include", max_count=L.MAX_OBJECTS):
@@ -366,7 +383,7 @@ def load_scene(path: str | Path) -> Scenario:
                                                             choices=tuple(m.value for m in DiffuseModel))),
                           intra_frame_motion=so.bool("intra_frame_motion", False),
                           micro_doppler=so.bool("micro_doppler", True))
-    if not objects and not rig_kw["actors"] and "traffic" not in rig_kw:
+    if not objects and not rig_kw["actors"] and "traffic" not in rig_kw and not problems.items:
         top.fail("the scene has no [[objects]], [[actors]] or [traffic]")
     meshes = ([o.name for o in objects if o.shape is not Shape.POINT]
               + [a.name for a in rig_kw["actors"] if a.kind != "pedestrian"] + ["traffic"] * ("traffic" in rig_kw))
@@ -380,6 +397,7 @@ def load_scene(path: str | Path) -> Scenario:
                         **rig_kw)
     for t in (top, s, fr, rd, so, *tables_done):
         t.done()
+    problems.raise_if_any()  # the checks below judge a whole, valid scene
     _check_radar_clear(scenario, top.tables("objects"))
     if include_files:
         paths_t = {"ego": ego_t if rig else rd, **{a.name: at for a, at in zip(actors, actor_tables)}}
