@@ -25,10 +25,13 @@ def _cmd_refine(args) -> int:
     points = Path(args.points) if args.points else Path(args.data) / "points" / "ca-cfar"
     output = Path(args.output) if args.output else points.parent / f"{points.name}_refined"
     replace_output(output, args.force, "points.json")
-    out, doc = refine_points(args.data, args.points, output, frames=args.window, d0_m=args.d0,
-                             time_span=args.time_span, previous_only=args.previous_only, rule=args.rule,
-                             threshold=args.threshold, classifier=args.classifier, objects=args.objects,
-                             transforms=args.transforms, seed=args.seed)
+    try:
+        out, doc = refine_points(args.data, args.points, output, frames=args.window, d0_m=args.d0,
+                                 time_span=args.time_span, previous_only=args.previous_only, rule=args.rule,
+                                 threshold=args.threshold, classifier=args.classifier, objects=args.objects,
+                                 transforms=args.transforms, seed=args.seed)
+    except MmempError as exc:  # the window's flag by its name on this command line
+        raise MmempError(str(exc).replace("--frames gives frames=", "--window gives frames=")) from None
     s = doc.get("scores_checked_frames")
     msg = (f"; ghosts: precision {s['precision'] if s['precision'] is None else round(s['precision'], 3)}, "
            f"recall {round(s['recall'] or 0, 3)}, real points lost {round(100 * (s['real_lost'] or 0), 1)} %"
