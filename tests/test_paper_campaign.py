@@ -171,3 +171,31 @@ def test_existing_campaigns_keep_their_sequences():
     assert all(q.geometry is None and "geometry" not in q.to_dict() for q in camp.sequences)
     digest = hashlib.sha256(CAMPAIGN.read_bytes()).hexdigest()
     assert load_campaign(CAMPAIGN).sha256 == digest
+
+
+def _drive(name, split, world, family, category=None, frames=20, closing=5.0):
+    d = {"name": name, "split": split, "static_world_hash": world, "family": family, "frames": frames,
+         "preset": "awr2243_cascade", "within_doppler": closing <= 5.79, "disk_bytes": 20 * frames,
+         "radar_bytes": 16 * frames, "seconds": 1.0, "cpu_seconds": 0.5}
+    if category:
+        d["category"] = category
+    return d
+
+
+def test_data_step_requirements_are_computed_from_the_drives():
+    from mmemp.studies.paper_data import summarise
+
+    test = [_drive(f"t{i}", "test", f"w{i % 4}", "lab" if i % 4 < 2 else f"u{i % 4}",
+                   "seen" if i % 4 < 2 else "unseen") for i in range(12)]
+    val = [_drive(f"v{i}", "validation", f"v{i}", "lab") for i in range(6)]
+    train = [_drive(f"r{i}", "train", f"r{i}", "lab", frames=8) for i in range(6)]
+    s = summarise({"drives": test + val + train})
+    assert s["requirements_met"] and s["n_test_drives"] == 12 and s["categories"] == {"seen": 6, "unseen": 6}
+    assert s["splits"]["train"]["frames"] == 48 and s["disk_bytes_per_frame"] == 20 and s["radar_bytes_per_frame"] == 16
+    bad = summarise({"drives": test[:-1] + val + train[:-1] + [_drive("r5", "train", "w0", "lab", frames=8)]})
+    req = bad["requirements"]
+    assert not bad["requirements_met"] and not req["test_drives"]["met"] and not req["train_worlds_disjoint"]["met"]
+    assert req["unseen_test_worlds"]["met"] and req["validation_worlds_own"]["met"]
+    slow = summarise({"drives": test[:-1] + [_drive("t11", "test", "w3", "u3", "unseen", frames=12, closing=6.0)]
+                      + val + train})["requirements"]
+    assert not slow["test_frames_min"]["met"] and not slow["within_doppler"]["met"] and slow["test_drives"]["met"]
