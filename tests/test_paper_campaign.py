@@ -68,6 +68,18 @@ def test_split_rules_of_mmemp_agree(rows):
                                                             if r["spec"]["base"] in UNSEEN_BASES}
 
 
+def test_rows_carry_the_manifest_scene_hash(rows):
+    """Munich and Etoile include mesh files: the row's scene hash is the loader's (bytes and included files), the
+    one a store's manifest records, not the bytes' alone."""
+    from simtest.scenario import load_scene
+
+    for base in ("munich_test", "etoile_test", "lab_test"):
+        r = next(x for x in rows if x["spec"]["base"] == base)
+        assert r["scene_sha256"] == load_scene(r["scene_file"]).sha256
+        own = hashlib.sha256(Path(r["scene_file"]).read_bytes()).hexdigest()
+        assert (r["scene_sha256"] == own) is (base == "lab_test")
+
+
 def test_every_drive_on_the_cascade_inside_its_doppler(rows):
     from simtest.radar.presets import load_preset
 
@@ -90,7 +102,9 @@ def test_expansion_is_deterministic(rows, tmp_path):
     one, two = load_campaign(CAMPAIGN), load_campaign(CAMPAIGN)
     assert [q.to_dict() for q in one.sequences] == [q.to_dict() for q in two.sequences]
     again = write_scenes(two, tmp_path)
+    check_scenes(two, again, warn=False)
     assert [again[r["name"]]["scene_sha256"] for r in rows] == [r["scene_sha256"] for r in rows]
+    assert [again[r["name"]]["static_world_hash"] for r in rows] == [r["static_world_hash"] for r in rows]
     assert len({r["name"] for r in rows}) == len(rows)
 
 

@@ -102,7 +102,10 @@ def check_scenes(campaign: Campaign, rows: dict[str, dict], warn: bool = True) -
     """Load every written scene with the scene loader; its first error names the campaign and sequence.
 
     Each row gets the scene's geometry ``family`` and ``static_world_hash`` (:mod:`simtest.campaign.geometry`,
-    what ``mmemp/split.py`` computes for the written file).
+    what ``mmemp/split.py`` computes for the written file), and its ``scene_sha256`` becomes the loader's
+    :attr:`~simtest.scenario.loader.Scenario.sha256`, the hash the store's manifest records: the file's bytes, and
+    for a scene with ``[[include]]`` also the digests of the files it includes (without includes, the bytes' hash
+    that :func:`write_scenes` gave it).
     """
     import warnings
 
@@ -117,6 +120,7 @@ def check_scenes(campaign: Campaign, rows: dict[str, dict], warn: bool = True) -
                 scenario = load_scene(row["scene_file"])
             except ScenarioError as exc:
                 raise ScenarioError(f"{campaign.source}: sequence {name}: {exc}") from None
+            row["scene_sha256"] = scenario.sha256
             row["family"] = family_of(row["scene_file"])
             row["static_world_hash"] = static_world_hash(scenario.objects)
 
