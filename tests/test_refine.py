@@ -424,14 +424,14 @@ def test_training_and_refine_compute_identical_features(store, tmp_path, monkeyp
     assert full.info["threshold_method"] == "training-points" and full.info["stores"] == [store.name]
 
 
-def test_refine_refuses_settings_that_contradict_the_classifier(store, capsys):
+def test_refine_refuses_settings_that_contradict_the_classifier(store, tmp_path, capsys):
     from mmemp.refine.cli import main
 
     # the shipped classifier was trained without the current frame's own neighbours, on F = 5
-    for flags, word in ((["--no-previous-only"], "--no-previous-only"), (["--frames", "4"], "--frames"),
-                        (["--objects", "oracle"], "--objects")):
+    for k, (flags, word) in enumerate(((["--no-previous-only"], "--no-previous-only"), (["--window", "4"], "--window"),
+                                       (["--objects", "oracle"], "--objects"))):
         capsys.readouterr()
-        assert main(["refine", str(store), "--transforms", "truth", *flags]) == 2
+        assert main(["refine", str(store), "--transforms", "truth", "-o", str(tmp_path / f"out{k}"), *flags]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error: ") and word in err[0] and "retrain" in err[0]
     assert main(["refine", str(store), "--rule", "absolute", "--classifier", "x.skops"]) == 2
@@ -467,8 +467,11 @@ def test_ablation_command_runs_each_generator_with_and_without_refinement(store,
     assert rows[0]["rpcdl_pct"] == rows[2]["rpcdl_pct"]  # the same model twice gives the same figures
     text = (out / "ablation.md").read_text()
     assert "| a | none |" in text and "Table I" in text and (out / "ablation.png").exists()
-    assert mmemp_main(["ablation", str(store), "--model", "nocheckpoint", "-o", str(out)]) == 2
+    assert mmemp_main(["ablation", str(store), "--model", "nocheckpoint", "-o", str(tmp_path / "other")]) == 2
     assert "expected NAME=CHECKPOINT" in capsys.readouterr().err
+    # the written report is not replaced unasked
+    assert mmemp_main(["ablation", str(store), "--model", f"a={DEFAULT_MODEL}", "-o", str(out), "-q"]) == 2
+    assert "--force" in capsys.readouterr().err
 
 
 def test_regress_gate_passes_on_itself_fails_on_a_worse_cloud_and_refuses_other_truth(store, tmp_path, capsys):
