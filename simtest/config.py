@@ -28,13 +28,16 @@ import os
 import re
 import stat
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from simtest.errors import ScenarioError
 
 _REQUIRED = object()
+REQUIRED = _REQUIRED
+"""The ``default`` of a required key (as a :class:`Read` reports it)."""
 
 MAX_FILE_BYTES = 1 << 20
 """Scene and preset files larger than this (1 MiB) are refused unread."""
@@ -109,13 +112,66 @@ def collecting(file: Path) -> Iterator[Problems]:
     problems.raise_if_any()
 
 
+_RECORDER: contextvars.ContextVar[Callable[[Read], None] | None] = contextvars.ContextVar(
+    "simtest_config_reads", default=None)
+
+
+@dataclass(frozen=True)
+class Read:
+    """One read of a key of a :class:`Table`, as :func:`recording` hands it over.
+
+    ``reader``: the :class:`Table` method (``float``, ``int``, ``bool``, ``str``, ``name``, ``vec``; ``raw``,
+    ``table``, ``tables`` for values a caller checks itself; ``has`` for a test of presence); ``arguments``:
+    the reader's arguments with their defaults filled in (``default`` is :data:`REQUIRED` for a required
+    key); ``value``: what it returned, None when it raised.
+    """
+
+    file: Path
+    table: str
+    key: str
+    reader: str
+    arguments: dict
+    value: Any = None
+
+
+@contextlib.contextmanager
+def recording(receiver: Callable[[Read], None]) -> Iterator[None]:
+    """Hand every read of a Table's key in the block to ``receiver`` (a :class:`Read` each); reading is
+    otherwise unchanged (the scene reference, :mod:`simtest.scenario.reference`, is made this way)."""
+    token = _RECORDER.set(receiver)
+    try:
+        yield
+    finally:
+        _RECORDER.reset(token)
+
+
+def _record(table: Table, reader: str, key: str, arguments: dict, value: Any) -> None:
+    receiver = _RECORDER.get()
+    if receiver is not None:
+        receiver(Read(Path(table.file), table.path, key, reader, arguments, value))
+
+
 def _recovering(method):
     """A typed reader that, while its file's problems are collected, records a bad value of a key that has
-    a default and returns the default, so that reading goes on to the next key."""
+    a default and returns the default, so that reading goes on to the next key. Inside :func:`recording`,
+    each call is handed to the receiver."""
     signature = inspect.signature(method)
 
     @functools.wraps(method)
     def read(self: Table, *args, **kw):
+        if _RECORDER.get() is not None:
+            bound = signature.bind(self, *args, **kw)
+            bound.apply_defaults()
+            arguments = {k: v for k, v in bound.arguments.items() if k not in ("self", "key")}
+            value = None
+            try:
+                value = read_value(self, *args, **kw)
+                return value
+            finally:
+                _record(self, method.__name__, bound.arguments["key"], arguments, value)
+        return read_value(self, *args, **kw)
+
+    def read_value(self: Table, *args, **kw):
         try:
             return method(self, *args, **kw)
         except ScenarioError as exc:
@@ -242,9 +298,14 @@ class Table:
 
     # -- access ----------------------------------------------------------------
     def has(self, key: str) -> bool:
+        if _RECORDER.get() is not None:
+            _record(self, "has", key, {}, key in self._data)
         return key in self._data
 
     def raw(self, key: str, default: Any = _REQUIRED) -> Any:
+        if _RECORDER.get() is not None:
+            given = self._data.get(key, None if default is _REQUIRED else default)
+            _record(self, "raw", key, {"default": default}, given)
         if key not in self._data:
             if default is _REQUIRED:
                 self.require(key)
@@ -254,10 +315,14 @@ class Table:
         return self._data[key]
 
     def table(self, key: str, required: bool = False) -> Table:
+        if _RECORDER.get() is not None:
+            _record(self, "table", key, {"default": _REQUIRED if required else {}}, self._data.get(key))
         value = self.raw(key, _REQUIRED if required else {})
         return Table(value, self.file, ".".join(p for p in (self.path, key) if p))
 
     def tables(self, key: str, max_count: int = 10_000) -> list[Table]:
+        if _RECORDER.get() is not None:
+            _record(self, "tables", key, {"default": [], "max_count": max_count}, self._data.get(key))
         value = self.raw(key, [])
         if not isinstance(value, list):
             self.fail("must be an array of tables ([[...]])", key)
