@@ -261,7 +261,8 @@ def test_enhance_and_evaluate_cli_on_a_frame_folder(tiny_radar_store, tmp_path):
     from mmemp.datasets.mmemp_layout import export_mmemp
 
     seq = export_mmemp(tiny_radar_store, tmp_path / "seq", "truth")
-    r = _mmemp("enhance", str(seq), "--model", "mmemp/models/weights/generator_small.pt", "-q")
+    r = _mmemp("enhance", str(seq), "--model", "mmemp/models/weights/generator_small.pt", "-o", str(tmp_path / "c0"),
+               "-q")
     assert r.returncode == 2 and "needs the per-channel RD cube" in r.stderr and r.stderr.count("\n") == 1
     r = _mmemp("enhance", str(seq), "-o", str(tmp_path / "cells"), "-q", "--threads", "1")
     assert r.returncode == 0, r.stderr
@@ -353,7 +354,7 @@ def test_export_cli(ghost_store, tmp_path):
     r = _mmemp("export", str(ghost_store), "--layout", "mmemp", "-o", str(tmp_path / "m"), "-q")
     assert r.returncode == 0 and (tmp_path / "m" / "label").is_dir()
     r = _mmemp("export", str(ghost_store), "--layout", "mmemp", "-o", str(tmp_path / "m"), "-q")
-    assert r.returncode == 2 and "not an empty directory" in r.stderr
+    assert r.returncode == 2 and "exists and is not empty" in r.stderr and "--force" in r.stderr
     shutil.rmtree(tmp_path / "m")
 
 

@@ -220,7 +220,9 @@ def test_presets_load_and_reject_unknown_keys(tmp_path):
     with pytest.raises(ScenarioError, match=r"\[gyro\] unknown key 'bias_sigam_rad_s'"):
         load_preset(bad)
     bad.write_text(text.replace("bias_sigma_rad_s", "bias_sigam_rad_s"))
-    with pytest.raises(ScenarioError, match=r"\[gyro\] missing required key 'bias_sigma_rad_s'"):
+    # a required key misspelt is named as the typo, not as a missing key
+    with pytest.raises(ScenarioError,
+                       match=r"\[gyro\] unknown key 'bias_sigam_rad_s' \(did you mean 'bias_sigma_rad_s'"):
         load_preset(bad)
     with pytest.raises(ScenarioError, match="unknown IMU preset"):
         load_preset("consumr")

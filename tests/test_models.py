@@ -201,7 +201,7 @@ def test_config_rejects_bad_values():
     with pytest.raises(MmempError, match="crop_range"):
         TrainConfig(crop_range=100, depth=3)
     with pytest.raises(MmempError, match="unknown label source"):
-        TrainConfig(labels="lidar")
+        TrainConfig(labels="radar-truth")
     with pytest.raises(MmempError, match="unknown key"):
         TrainConfig.from_dict({"epochs": 2, "epoch": 3})
     with pytest.raises(MmempError, match="need truth labels"):
@@ -280,7 +280,7 @@ def test_train_enhance_evaluate_on_a_store(store, tmp_path, capsys):
     assert main(args) == 0
     meta = load_generator(run / "best.pt").meta
     assert meta["command"].startswith("mmemp train generator") and meta["grid"] == [256, 64]
-    assert main(args) == 2 and "holds a run already" in _one_error_line(capsys)
+    assert main(args) == 2 and "exists and is not empty" in _one_error_line(capsys)
     out = tmp_path / "points"
     assert main(["enhance", str(store), "--model", str(run / "best.pt"), "-o", str(out), "--threshold", "0.3",
                  "-q"]) == 0

@@ -47,6 +47,7 @@ def test_refine_defaults_to_the_reconstruction(store, tmp_path):
     doc = json.loads((out / "refine.json").read_text())
     assert doc["parameters"]["objects"] == "recon"
     # the learned rule (the default) runs as its classifier was trained: no per-object radii
-    assert mmemp_main(["refine", str(store), "--points", str(store / "points" / "os-cfar"), "-o", str(out)]) == 0
+    assert mmemp_main(["refine", str(store), "--points", str(store / "points" / "os-cfar"), "-o", str(out),
+                       "--force"]) == 0
     doc = json.loads((out / "refine.json").read_text())
     assert doc["parameters"]["rule"] == "learned" and doc["parameters"]["objects"] == "none"

@@ -133,7 +133,8 @@ def test_altered_values_are_refused_unless_no_verify(store, tmp_path, capsys):
         r.array("radar/rdm_db")  # a whole-array read checks every complete frame
     assert "radar frame 1: array radar/rdm_db" in one_error(baseline(store, tmp_path), capsys)
     # --no-verify: the digests are skipped (the command computes on the altered data, as asked)
-    assert mmemp_main(baseline(store, tmp_path, "--no-verify")) == 0
+    # (the refused run left its partial output: --force replaces it)
+    assert mmemp_main([*baseline(store, tmp_path, "--no-verify"), "--force"]) == 0
     assert json.loads((tmp_path / "pts" / "points.json").read_text())["complete"]
     assert np.array_equal(open_sequence(store, verify=False).rdm_db(1), arr[1])
 
