@@ -48,6 +48,8 @@ def _pct(fraction: float | None) -> str:
 
 
 def _cmd_baseline(args) -> int:
+    if args.sweep is not None and args.array_cal is not None:
+        raise MmempError("--array-cal goes with one threshold, not with --sweep")
     if args.sweep is None:
         for flag, value in (("--report", args.report), ("--delta-m", args.delta_m),
                             ("--truth-snr-db", args.truth_snr_db)):
@@ -63,7 +65,7 @@ def _baseline_once(args) -> int:
     kw = {"threshold_db": args.threshold_db}
     if args.pfa is not None:
         kw["pfa"] = args.pfa
-    config = BaselineConfig(args.method, guard=args.guard, train=args.train, **kw)
+    config = BaselineConfig(args.method, guard=args.guard, train=args.train, array_cal=args.array_cal, **kw)
     out = Path(args.output) if args.output else Path(args.data) / "points" / config.tag
     replace_output(out, args.force, "points.json")
     pdir = run_baseline(args.data, config, out, progress=progress(args))
@@ -140,7 +142,7 @@ def _cmd_report(args) -> int:
 # Stages that register their own subcommands (each module: ``add_commands(subparsers)``, light imports only).
 COMMAND_MODULES: tuple[str, ...] = ("mmemp.recon.cli", "mmemp.models.cli", "mmemp.refine.cli",
                                    "mmemp.studies.ablation", "mmemp.regress", "mmemp.datasets.cli",
-                                   "mmemp.studies.cli", "mmemp.compare")
+                                   "mmemp.studies.cli", "mmemp.compare", "mmemp.baselines.array_cal")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -159,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--guard", type=_pair, default=(2, 2), metavar="R,D", help="guard cells per side (default 2,2)")
     p.add_argument("--train", type=_pair, default=(8, 4), metavar="R,D",
                    help="training cells per side (default 8,4)")
+    p.add_argument("--array-cal", metavar="FILE", help="array calibration (`mmemp calibrate-array`) applied before "
+                                                       "beamforming (default none)")
     p.add_argument("-o", "--output", metavar="OUT",
                    help="output directory, a points directory (default DATA/points/<method>[_<threshold>], "
                         "with --sweep DATA/points/<method>_sweep)")

@@ -121,11 +121,15 @@ class FftBeamformer:
             ``|elevation| <= limit`` (targets near the radar horizon); the angle itself comes
             from the whole visible spectrum of the chosen fold.
         min_fold_gap_db: the array's worst-case wrong-fold loss below which ``dealias=None`` is off.
+        array_cal: per-channel corrections of the board (:mod:`mmemp.baselines.array_cal`: an
+            ``ArrayCalibration``, its JSON file, or a [C] complex vector); every snapshot is multiplied by
+            them before anything else. None (the default): the snapshots as given.
     """
 
     def __init__(self, preset: RadarPreset, oversample: int = 4, min_bins: tuple[int, int] = (64, 16),
                  dealias: bool | None = None, max_fold: int = 2, fold_margin_db: float = 2.0,
-                 fold_elevation_limit_rad: float = math.radians(30.0), min_fold_gap_db: float = 3.0) -> None:
+                 fold_elevation_limit_rad: float = math.radians(30.0), min_fold_gap_db: float = 3.0,
+                 array_cal=None) -> None:
         lam = preset.wavelength_m
         half = preset.virtual_positions_m[:, 1:] / (lam / 2)  # [C, 2] (y, z) in half wavelengths
         grid = np.round(half)
@@ -201,6 +205,15 @@ class FftBeamformer:
         self.dealias = bool(self.fold_gap_db >= min_fold_gap_db) if dealias is None else bool(dealias)
         if not self.dealias:
             self.fold_hypotheses = np.zeros(1, dtype=np.int64)
+        self.array_cal = None
+        if array_cal is not None:
+            from mmemp.baselines.array_cal import corrections_for
+
+            self.array_cal = corrections_for(array_cal, preset)  # [C] complex64
+
+    def _calibrated(self, x: np.ndarray) -> np.ndarray:
+        """Snapshots [D, C] times the array calibration's corrections (unchanged without one)."""
+        return x if self.array_cal is None else x * self.array_cal
 
     def _fold_gap_db(self) -> float:
         """Worst noise-free loss [dB] of a wrong fold's test score against the right one's.
@@ -332,7 +345,7 @@ class FftBeamformer:
         The peak beam power (input power units) within the elevation window after compensating
         the snapshot [D, n_virtual] with cell velocity [D] [m/s] plus the hypothesis' fold.
         """
-        x = np.asarray(snapshots)
+        x = self._calibrated(np.asarray(snapshots))
         v = np.asarray(velocity_mps, dtype=np.float64)
         if self._closed_form:
             comp = tdm_compensation(v, self.fold_hypotheses, self.tx_index, wavelength_m=self.wavelength_m,
@@ -500,6 +513,7 @@ class FftBeamformer:
             est = self._fixed()(x, unfold_velocity(v, given, self.max_velocity_mps), chunk)
             return AngleEstimates(azimuth_rad=est.azimuth_rad, elevation_rad=est.elevation_rad,
                                   radial_velocity_mps=est.radial_velocity_mps, fold=given, beam_power=est.beam_power)
+        x = self._calibrated(x)  # after the given-folds branch, whose call calibrates
         n_det, n_hyp = len(x), len(self.fold_hypotheses)
         chunk = chunk or max(1, (1 << 22) // (self.m_z * self.m_y * n_hyp if self._closed_form else
                                               16 * self.m_y * n_hyp))

@@ -34,6 +34,7 @@ class BaselineConfig:
         guard: guard cells per side (range, Doppler).
         train: training cells per side (range, Doppler).
         rank_fraction: OS-CFAR rank as a fraction of the training cells (Rohling's 3/4).
+        array_cal: an array calibration file (``mmemp calibrate-array``) the beamformer applies; None: none.
     """
 
     kind: CfarKind = CfarKind.CA
@@ -42,6 +43,7 @@ class BaselineConfig:
     guard: tuple[int, int] = (2, 2)
     train: tuple[int, int] = (8, 4)
     rank_fraction: float = 0.75
+    array_cal: str | None = None
 
     def __post_init__(self) -> None:
         try:
@@ -53,6 +55,8 @@ class BaselineConfig:
             window = CfarWindow(self.guard, self.train)
         except ValueError as exc:
             raise MmempError(str(exc)) from None
+        if self.array_cal is not None:
+            object.__setattr__(self, "array_cal", str(self.array_cal))
         object.__setattr__(self, "guard", window.guard)
         object.__setattr__(self, "train", window.train)
         if self.threshold_db is not None and not math.isfinite(self.threshold_db):
@@ -64,10 +68,13 @@ class BaselineConfig:
 
     @property
     def tag(self) -> str:
-        """Directory name: ``ca-cfar`` (default Pfa), ``ca-cfar_6dB``, ``ca-cfar_pfa1e-06``."""
+        """Directory name: ``ca-cfar`` (default Pfa), ``ca-cfar_6dB``, ``ca-cfar_pfa1e-06``; ``_cal`` appended with
+        an array calibration."""
         if self.threshold_db is not None:
-            return f"{self.kind.value}_{self.threshold_db:g}dB"
-        return self.kind.value if self.pfa == DEFAULT_PFA else f"{self.kind.value}_pfa{self.pfa:g}"
+            tag = f"{self.kind.value}_{self.threshold_db:g}dB"
+        else:
+            tag = self.kind.value if self.pfa == DEFAULT_PFA else f"{self.kind.value}_pfa{self.pfa:g}"
+        return tag if self.array_cal is None else f"{tag}_cal"
 
 
 def frame_power(reader: SequenceReader, index: int) -> tuple[np.ndarray, float]:
@@ -99,7 +106,8 @@ class Detector:
         self.preset = preset
         self.config = config
         self.n_channels = int(preset.n_virtual)
-        self.beamformer = FftBeamformer(preset)
+        self.beamformer = FftBeamformer(preset) if config.array_cal is None else FftBeamformer(
+            preset, array_cal=config.array_cal)
         try:
             CfarWindow(config.guard, config.train).check_map((preset.samples_per_chirp, preset.chirps_per_tx))
         except ValueError as exc:
@@ -128,18 +136,21 @@ class Detector:
         factor = cfar.factor if threshold_db is None else 10 ** (threshold_db / 10)
         pfa = cfar.pfa if threshold_db is None else false_alarm_probability(
             c.kind, factor, cfar.n_train, rank=cfar.rank, n_channels=self.n_channels)
-        return {"kind": c.kind.value, "threshold_db": threshold_db, "factor_db": 10 * math.log10(factor),
-                "pfa": float(pfa), "pfa_requested": c.pfa if threshold_db is None else None,
-                "guard": list(c.guard), "train": list(c.train), "n_train": cfar.n_train, "rank": cfar.rank,
-                "n_channels": self.n_channels,
-                "power_map": "rdm_db: non-coherent sum over the virtual channels",
-                "angle": "FftBeamformer (zero-padded FFT, parabolic refinement, TDM Doppler compensation)",
-                "doppler_folds": {"tested": self.beamformer.fold_hypotheses.tolist(),
-                                  "margin_db": self.beamformer.fold_margin_db,
-                                  "radial_velocity": "unfolded: cell velocity + fold * 2 v_max"},
-                "snr_noise": "one noise power per frame, from the integrated map's median",
-                "labels": f"cell truth: is_multipath = multipath_fraction >= {MULTIPATH_THRESHOLD}, "
-                          "object_id = dominant_object"}
+        doc = {"kind": c.kind.value, "threshold_db": threshold_db, "factor_db": 10 * math.log10(factor),
+               "pfa": float(pfa), "pfa_requested": c.pfa if threshold_db is None else None,
+               "guard": list(c.guard), "train": list(c.train), "n_train": cfar.n_train, "rank": cfar.rank,
+               "n_channels": self.n_channels,
+               "power_map": "rdm_db: non-coherent sum over the virtual channels",
+               "angle": "FftBeamformer (zero-padded FFT, parabolic refinement, TDM Doppler compensation)",
+               "doppler_folds": {"tested": self.beamformer.fold_hypotheses.tolist(),
+                                 "margin_db": self.beamformer.fold_margin_db,
+                                 "radial_velocity": "unfolded: cell velocity + fold * 2 v_max"},
+               "snr_noise": "one noise power per frame, from the integrated map's median",
+               "labels": f"cell truth: is_multipath = multipath_fraction >= {MULTIPATH_THRESHOLD}, "
+                         "object_id = dominant_object"}
+        if c.array_cal is not None:
+            doc["array_cal"] = str(c.array_cal)
+        return doc
 
 
 def run_baseline(

@@ -43,13 +43,85 @@ if TYPE_CHECKING:
     from simtest.store import SequenceReader
     from simtest.truth.radar import CellTruth
 
-__all__ = ["MEDIAN_FIGURES", "METRICS_FORMAT", "FrameEvaluation", "SequenceMetrics", "evaluate_frame",
-           "evaluate_points", "format_evaluation", "save_evaluation"]
+__all__ = ["MEDIAN_FIGURES", "METRICS_FORMAT", "AngleErrors", "FrameEvaluation", "SequenceMetrics", "angle_errors",
+           "evaluate_frame", "evaluate_points", "format_evaluation", "save_evaluation"]
 
 #: per-frame distances aggregated as medians over frames (empty frames reported beside them)
 MEDIAN_FIGURES = ("chamfer_m", "modified_hausdorff_m", "median_nn_pred_to_truth_m", "median_nn_truth_to_pred_m")
 
 METRICS_FORMAT = "mmemp-sequence-metrics"
+
+
+@dataclass(frozen=True, eq=False)
+class AngleErrors:
+    """Each point's angle against the single-bounce path that dominates its cell (:func:`angle_errors`), [N].
+
+    Attributes:
+        has_reference: a real point (class real) whose cell holds energy of a single-bounce path.
+        azimuth_error_deg, elevation_error_deg: the point's angle less the path's apparent one [deg]; NaN
+            without a reference; elevation NaN too for an array with one row (no elevation estimate).
+        angular_ghost: a referenced point more than one resolution cell (in direction sines) off the path.
+    """
+
+    has_reference: np.ndarray
+    azimuth_error_deg: np.ndarray
+    elevation_error_deg: np.ndarray
+    angular_ghost: np.ndarray
+
+
+def angular_resolution(preset) -> tuple[float, float | None]:
+    """Rayleigh resolution ``2 / N`` of direction sines (u_y, u_z) over the virtual aperture's lambda/2 extent
+    ``N`` along y and z; u_z None for an array with one row."""
+    half = preset.virtual_positions_m[:, 1:] / (preset.wavelength_m / 2)
+    n_y, n_z = (np.ptp(np.round(half), axis=0) + 1).astype(int)
+    return 2.0 / n_y, (2.0 / n_z if n_z > 1 else None)
+
+
+def angle_errors(cloud: PointCloud, paths, preset, T_world_radar: np.ndarray, is_real: np.ndarray) -> AngleErrors:
+    """Angle errors of the points of one frame against the path truth (``reader.paths(i)``).
+
+    Each real point's reference is the single-bounce path with the most energy in its RD cell (the path's
+    per-channel power times its window kernel at the cell, :func:`simtest.truth.radar.path_cell_kernel`);
+    its direction is the path's apparent position seen from the radar. Errors wrap to +-180 deg. An angular
+    ghost is off by more than :func:`angular_resolution` in u_y = cos(el) sin(az) (or, with elevation, in
+    u_z = sin(el)).
+    """
+    from simtest.truth.radar import path_cell_kernel
+
+    n = len(cloud)
+    nan = np.full(n, np.nan)
+    has = np.zeros(n, dtype=bool)
+    single = np.flatnonzero(np.asarray(paths.n_interactions) == 1)
+    want = np.flatnonzero(np.asarray(is_real, dtype=bool))
+    if n == 0 or not len(single) or not len(want):
+        return AngleErrors(has, nan, nan.copy(), has.copy())
+    energy = np.asarray(paths.power_w, np.float64)[single, None] * path_cell_kernel(
+        paths.range_m[single], paths.radial_velocity_mps[single], preset, cloud.range_bin[want],
+        cloud.doppler_bin[want])  # [P, N_real]
+    best = np.argmax(energy, axis=0)
+    ok = energy[best, np.arange(len(want))] > 0
+    want, best = want[ok], single[best[ok]]
+    has[want] = True
+    T = np.asarray(T_world_radar, np.float64)
+    d = (np.asarray(paths.apparent_position_world_m, np.float64)[best] - T[:3, 3]) @ T[:3, :3]  # radar frame
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    path_az, path_el = np.arctan2(d[:, 1], d[:, 0]), np.arcsin(np.clip(d[:, 2], -1, 1))
+    az, el = np.asarray(cloud.azimuth_rad, np.float64)[want], np.asarray(cloud.elevation_rad, np.float64)[want]
+    res_y, res_z = angular_resolution(preset)
+    az_err, el_err = nan.copy(), nan.copy()
+    az_err[want] = np.degrees(np.angle(np.exp(1j * (az - path_az))))
+    off = np.abs(np.cos(el) * np.sin(az) - d[:, 1]) > res_y
+    if res_z is not None:
+        el_err[want] = np.degrees(el - path_el)
+        off |= np.abs(np.sin(el) - d[:, 2]) > res_z
+    ghost = np.zeros(n, dtype=bool)
+    ghost[want] = off
+    return AngleErrors(has, az_err, el_err, ghost)
+
+
+def _abs_median(values: np.ndarray) -> float | None:
+    v = np.abs(values[np.isfinite(values)])
+    return float(np.median(v)) if len(v) else None
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,6 +136,7 @@ class FrameEvaluation:
             no noise label: points without RD bins or no cell truth given).
         checked: the method marked this frame (its points carry ``spurious`` marks).
         is_noise: [N] bool noise detections, or None (as ``ghost``).
+        angle: the points' angle errors against the path truth (:func:`angle_errors`), or None.
     """
 
     index: int
@@ -72,11 +145,12 @@ class FrameEvaluation:
     ghost: GhostResult | None
     is_noise: np.ndarray | None
     checked: bool = False
+    angle: AngleErrors | None = None
 
     def row(self) -> dict[str, Any]:
         """The frame's scalar figures (a ``metrics.json`` ``frames`` entry)."""
         g, gh = self.geometry, self.ghost
-        return {"index": self.index, "time_s": self.time_s, "n_points": g.n_pred, "n_truth": g.n_truth,
+        row = {"index": self.index, "time_s": self.time_s, "n_points": g.n_pred, "n_truth": g.n_truth,
                 "chamfer_m": g.chamfer_m, "modified_hausdorff_m": g.modified_hausdorff_m,
                 "median_nn_pred_to_truth_m": g.median_nn_pred_to_truth_m,
                 "median_nn_truth_to_pred_m": g.median_nn_truth_to_pred_m,
@@ -92,6 +166,13 @@ class FrameEvaluation:
                 "ghost_recall": None if gh is None else gh.recall,
                 "real_lost": None if gh is None else gh.real_lost,
                 "noise_marked": None if gh is None else gh.noise_marked}
+        if self.angle is not None:
+            a = self.angle
+            row.update({"n_angle_referenced": int(a.has_reference.sum()),
+                        "median_azimuth_error_deg": _abs_median(a.azimuth_error_deg),
+                        "median_elevation_error_deg": _abs_median(a.elevation_error_deg),
+                        "n_angular_ghost": int(a.angular_ghost.sum())})
+        return row
 
 
 def evaluate_frame(
@@ -104,6 +185,9 @@ def evaluate_frame(
     cells: CellTruth | None = None,
     noise_power_w: float | None = None,
     spurious: np.ndarray | None = None,
+    paths=None,
+    preset=None,
+    T_world_radar: np.ndarray | None = None,
 ) -> FrameEvaluation:
     """Score one frame's cloud against its truth.
 
@@ -118,6 +202,8 @@ def evaluate_frame(
             with ``cells``, splits the points into real / ghost / noise. Without it the cloud's own
             ``is_noise`` label is used, if it carries one.
         spurious: [N] bool marks of a ghost-removal method; None: the frame is not checked (nothing marked).
+        paths, preset, T_world_radar: the frame's path truth (``reader.paths(i)``), the radar preset and pose;
+            with all three and the point classes, the angle errors of the real points (:func:`angle_errors`).
     """
     from mmemp.metrics import evaluate_clouds, ghost_scores
 
@@ -129,8 +215,12 @@ def evaluate_frame(
     if cloud.labelled and cloud.is_noise is not None:
         marks = np.zeros(len(cloud), dtype=bool) if spurious is None else np.asarray(spurious, dtype=bool)
         ghost = ghost_scores(marks, cloud.is_ghost, cloud.is_noise)
+    angle = None
+    if ghost is not None and paths is not None and preset is not None and T_world_radar is not None and has_bins:
+        angle = angle_errors(cloud, paths, preset, T_world_radar, ~cloud.is_ghost & ~cloud.is_noise)
     return FrameEvaluation(index=int(index), time_s=float(time_s), geometry=geometry, ghost=ghost,
-                           is_noise=cloud.is_noise if cloud.labelled else None, checked=spurious is not None)
+                           is_noise=cloud.is_noise if cloud.labelled else None, checked=spurious is not None,
+                           angle=angle)
 
 
 def _median_of(rows: Sequence[dict], key: str) -> float | None:
@@ -159,6 +249,17 @@ def _pooled_ghost(evaluations: Sequence[FrameEvaluation], checked_only: bool = F
         return None
     return ghost_scores(np.concatenate([e.ghost.marks for e in use]), np.concatenate([e.ghost.is_ghost for e in use]),
                         np.concatenate([e.ghost.is_noise for e in use]))
+
+
+def _angle_figures(angles: Sequence[AngleErrors]) -> dict[str, Any]:
+    """Pooled angle figures (docs/metrics.md, "Angle"): medians of |error| and the angular ghost share."""
+    has = np.concatenate([a.has_reference for a in angles])
+    n_ghost = int(sum(int(a.angular_ghost.sum()) for a in angles))
+    n_ref = int(has.sum())
+    return {"n_angle_referenced": n_ref,
+            "median_azimuth_error_deg": _abs_median(np.concatenate([a.azimuth_error_deg for a in angles])),
+            "median_elevation_error_deg": _abs_median(np.concatenate([a.elevation_error_deg for a in angles])),
+            "n_angular_ghost": n_ghost, "angular_ghost_fraction": n_ghost / n_ref if n_ref else None}
 
 
 def _mark_figures(ghost: GhostResult | None, suffix: str) -> dict[str, Any]:
@@ -235,6 +336,8 @@ class SequenceMetrics:
             **_mark_figures(_pooled_ghost(evaluations, checked_only=True), "checked_frames"),
             **_mark_figures(_pooled_ghost(evaluations), "all_frames"),
         }
+        if evaluations and all(e.angle is not None for e in evaluations):
+            overall.update(_angle_figures([e.angle for e in evaluations]))
         definitions = {
             "aggregation": "chamfer, modified Hausdorff and median NN: median over frames, frames where the figure "
                            "is undefined left out and counted (n_empty_pred_frames: no points but truth; "
@@ -254,6 +357,11 @@ class SequenceMetrics:
                               "(an unchecked frame counts as nothing marked)",
             "rpcdl": RPCDL_DEFINITION,
         }
+        if "angular_ghost_fraction" in overall:
+            definitions["angle"] = ("median_azimuth_error_deg / median_elevation_error_deg: median |point angle - "
+                                    "angle of the single-bounce path with most energy in its RD cell| over the real "
+                                    "points whose cell holds one, pooled over frames; angular_ghost_fraction: share "
+                                    "of those points more than one Rayleigh cell (2 / N in direction sine) off it")
         return cls(method=method, delta_m=float(delta_m), truth_snr_db=float(truth_snr_db), frames=rows,
                    overall=overall, definitions=definitions, truth=truth)
 
@@ -329,7 +437,9 @@ def evaluate_points(
         cloud, marks = pdir.load(i)
         truth_xyz = (visible_truth(reader, i, snr_min) if truth == "radar" else camera_truth(reader, i))["xyz_m"]
         evaluations.append(evaluate_frame(cloud, truth_xyz, index=i, time_s=reader.time_s(i), delta_m=delta_m,
-                                          cells=reader.cells(i), noise_power_w=noise_w, spurious=marks))
+                                          cells=reader.cells(i), noise_power_w=noise_w, spurious=marks,
+                                          paths=reader.paths(i), preset=reader.preset,
+                                          T_world_radar=reader.T_world_radar(i)))
     metrics = SequenceMetrics.from_frames(pdir.method, evaluations, delta_m, snr_min, truth)
     save_evaluation(pdir.directory, metrics, evaluations)
     return metrics
