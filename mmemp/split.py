@@ -38,8 +38,6 @@ share neither family nor static world with a train or validation sequence they a
 from __future__ import annotations
 
 import enum
-import hashlib
-import json
 import math
 import re
 import tempfile
@@ -51,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from mmemp.errors import MmempError
+from simtest.scenario.identity import family_of, static_world_hash
 
 __all__ = ["DEFAULT_SPLIT", "SCORED_WITH", "EgoDrive", "Sequence", "Split", "SplitError", "Subset", "Use", "family_of",
            "load_split"]
@@ -88,22 +87,6 @@ SCORED_WITH: dict[Use, frozenset[Use]] = {
     Use.PER_OBJECT: frozenset({Use.PER_OBJECT, Use.REFINE, Use.GENERATOR}),
     Use.MAIN: frozenset({Use.REFINE, Use.GENERATOR}),
 }
-
-_VARIANT_HEADER = re.compile(r"#\s*Variant\s+\d+\s+of\s+(?:\S*/)?([A-Za-z0-9_-]+)\.toml\b")
-
-
-def family_of(scene: str | Path) -> str:
-    """The geometry family of a scene file: ``BASE`` for a procedural variant (first line ``# Variant K of
-    scenes/BASE.toml``), else the file's stem."""
-    path = Path(scene)
-    try:
-        with path.open(encoding="utf-8") as fh:
-            first = fh.readline()
-    except OSError:
-        first = ""
-    m = _VARIANT_HEADER.match(first.strip())
-    return m.group(1) if m else path.stem
-
 
 @dataclass(frozen=True)
 class EgoDrive:
@@ -175,7 +158,7 @@ class Sequence:
                 doc["scene"]["seed"] = self.seed
             if self.frames is not None:
                 doc["frames"]["count"] = self.frames
-        return doc, scenario.sha256, _geometry_hash(scenario.objects)
+        return doc, scenario.sha256, static_world_hash(scenario.objects)
 
     @property
     def document(self) -> dict[str, Any]:
@@ -196,25 +179,6 @@ class Sequence:
     def geometry_hash(self) -> str:
         """The static-world hash (its older name)."""
         return self._built[2]
-
-
-def _geometry_hash(objects) -> str:
-    """sha256 over the static objects (included shapes with their node and transform), independent of names and
-    order."""
-
-    def r(v):
-        return [round(float(x), 6) for x in v]
-
-    rows = []
-    for o in objects:
-        if o.moving:
-            continue
-        mesh = hashlib.sha256(o.mesh_file.read_bytes()).hexdigest() if o.mesh_file is not None else ""
-        rows.append(json.dumps([o.shape.value, r(o.position_m), r(o.rpy_rad), r(o.size_m), r([o.radius_m]),
-                                r([o.height_m]), mesh, r([o.scale]), r([o.rcs_m2]), o.material,
-                                r([o.scattering_coefficient]), r([o.thickness_m]), getattr(o, "mesh_part", ""),
-                                r(getattr(o, "mesh_transform", ()) or ())]))
-    return hashlib.sha256("\n".join(sorted(rows)).encode()).hexdigest()
 
 
 @dataclass(frozen=True)

@@ -434,7 +434,8 @@ def test_refine_refuses_settings_that_contradict_the_classifier(store, tmp_path,
         assert main(["refine", str(store), "--transforms", "truth", "-o", str(tmp_path / f"out{k}"), *flags]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error: ") and word in err[0] and "retrain" in err[0]
-    assert main(["refine", str(store), "--rule", "absolute", "--classifier", "x.skops"]) == 2
+    assert main(["refine", str(store), "--rule", "absolute", "--classifier", "x.skops",
+                 "-o", str(tmp_path / "abs")]) == 2
     assert "goes with --rule learned" in capsys.readouterr().err
 
 

@@ -1,43 +1,31 @@
-"""Classical radar baselines: CFAR detection and FFT angle estimation."""
+"""Classical radar baselines: CFAR detection and FFT angle estimation.
 
-from mmemp.baselines.angle import (
-    AngleEstimates,
-    FftBeamformer,
-    detections_to_pointcloud,
-    estimate_noise_power,
-)
-from mmemp.baselines.cfar import (
-    HANN_BIN_CORRELATION,
-    CfarKind,
-    CfarResult,
-    CfarWindow,
-    false_alarm_probability,
-    run_cfar,
-    threshold_factor,
-    window_bin_correlation,
-)
-from mmemp.baselines.dealias import (
-    choose_fold,
-    doppler_fold,
-    fold_candidates,
-    unfold_velocity,
-)
+The names below load their module on first use (PEP 562), so that registering a command of this
+package (``mmemp --help``) imports no numpy or scipy.
+"""
 
-__all__ = [
-    "HANN_BIN_CORRELATION",
-    "AngleEstimates",
-    "CfarKind",
-    "CfarResult",
-    "CfarWindow",
-    "FftBeamformer",
-    "choose_fold",
-    "detections_to_pointcloud",
-    "doppler_fold",
-    "estimate_noise_power",
-    "false_alarm_probability",
-    "fold_candidates",
-    "run_cfar",
-    "threshold_factor",
-    "unfold_velocity",
-    "window_bin_correlation",
-]
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "AngleEstimates": "angle", "FftBeamformer": "angle", "detections_to_pointcloud": "angle",
+    "estimate_noise_power": "angle",
+    "HANN_BIN_CORRELATION": "cfar", "CfarKind": "cfar", "CfarResult": "cfar", "CfarWindow": "cfar",
+    "false_alarm_probability": "cfar", "run_cfar": "cfar", "threshold_factor": "cfar",
+    "window_bin_correlation": "cfar",
+    "choose_fold": "dealias", "doppler_fold": "dealias", "fold_candidates": "dealias", "unfold_velocity": "dealias",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'mmemp.baselines' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"mmemp.baselines.{module}"), name)
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

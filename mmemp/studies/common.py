@@ -443,3 +443,47 @@ def protocol_header(recipe: Recipe, title: str, *, sequences: dict[str, Sequence
           f"under DATA, default `~/.cache/mmemp-studies/{recipe.name}{'-small' if recipe.small else ''}`; a second "
           "run reuses them).", ""]
     return L
+
+
+def simulate_stores(recipe: Recipe, rows: list) -> dict[str, Path]:
+    """Simulate ``[[data.simulate]]`` rows (``scene``, ``frames``, optional ``name`` and ``seed``) into
+    DATA/stores/NAME with radar and IMU (no camera); a complete store is reused."""
+    import warnings
+
+    from mmemp.studies.common import log, store_complete
+    from simtest.pipeline import generate
+    from simtest.scenario.loader import ScenarioWarning, load_scene
+
+    out: dict[str, Path] = {}
+    for row in rows:
+        if not isinstance(row, dict) or "scene" not in row:
+            raise recipe.fail("data.simulate", "each row is a table with `scene` (and `frames`, `name`, `seed`)")
+        scene = Path(row["scene"])
+        scene = scene if scene.is_absolute() else Path(__file__).resolve().parents[2] / scene
+        frames = int(row.get("frames", 12))
+        name = str(row.get("name", f"{scene.stem}-f{frames}"))
+        store = recipe.data_dir / "stores" / name
+        out[name] = store
+        if store_complete(store):
+            continue
+        log(recipe, f"simulating {scene.name} ({frames} frames) into {recipe.display(store)}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScenarioWarning)
+            sc = load_scene(scene)
+        generate(sc, store, n_frames=frames, seed=row.get("seed"), progress=False, sensors=("radar", "imu"),
+                 resume=(store / "manifest.json").is_file())
+    return out
+
+
+def recipe_methods(recipe: Recipe) -> dict[str, list[tuple[int, str]]]:
+    """Method -> [(seed, points directory name)]: ``[methods]`` (``name = "points-dir"``; a ``{seed}`` in it is
+    expanded over the recipe's seeds) plus the truth reference row."""
+    from mmemp.apps.drives import TRUTH
+
+    table = recipe.get("methods", {"mmemp": "generator", "os-cfar": "os-cfar"}, dict)
+    out: dict[str, list[tuple[int, str]]] = {}
+    for m, pat in table.items():
+        pat = str(pat)
+        out[m] = [(int(s), pat.format(seed=s)) for s in recipe.seeds] if "{seed}" in pat else [(-1, pat)]
+    out[TRUTH] = [(-1, TRUTH)]
+    return out

@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import json
 import time
-import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from mmemp.studies.common import recipe_methods, simulate_stores
 
 if TYPE_CHECKING:
     from mmemp.studies.recipe import Recipe
@@ -56,42 +57,6 @@ def _stores(recipe: Recipe, key: str, default_part: str | None) -> dict[str, Pat
         raise MmempError(f"{recipe.path}: [{key}] no store for {', '.join(missing)} under {recipe.display(root)}; "
                          "make them with `mmemp study reports/refine/study.toml --data DIR` (its data step) and "
                          "point `stores` (or --data) at DIR")
-    return out
-
-
-def _simulate(recipe: Recipe, rows: list) -> dict[str, Path]:
-    from mmemp.studies.common import log, store_complete
-    from simtest.pipeline import generate
-    from simtest.scenario.loader import ScenarioWarning, load_scene
-
-    out: dict[str, Path] = {}
-    for row in rows:
-        if not isinstance(row, dict) or "scene" not in row:
-            raise recipe.fail("data.simulate", "each row is a table with `scene` (and `frames`, `name`, `seed`)")
-        scene = Path(row["scene"])
-        scene = scene if scene.is_absolute() else Path(__file__).resolve().parents[2] / scene
-        frames = int(row.get("frames", 12))
-        name = str(row.get("name", f"{scene.stem}-f{frames}"))
-        store = recipe.data_dir / "stores" / name
-        out[name] = store
-        if store_complete(store):
-            continue
-        log(recipe, f"simulating {scene.name} ({frames} frames) into {recipe.display(store)}")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ScenarioWarning)
-            sc = load_scene(scene)
-        generate(sc, store, n_frames=frames, seed=row.get("seed"), progress=False, sensors=("radar", "imu"),
-                 resume=(store / "manifest.json").is_file())
-    return out
-
-
-def _methods(recipe: Recipe) -> dict[str, list[tuple[int, str]]]:
-    from mmemp.apps.drives import TRUTH
-
-    table = recipe.get("methods", {"mmemp": "generator", "os-cfar": "os-cfar"}, dict)
-    out = {m: ([(int(s), str(p).format(seed=s)) for s in recipe.seeds] if "{seed}" in str(p) else [(-1, str(p))])
-           for m, p in table.items()}
-    out[TRUTH] = [(-1, TRUTH)]
     return out
 
 
@@ -194,9 +159,9 @@ def run(recipe: Recipe) -> dict:
 
     t0 = time.perf_counter()
     sim = recipe.get("data.simulate", [], list)
-    test = _simulate(recipe, sim) if sim else _stores(recipe, "data.drives", "test")
+    test = simulate_stores(recipe, sim) if sim else _stores(recipe, "data.drives", "test")
     val = _stores(recipe, "data.validation", None)
-    meths = _methods(recipe)
+    meths = recipe_methods(recipe)
     base = DetectorConfig(eps_m=recipe.get("detector.eps_m", 1.0, float),
                           min_samples=recipe.get("detector.min_samples", 3, int),
                           doppler_weight_s=recipe.get("detector.doppler_weight_s", 0.0, float),

@@ -27,21 +27,18 @@ moving objects, actors, ego and sensors left out). ``tests/test_paper_campaign.p
 from __future__ import annotations
 
 import fnmatch
-import hashlib
-import json
-import re
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from simtest.scenario.identity import family_of, static_world_hash  # noqa: F401 - re-exported
 
 #: the stream of the geometry draws, beyond any grid point index (``MAX_SEQUENCES``), so they never meet a grid draw
 GEOMETRY_STREAM = 1_000_003
 MAX_OBJECT_SHIFT_M = 5.0    # a desk across an aisle, a parked car along its bay
 MAX_INSTANCES = 1000
 
-_VARIANT_HEADER = re.compile(r"#\s*Variant\s+\d+\s+of\s+(?:\S*/)?([A-Za-z0-9_-]+)\.toml\b")
 
 
 @dataclass(frozen=True)
@@ -123,38 +120,3 @@ def static_objects(doc: dict[str, Any]) -> list[str]:
     return out
 
 
-def family_of(scene: str | Path) -> str:
-    """The geometry family of a scene file: ``BASE`` when its first line is ``# Variant K of scenes/BASE.toml``,
-    else the file's stem (the rule of ``mmemp.split.family_of``)."""
-    path = Path(scene)
-    try:
-        with path.open(encoding="utf-8") as fh:
-            first = fh.readline()
-    except OSError:
-        first = ""
-    m = _VARIANT_HEADER.match(first.strip())
-    return m.group(1) if m else path.stem
-
-
-def static_world_hash(objects) -> str:
-    """sha256 over a loaded scenario's static objects and included shapes, independent of names and order (the
-    static-world hash of ``mmemp.split``)."""
-
-    def r(v):
-        return [round(float(x), 6) for x in v]
-
-    meshes: dict[Path, str] = {}
-    rows = []
-    for o in objects:
-        if o.moving:
-            continue
-        mesh = ""
-        if o.mesh_file is not None:
-            if o.mesh_file not in meshes:
-                meshes[o.mesh_file] = hashlib.sha256(o.mesh_file.read_bytes()).hexdigest()
-            mesh = meshes[o.mesh_file]
-        rows.append(json.dumps([o.shape.value, r(o.position_m), r(o.rpy_rad), r(o.size_m), r([o.radius_m]),
-                                r([o.height_m]), mesh, r([o.scale]), r([o.rcs_m2]), o.material,
-                                r([o.scattering_coefficient]), r([o.thickness_m]), getattr(o, "mesh_part", ""),
-                                r(getattr(o, "mesh_transform", ()) or ())]))
-    return hashlib.sha256("\n".join(sorted(rows)).encode()).hexdigest()
