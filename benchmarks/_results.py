@@ -1,4 +1,8 @@
-"""Benchmark figures as JSON: ``benchmarks/results/NAME.json``, read by ``benchmarks/make_docs.py``.
+"""Benchmark figures as JSON: ``NAME.json``, read by ``benchmarks/make_docs.py`` from ``benchmarks/results/``.
+
+Running a benchmark touches no tracked file: its JSON goes to a scratch folder (``$TMPDIR/mmemp-benchmarks``,
+printed) unless ``BENCH_RECORD=1`` is set, which writes ``benchmarks/results/`` (the figures
+``docs/benchmarks.md`` is generated from: commit them with the page).
 
 Each file holds the figures of the benchmark's last line, its medians, the machine's load average
 at the start and the end of the run, the CPU model and core count, the date, the commit of the
@@ -18,6 +22,16 @@ import sys
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
+RECORD_ENV = "BENCH_RECORD"
+
+
+def results_dir() -> Path:
+    """``benchmarks/results`` when ``$BENCH_RECORD`` is 1, else a scratch folder outside the repository."""
+    import tempfile
+
+    if os.environ.get(RECORD_ENV, "") == "1":
+        return RESULTS
+    return Path(tempfile.gettempdir()) / "mmemp-benchmarks"
 
 
 def cpu_model() -> str:
@@ -73,10 +87,11 @@ class Run:
         self.load_start = os.getloadavg()
 
     def write(self, figures: dict, medians: dict | None = None, **extra) -> Path:
-        """Write ``results/NAME[.LABEL].json`` and return its path."""
+        """Write ``NAME[.LABEL].json`` into :func:`results_dir` and return its path."""
         import simtest
 
-        RESULTS.mkdir(exist_ok=True)
+        out = results_dir()
+        out.mkdir(parents=True, exist_ok=True)
         record = {
             "benchmark": self.name, "label": self.label or "current",
             "figures": {k: round(float(v), 4) for k, v in figures.items()},
@@ -89,6 +104,8 @@ class Run:
             "command": "python " + " ".join([_script(), *sys.argv[1:]]),
             **extra,
         }
-        path = RESULTS / (f"{self.name}.{self.label}.json" if self.label else f"{self.name}.json")
+        path = out / (f"{self.name}.{self.label}.json" if self.label else f"{self.name}.json")
         path.write_text(json.dumps(record, indent=1) + "\n")
+        if out != RESULTS:
+            print(f"figures written to {path} (BENCH_RECORD=1 writes benchmarks/results/)", file=sys.stderr)
         return path

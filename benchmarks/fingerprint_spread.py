@@ -81,8 +81,10 @@ def main() -> int:
                   f"ratio to tolerance {r['max_ratio_to_tolerance']:.3f}")
             if r["max_ratio_to_tolerance"] >= worst[2]:
                 worst = (case, name, r["max_ratio_to_tolerance"])
-    (ROOT / "benchmarks" / "results").mkdir(exist_ok=True)
-    (ROOT / "benchmarks" / "results" / "fingerprint_spread.json").write_text(json.dumps(docs, indent=1) + "\n")
+    from _results import results_dir
+
+    results_dir().mkdir(parents=True, exist_ok=True)
+    (results_dir() / "fingerprint_spread.json").write_text(json.dumps(docs, indent=1) + "\n")
     differs = all(d["digest_a"] != d["digest_b"] for d in docs.values())
     print(f"digest_differs={differs} worst_ratio={worst[2]:.3f} worst_figure={worst[0]}/{worst[1]}")
     return 0

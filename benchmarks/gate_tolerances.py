@@ -114,8 +114,10 @@ def main() -> int:
     if args.write:
         out.write_text(json.dumps(doc, indent=1) + "\n")
         print(f"wrote {out}")
-    (ROOT / "benchmarks" / "results").mkdir(exist_ok=True)
-    (ROOT / "benchmarks" / "results" / "gate_tolerances.json").write_text(json.dumps(doc, indent=1) + "\n")
+    from _results import results_dir
+
+    results_dir().mkdir(parents=True, exist_ok=True)
+    (results_dir() / "gate_tolerances.json").write_text(json.dumps(doc, indent=1) + "\n")
     print(f"worst_platform_over_tolerance={worst:.3f} n_figures={n}")
     return 0
 

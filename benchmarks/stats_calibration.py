@@ -58,13 +58,16 @@ def main(argv: list[str] | None = None) -> int:
            "type1_frame": r0["frame"], "type1_frame_mc_se": r0["frame_mc_se"],
            "type1_drive_seeds_averaged": avg,
            "power_drive": r1["drive"], "power_drive_mc_se": r1["drive_mc_se"], "power_frame": r1["frame"]}
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(doc, indent=1) + "\n")
+    from _results import results_dir
+
+    out = results_dir() / OUT.name
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1) + "\n")
     print(f"null ({args.sims} studies): verdict rejects {r0['drive']:.3f} ± {r0['drive_mc_se']:.3f}, "
           f"frame-level Wilcoxon {r0['frame']:.3f}, drive sign-flip with the seeds averaged away {avg:.3f}")
     print(f"effect {args.effect:g} ({args.effect / null.sd_seed:g} seed sds): verdict holds or reversed "
           f"{r1['drive']:.3f} ± {r1['drive_mc_se']:.3f}, frame-level {r1['frame']:.3f}")
-    print(f"wrote {OUT.relative_to(OUT.parents[2])}")
+    print(f"wrote {out}")
     print(f"type1_drive={r0['drive']:.3f} type1_frame={r0['frame']:.3f} power_drive={r1['drive']:.3f}")
     return 0 if r0["drive"] <= ALPHA + 2 * math.sqrt(ALPHA * (1 - ALPHA) / args.sims) else 1
 
