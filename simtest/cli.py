@@ -239,9 +239,22 @@ def _cmd_campaign(args) -> int:
         from simtest.campaign.runner import write_scenes
         from simtest.scenario import load_scene
 
-        for row in write_scenes(c, Path(args.output)).values():
+        rows = list(write_scenes(c, Path(args.output)).values())
+        for row in rows:
             load_scene(row["scene_file"])  # every sequence's scene passes the scene loader
-            print(f"{row['name']}  {row['split']:<10}  {row['scene_sha256'][:16]}  {row['spec']['values']}")
+
+        def value(v):
+            return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+        width = max((len(r["name"]) for r in rows), default=8)
+        print(f"{'sequence':<{width}}  {'split':<10}  {'frames':>6}  {'scene sha256':<16}  values")
+        for row in rows:
+            values = ", ".join(f"{k}={value(v)}" for k, v in row["spec"]["values"].items())
+            print(f"{row['name']:<{width}}  {row['split']:<10}  {row['spec'].get('frames', ''):>6}  "
+                  f"{row['scene_sha256'][:16]}  {values}")
+        splits = {s: sum(r["split"] == s for r in rows) for s in dict.fromkeys(r["split"] for r in rows)}
+        print(f"{len(rows)} sequences ({', '.join(f'{n} {s}' for s, n in splits.items())}); scene files in "
+              f"{Path(args.output) / 'scenes'}")
         return 0
     if args.threads is not None and args.threads < 1:
         raise UsageError(f"--threads must be >= 1, got {args.threads}")

@@ -441,3 +441,21 @@ def test_a_worker_killed_mid_sequence_is_retried_and_gives_the_undisturbed_store
     _generate(row["scene_file"], ref)
     d = digests(ref)
     assert d["truth_digest"] == row["truth_digest"] and d["store_digest"] == row["store_digest"]
+
+
+def test_dry_run_prints_a_table_with_a_header_rounded_values_and_the_counts(tmp_path, capsys):
+    root = Path(__file__).resolve().parents[1]
+    assert main(["campaign", str(root / "scenes" / "campaigns" / "urban_small.toml"), "-o", str(tmp_path / "o"),
+                 "--dry-run"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].split()[:4] == ["sequence", "split", "frames", "scene"]
+    assert lines[-1].startswith("6 sequences (2 train, 2 validation, 2 test)")
+    rows = lines[1:-1]
+    values = [v.rstrip(",").split("=")[1] for r in rows for v in r.split()[4:] if "=" in v]
+    numbers = []
+    for v in values:
+        try:
+            numbers.append(float(v))
+        except ValueError:  # a kind name
+            continue
+    assert len(rows) == 6 and numbers and all(x == float(f"{x:.4g}") for x in numbers)  # 4 significant digits
