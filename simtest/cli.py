@@ -171,13 +171,23 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_export(args) -> int:
+    from simtest.errors import UsageError
     from simtest.export.mcap_export import export_mcap
     from simtest.store import open_sequence
 
     reader = open_sequence(args.data)
     out = Path(args.output) if args.output else reader.root / f"{reader.manifest.get('scene', 'sequence')}.mcap"
     _refuse(out, args.force, "file")
-    counts = export_mcap(reader, out, min_snr_db=args.min_snr_db)
+    points = {}
+    for d in args.points or []:
+        d = Path(d)
+        if not (d / "points.json").is_file():
+            raise UsageError(f"--points {d}: not a points directory (no points.json); give a directory that "
+                             "mmemp baseline / enhance / refine wrote")
+        points[d.name if d.name != "refined" else f"{d.parent.name}_refined"] = d
+    if not args.rdm_span_db > 0:
+        raise UsageError(f"--rdm-span-db must be > 0, got {args.rdm_span_db}")
+    counts = export_mcap(reader, out, min_snr_db=args.min_snr_db, points=points, rdm_span_db=args.rdm_span_db)
     print(f"wrote {out}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
     return 0
 
@@ -337,6 +347,10 @@ def build_parser() -> argparse.ArgumentParser:
     _data(p)
     p.add_argument("-o", "--output", metavar="FILE.mcap", help="output file (default DATA/<scene>.mcap)")
     p.add_argument("--min-snr-db", type=float, default=0.0, help="truth paths below this SNR are left out")
+    p.add_argument("--points", nargs="+", action="extend", metavar="DIR",
+                   help="points directories whose frames become /detections/NAME point clouds")
+    p.add_argument("--rdm-span-db", type=float, default=60.0,
+                   help="grey scale of /radar/rdm: dB above each frame's median (default 60)")
     p.add_argument("--force", action="store_true", help="replace an existing output file")
     _quiet(p)
     p.set_defaults(func=_cmd_export)

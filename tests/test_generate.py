@@ -197,6 +197,40 @@ def test_mcap_export_reads_back(rig_store, tmp_path):
     assert np.isfinite(xyz).all() and np.linalg.norm(xyz, axis=1).max() < 60
 
 
+def test_mcap_export_carries_the_rdm_and_the_detections_of_a_points_directory(rig_store, tmp_path, capsys):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from mmemp.cli import main as mmemp_main
+    from simtest.cli import main
+
+    pts = tmp_path / "os"
+    assert mmemp_main(["baseline", str(rig_store), "--method", "os-cfar", "-o", str(pts), "-q"]) == 0
+    out = tmp_path / "d.mcap"
+    assert main(["export-mcap", str(rig_store), "-o", str(out), "--points", str(pts)]) == 0
+    r = open_sequence(rig_store)
+    seen: dict[str, list] = {}
+    with open(out, "rb") as fh:
+        for _, channel, _, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            seen.setdefault(channel.topic, []).append(msg)
+    frames = r.complete_frames("radar")
+    rdm = seen["/radar/rdm"][0]
+    R, D = r.rdm_db(frames[0]).shape
+    img = np.frombuffer(rdm.data, np.uint8).reshape(rdm.height, rdm.width)
+    assert (rdm.height, rdm.width, rdm.encoding) == (R, D, "mono8")
+    # the strongest cell is the brightest, the median cell is black
+    r0, d0 = np.unravel_index(np.argmax(r.rdm_db(frames[0])), (R, D))
+    assert img[r0, d0] == img.max() > 0 and np.median(img) == 0
+    det = seen["/detections/os"]
+    n0 = len(np.load(pts / f"{frames[0]:06d}.npz")["xyz_m"])
+    assert len(det) == len(frames) and det[0].width == n0
+    classes = np.frombuffer(det[0].data, np.float32).reshape(n0, -1)[:, -1]
+    assert set(np.unique(classes)) <= {0.0, 1.0, 2.0} and (classes == 0).any()
+    capsys.readouterr()
+    assert main(["export-mcap", str(rig_store), "-o", str(tmp_path / "e.mcap"), "--points", str(tmp_path)]) == 2
+    assert "not a points directory" in capsys.readouterr().err
+
+
 def test_actor_point_projects_onto_its_mask_with_exact_depth(rig_store):
     from simtest.camera.intrinsics import T_camera_cv
     from simtest.world.actors import ACTOR_SIZES

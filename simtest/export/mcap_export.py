@@ -9,6 +9,13 @@ Topics (frame ids in brackets)::
     /imu                     sensor_msgs/Imu             [imu]
     /radar/truth_cloud       sensor_msgs/PointCloud2     [radar] single-bounce truth points (x y z snr_db object_id)
     /radar/ghosts            sensor_msgs/PointCloud2     [radar] apparent positions of multipath paths
+    /radar/rdm               sensor_msgs/Image  mono8    [radar] the range-Doppler map, range down the rows
+                                                         (bin 0 at the top), Doppler across (zero at the centre
+                                                         column); grey level 0..255 = frame median .. median +
+                                                         ``rdm_span_db`` dB
+    /detections/NAME         sensor_msgs/PointCloud2     [radar] the points of a points directory (``--points``):
+                                                         x y z radial_velocity snr_db class (0 real, 1 ghost,
+                                                         2 noise, -1 unlabelled)
     /lidar/points            sensor_msgs/PointCloud2     [lidar] one per scan: x y z intensity ring time object_id
                                                          (LiDAR frame at each point's firing time; ring the beam,
                                                          time the firing time after the scan's start [s])
@@ -92,9 +99,46 @@ def _image(arr: np.ndarray, encoding: str, t_s: float) -> dict:
             "is_bigendian": 0, "step": arr.strides[0], "data": arr.tobytes()}
 
 
-def export_mcap(reader, path: str | Path, min_snr_db: float = 0.0) -> dict[str, int]:
-    """Write ``reader``'s sequence to ``path`` (.mcap); returns the message count per topic."""
+def _rdm_image(rdm_db: np.ndarray, span_db: float) -> np.ndarray:
+    """An RDM [R, D] as mono8: 0 at the frame's median (the noise floor), 255 at median + ``span_db``."""
+    rdm = np.asarray(rdm_db, np.float64)
+    floor = float(np.median(rdm))
+    return np.clip(np.round((rdm - floor) * (255.0 / span_db)), 0, 255).astype(np.uint8)
+
+
+def _points_frames(directory: Path) -> dict[int, Path]:
+    """Frame index -> file of a points directory (``NNNNNN.npz``, the layout of ``mmemp.pipeline``)."""
+    return {int(f.stem): f for f in sorted(Path(directory).glob("[0-9]" * 6 + ".npz"))}
+
+
+def _detections(path: Path, t_s: float) -> dict:
+    """One frame of a points directory as a PointCloud2 (read with numpy alone: no pickle)."""
+    with np.load(path, allow_pickle=False) as z:
+        xyz = np.asarray(z["xyz_m"], float).reshape(-1, 3)
+        n = len(xyz)
+        cls = np.full(n, -1.0)
+        if "is_multipath" in z.files and z["is_multipath"].shape == (n,):
+            cls = np.where(z["is_multipath"], 1.0, 0.0)
+            if "is_noise" in z.files and z["is_noise"].shape == (n,):
+                cls = np.where(z["is_noise"], 2.0, cls)
+        extra = {"radial_velocity": z["radial_velocity_mps"] if "radial_velocity_mps" in z.files else np.zeros(n),
+                 "snr_db": z["snr_db"] if "snr_db" in z.files else np.zeros(n), "class": cls}
+    return _cloud(xyz, extra, t_s, "radar")
+
+
+def export_mcap(reader, path: str | Path, min_snr_db: float = 0.0, points: dict[str, str | Path] | None = None,
+                rdm_span_db: float = 60.0) -> dict[str, int]:
+    """Write ``reader``'s sequence to ``path`` (.mcap); returns the message count per topic.
+
+    Args:
+        points: name -> points directory whose frames become ``/detections/NAME``.
+        rdm_span_db: the dB span of ``/radar/rdm``'s grey scale above each frame's median.
+    """
     from mcap_ros2.writer import Writer
+
+    if not rdm_span_db > 0:
+        raise ValueError(f"rdm_span_db must be > 0, got {rdm_span_db}")
+    detections = {name: _points_frames(Path(d)) for name, d in (points or {}).items()}
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -142,6 +186,12 @@ def export_mcap(reader, path: str | Path, min_snr_db: float = 0.0) -> dict[str, 
             put("/radar/ghosts", "pc", _cloud(to_radar(pt.apparent_position_world_m[ghost]),
                                               {"snr_db": pt.snr_db[ghost], "object_id": pt.objects[ghost, 0]},
                                               t, "radar"), t)
+            rdm = _image(_rdm_image(reader.rdm_db(i), rdm_span_db), "mono8", t)
+            rdm["header"]["frame_id"] = "radar"
+            put("/radar/rdm", "img", rdm, t)
+            for name, frames in detections.items():
+                if i in frames:
+                    put(f"/detections/{name}", "pc", _detections(frames[i], t), t)
         for cam in reader.camera_frames():
             put("/camera/image", "img", _image(cam.rgb, "rgb8", cam.time_s), cam.time_s)
             put("/camera/depth", "img", _image(cam.depth_m.astype(np.float32), "32FC1", cam.time_s), cam.time_s)
