@@ -237,8 +237,9 @@ def _cmd_regress(args) -> int:
     if args.update:
         _write_baseline(baseline_path, identity, metrics.method, current,
                         {"delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db}, tolerances)
-        print(f"wrote {baseline_path}: {len([v for v in current.values() if v is not None])} figures of "
-              f"{args.points} (truth digest {identity['truth_digest'][:12]}, with its numeric fingerprint)")
+        defined = len([v for v in current.values() if v is not None])
+        print(f"wrote {baseline_path}: {len(current)} figures of {args.points}, {defined} of them defined for this "
+              f"method (truth digest {identity['truth_digest'][:12]}, with its numeric fingerprint)")
         return 0
     if (doc.get("delta_m"), doc.get("truth_snr_db")) != (metrics.delta_m, metrics.truth_snr_db):
         raise MmempError(f"{baseline_path}: recorded with delta {doc.get('delta_m')} m and truth SNR "
