@@ -70,7 +70,7 @@ def test_a_split_seed_no_sequence_has_is_refused_naming_split_and_seed(tmp_path,
     # the seeds the grid has are accepted, and split as asked
     camp.write_text(camp.read_text().replace("test = [5]", "test = [1]"))
     assert simtest_main(["campaign", str(camp), "-o", str(tmp_path / "o"), "--dry-run"]) == 0
-    out = capsys.readouterr().out.splitlines()
+    out = capsys.readouterr().out.splitlines()[1:-1]  # the table's rows, without its header and count line
     assert sorted(line.split()[1] for line in out) == ["test", "validation"]
 
 
