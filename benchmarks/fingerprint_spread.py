@@ -15,23 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
-
-def _simulate(out: Path, width: str | None, case: str) -> None:
-    env = {k: v for k, v in os.environ.items() if k != "SIMTEST_LLVM_VECTOR_WIDTH"}
-    if width:
-        env["SIMTEST_LLVM_VECTOR_WIDTH"] = width
-    code = ("from mmemp.regress import PROJECT_CASES, build_project_store; "
-            f"build_project_store({str(out)!r}, PROJECT_CASES[{case!r}].scene)")
-    subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, check=True)
 
 
 def spread(a: Path, b: Path) -> dict:
@@ -61,6 +50,8 @@ def main() -> int:
     ap.add_argument("--stores", nargs=2, metavar=("A", "B"), help="compare two stores instead of simulating")
     ap.add_argument("--out", help="work folder (default: a temporary one)")
     args = ap.parse_args()
+    from gate_tolerances import _simulate as simulate  # the same fresh-process simulation
+
     from mmemp.regress import PROJECT_CASES
 
     docs = {}
@@ -71,8 +62,8 @@ def main() -> int:
             work = Path(args.out) if args.out else Path(tmp)
             for case in PROJECT_CASES:
                 a, b = work / case / "host", work / case / f"width{args.width}"
-                _simulate(a, None, case)
-                _simulate(b, args.width, case)
+                simulate(case, a, None, None)
+                simulate(case, b, None, args.width)
                 docs[case] = spread(a, b)
     worst = ("", "", 0.0)
     for case, doc in docs.items():

@@ -101,37 +101,43 @@ def truth_digest(data: str | Path) -> str:
     return h.hexdigest()
 
 
-def store_identity(data: str | Path) -> dict[str, Any]:
-    """Both identities of a store and the platform they were taken on (module docstring)."""
+def store_identities(data: str | Path, digest: str | None = None) -> dict[str, Any]:
+    """Both identities of a store and the platform they were taken on (module docstring), for a baseline."""
     from simtest.fingerprint import fingerprint, platform_info
 
-    return {"truth_digest": truth_digest(data), "fingerprint": fingerprint(data), "platform": platform_info()}
+    return {"truth_digest": digest or truth_digest(data), "fingerprint": fingerprint(data),
+            "platform": platform_info()}
 
 
-def check_identity(doc: dict[str, Any], data: str | Path, identity: dict[str, Any] | None = None
+def check_identity(doc: dict[str, Any], data: str | Path, digest: str | None = None
                    ) -> tuple[str, list[dict[str, Any]]]:
     """Which identity of ``data`` matches the baseline ``doc``: ``"digest"``, ``"fingerprint"`` or ``"none"``.
+
+    The digest is checked first; the fingerprint (which reads every frame's arrays) only where it differs.
+
+    Args:
+        digest: the store's truth digest, where the caller has it already.
 
     Returns:
         (the identity that held, or "none"; the fingerprint figures that differ, empty unless "none").
     """
-    from simtest.fingerprint import compare_fingerprints
+    from simtest.fingerprint import compare_fingerprints, fingerprint
 
-    identity = identity or store_identity(data)
-    if doc.get("truth_digest") == identity["truth_digest"]:
+    if doc.get("truth_digest") == (digest or truth_digest(data)):
         return "digest", []
     if "fingerprint" not in doc:
         return "none", [{"figure": "fingerprint", "baseline": None, "current": "present", "tolerance": None}]
-    rows = compare_fingerprints(doc["fingerprint"], identity["fingerprint"])
+    rows = compare_fingerprints(doc["fingerprint"], fingerprint(data))
     return ("fingerprint" if not rows else "none"), rows
 
 
-def describe_identity(which: str, doc: dict[str, Any], identity: dict[str, Any]) -> str:
-    """One line saying which identity held and where the baseline was recorded."""
+def describe_identity(which: str, doc: dict[str, Any], digest: str) -> str:
+    """One line saying which identity held (``digest``: the store's truth digest) and where the baseline was
+    recorded."""
     where = (doc.get("platform") or {}).get("cpu") or "an unrecorded platform"
     if which == "digest":
-        return f"identity: truth digest {identity['truth_digest'][:12]} (bit-identical store)"
-    return (f"identity: numeric fingerprint (truth digest {identity['truth_digest'][:12]} differs from the "
+        return f"identity: truth digest {digest[:12]} (bit-identical store)"
+    return (f"identity: numeric fingerprint (truth digest {digest[:12]} differs from the "
             f"baseline's {str(doc.get('truth_digest'))[:12]}, recorded on {where}: another CPU or library build; "
             "every fingerprint figure within its tolerance)")
 
@@ -218,28 +224,28 @@ def _cmd_regress(args) -> int:
 
     tolerances = _parse_tolerances(args.tolerance)
     baseline_path = Path(args.baseline)
-    identity = store_identity(args.data)
+    digest = truth_digest(args.data)
     doc = None
     if not args.update:  # check the baseline before scoring anything
         doc = _read_baseline(baseline_path, f"record one with `mmemp regress {args.data} --points {args.points} "
                                             f"--baseline {baseline_path} --update`")
-        which, rows = check_identity(doc, args.data, identity)
+        which, rows = check_identity(doc, args.data, digest)
         if which == "none":
             detail = ("the baseline has no fingerprint (recorded before format 3)" if "fingerprint" not in doc
                       else _format_fingerprint_rows(rows))
             raise MmempError(f"{baseline_path}: recorded on another sequence (truth digest {doc['truth_digest'][:12]}, "
-                             f"{args.data} has {identity['truth_digest'][:12]}; {detail}); regenerate the store from "
+                             f"{args.data} has {digest[:12]}; {detail}); regenerate the store from "
                              "the same scene and seed or record a new baseline with --update")
         if not args.quiet:
-            print(describe_identity(which, doc, identity))
+            print(describe_identity(which, doc, digest))
     metrics = evaluate_points(args.data, args.points, progress=not args.quiet)
     current = {k: metrics.overall.get(k) for k in FIGURES}
     if args.update:
-        _write_baseline(baseline_path, identity, metrics.method, current,
+        _write_baseline(baseline_path, store_identities(args.data, digest), metrics.method, current,
                         {"delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db}, tolerances)
         defined = len([v for v in current.values() if v is not None])
         print(f"wrote {baseline_path}: {len(current)} figures of {args.points}, {defined} of them defined for this "
-              f"method (truth digest {identity['truth_digest'][:12]}, with its numeric fingerprint)")
+              f"method (truth digest {digest[:12]}, with its numeric fingerprint)")
         return 0
     if (doc.get("delta_m"), doc.get("truth_snr_db")) != (metrics.delta_m, metrics.truth_snr_db):
         raise MmempError(f"{baseline_path}: recorded with delta {doc.get('delta_m')} m and truth SNR "
@@ -378,7 +384,8 @@ def _cell_figures(folder: Path, cells: Path) -> dict[str, Any]:
 
 
 def project_figures(case: GateCase, data: str | Path, work: str | Path | None = None, progress: bool = False,
-                    perturb: dict[str, dict[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
+                    perturb: dict[str, dict[str, Any]] | None = None,
+                    scoring: dict[str, dict[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
     """Run the case's shipped methods on its store with every default: method -> figures.
 
     Args:
@@ -388,6 +395,8 @@ def project_figures(case: GateCase, data: str | Path, work: str | Path | None = 
         perturb: method -> settings that replace a default (the planted regressions of the gate's
             tests: ``{"ca-cfar": {"threshold_db": 10.0}}``, ``{"refine": {"threshold": 0.9}}``,
             ``{"generator": {"model": PATH}}``).
+        scoring: filled with method -> how its figures were scored (``delta_m``, ``truth_snr_db``), which its
+            baseline records.
     """
     from mmemp.baselines.cfar import CfarKind
     from mmemp.datasets.mmemp_layout import export_mmemp
@@ -399,15 +408,17 @@ def project_figures(case: GateCase, data: str | Path, work: str | Path | None = 
     work = Path(work) if work is not None else data / "points"
     perturb = perturb or {}
     out: dict[str, dict[str, Any]] = {}
+    scoring = {} if scoring is None else scoring
     dirs: dict[str, Path] = {}
 
     def score(method: str, points: Path) -> None:
         metrics = evaluate_points(data, points, progress=progress)
         out[method] = {k: metrics.overall.get(k) for k in case.figures(method)}
-        SCORING[method] = {"delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db}
+        scoring[method] = {"delta_m": metrics.delta_m, "truth_snr_db": metrics.truth_snr_db}
 
+    refines = {"refine", "refine-marks"} & set(case.methods)  # both run on the OS-CFAR points
     for method in ("ca-cfar", "os-cfar"):
-        if method in case.methods or ("os-cfar" == method and "refine" in case.methods):
+        if method in case.methods or (method == "os-cfar" and refines):
             cfg = BaselineConfig(CfarKind(method), **perturb.get(method, {}))
             dirs[method] = run_baseline(data, cfg, work / method, progress=progress).directory
             if method in case.methods:
@@ -416,7 +427,7 @@ def project_figures(case: GateCase, data: str | Path, work: str | Path | None = 
         gen = perturb.get("generator", {})
         score("generator", enhance_sequence(data, gen.get("model"), work / "generator", threshold=gen.get("threshold"),
                                             progress=progress).directory)
-    if "refine" in case.methods or "refine-marks" in case.methods:
+    if refines:
         marks, _ = refine_points(data, dirs["os-cfar"], work / "os-cfar_learned", **perturb.get("refine", {}))
         if "refine-marks" in case.methods:
             score("refine-marks", marks)
@@ -428,12 +439,8 @@ def project_figures(case: GateCase, data: str | Path, work: str | Path | None = 
         enhance_folder(folder, rdm.get("model"), work / "rdm_cells", threshold=rdm.get("threshold"),
                        progress=progress)
         out["rdm-folder"] = _cell_figures(folder, work / "rdm_cells")
-        SCORING["rdm-folder"] = {"delta_m": None, "truth_snr_db": None}
+        scoring["rdm-folder"] = {"delta_m": None, "truth_snr_db": None}
     return out
-
-
-#: how each method's figures were last scored by :func:`project_figures` (its baseline records it)
-SCORING: dict[str, dict[str, Any]] = {}
 
 
 def _case_dir(baselines: Path, case: GateCase) -> Path:
@@ -461,16 +468,17 @@ def record_project_baselines(stores: dict[str, Path], baselines: str | Path = PR
         case = PROJECT_CASES[name]
         d = _case_dir(baselines, case)
         d.mkdir(parents=True, exist_ok=True)
-        identity = store_identity(data)
+        identity = store_identities(data)
         store = {"format": STORE_BASELINE_FORMAT, "format_version": 2, "case": name,
                  "scene": str(case.scene.relative_to(ROOT)), "scene_sha256": _sha256(case.scene),
                  "truth_digest": identity["truth_digest"], **store_figures(data),
                  "fingerprint": identity["fingerprint"], "platform": identity["platform"]}
         (d / "store.json").write_text(json.dumps(store, indent=1) + "\n")
         written.append(d / "store.json")
-        for method, figures in project_figures(case, data, progress=progress).items():
+        scoring: dict[str, dict[str, Any]] = {}
+        for method, figures in project_figures(case, data, progress=progress, scoring=scoring).items():
             tol = measured.get("cases", {}).get(name, {}).get(method, {})
-            _write_baseline(d / f"{method}.json", identity, method, figures, SCORING[method],
+            _write_baseline(d / f"{method}.json", identity, method, figures, scoring[method],
                             {k: v["tolerance"] for k, v in tol.items()},
                             measured.get("rule") if tol else "the defaults of mmemp.regress.FIGURES")
             written.append(d / f"{method}.json")
@@ -514,8 +522,8 @@ def check_project(stores: dict[str, Path], baselines: str | Path = PROJECT_BASEL
                              "`bash scripts/update_baselines.sh`")
         if store_doc.get("scene_sha256") != _sha256(case.scene):
             failures.append(f"{name}/store: scene file {case.scene.relative_to(ROOT)} changed since the baseline")
-        identity = store_identity(data)
-        which, rows = check_identity(store_doc, data, identity)
+        digest = truth_digest(data)
+        which, rows = check_identity(store_doc, data, digest)
         if which == "none":
             lines.append(f"{name} store  identity: neither the truth digest nor the numeric fingerprint holds")
             for r in rows:
@@ -523,7 +531,7 @@ def check_project(stores: dict[str, Path], baselines: str | Path = PROJECT_BASEL
                              f"tolerance {r['tolerance']}  CHANGED")
                 failures.append(f"{name}/store: {r['figure']} baseline {r['baseline']}, current {r['current']}")
         else:
-            lines.append(f"{name} store  {describe_identity(which, store_doc, identity)}")
+            lines.append(f"{name} store  {describe_identity(which, store_doc, digest)}")
         cur_store = store_figures(data)
         for key in ("n_frames", *STORE_FIGURES):
             base, cur = store_doc.get(key), cur_store[key]

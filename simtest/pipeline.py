@@ -44,32 +44,24 @@ def _scenario_with(scenario: Scenario, n_frames: int | None, seed: int | None) -
     return scenario
 
 
-def camera_times(scenario: Scenario) -> np.ndarray:
+def _rate_times(scenario: Scenario, rate_hz: float, closed: bool) -> np.ndarray:
+    """Sample times at ``rate_hz`` from the first radar frame over the frames' span (its end too if ``closed``)."""
     fr = scenario.frames
-    if scenario.camera is None:
-        return np.zeros(0)
-    duration = fr.count * fr.period_s
-    n = int(np.floor(duration * scenario.camera.rate_hz + 1e-9))
-    return fr.start_s + np.arange(n) / scenario.camera.rate_hz
+    n = int(np.floor(fr.count * fr.period_s * rate_hz + 1e-9)) + int(closed)
+    return fr.start_s + np.arange(n) / rate_hz
+
+
+def camera_times(scenario: Scenario) -> np.ndarray:
+    return np.zeros(0) if scenario.camera is None else _rate_times(scenario, scenario.camera.rate_hz, False)
 
 
 def imu_times(scenario: Scenario) -> np.ndarray:
-    fr = scenario.frames
-    if scenario.imu is None:
-        return np.zeros(0)
-    duration = fr.count * fr.period_s
-    n = int(np.floor(duration * scenario.imu.rate_hz + 1e-9)) + 1
-    return fr.start_s + np.arange(n) / scenario.imu.rate_hz
+    return np.zeros(0) if scenario.imu is None else _rate_times(scenario, scenario.imu.rate_hz, True)
 
 
 def lidar_times(scenario: Scenario) -> np.ndarray:
     """Start times of the LiDAR's scans (turns of the head) within the radar frames' span."""
-    fr = scenario.frames
-    if scenario.lidar is None:
-        return np.zeros(0)
-    duration = fr.count * fr.period_s
-    n = int(np.floor(duration * scenario.lidar.rate_hz + 1e-9))
-    return fr.start_s + np.arange(n) / scenario.lidar.rate_hz
+    return np.zeros(0) if scenario.lidar is None else _rate_times(scenario, scenario.lidar.rate_hz, False)
 
 
 def lidar_mount(scenario: Scenario) -> np.ndarray:

@@ -487,3 +487,27 @@ def recipe_methods(recipe: Recipe) -> dict[str, list[tuple[int, str]]]:
         out[m] = [(int(s), pat.format(seed=s)) for s in recipe.seeds] if "{seed}" in pat else [(-1, pat)]
     out[TRUTH] = [(-1, TRUTH)]
     return out
+
+
+def record_estimates(results: dict[str, Any], table, columns: Sequence[str]) -> dict[str, Any]:
+    """Put each method's drive-level estimate of every column (:func:`mmemp.stats.estimate`; a column with no
+    drive where every seed has it is left out), the claims' verdicts and the statistics' description into
+    ``results`` (whose ``claims`` are judged already); returns ``results``."""
+    from mmemp.errors import MmempError
+    from mmemp.stats import estimate
+
+    est: dict = {}
+    for m in dict.fromkeys(table["method"].to_pylist()):
+        est[m] = {}
+        for col in columns:
+            try:
+                e = estimate(table, m, col)
+            except MmempError:
+                continue
+            est[m][col] = {"mean": e["mean"], "ci": e["ci"], "n_drives": e["n_drives"]}
+    results["estimates"] = est
+    results["verdicts"] = {r["claim"]: r["verdict"] for r in results["claims"]}
+    results["stats"] = {"unit": "drive", "seeds": "training seeds of the methods that have them (mmemp.stats)",
+                        "code_version": code_version()}
+    return results
+

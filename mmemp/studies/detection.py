@@ -218,9 +218,8 @@ def metric_table(results: dict):
 def rejudge(results: dict, table) -> dict:
     """Claims on AP at 0.3 and 0.5 (higher is better) and false alarms per frame (lower), mmEMP against OS-CFAR
     and against the LiDAR-supervised generator, judged together (Holm); estimates per method."""
-    from mmemp.errors import MmempError
-    from mmemp.stats import Claim, estimate
-    from mmemp.studies.common import code_version, judge_claims
+    from mmemp.stats import Claim
+    from mmemp.studies.common import judge_claims, record_estimates
 
     here = set(table["method"].to_pylist())
     claims = []
@@ -230,20 +229,7 @@ def rejudge(results: dict, table) -> dict:
                        Claim(a, b, "ap_50", True, name=f"{a} above {b}: AP at BEV IoU 0.5", spec=".3f"),
                        Claim(a, b, "false_alarms", False, name=f"{a} below {b}: false alarms per frame", spec=".2f")]
     results["claims"] = judge_claims(table, claims)
-    est: dict = {}
-    for m in dict.fromkeys(table["method"].to_pylist()):
-        est[m] = {}
-        for col in FRAME_FIGURES + DRIVE_FIGURES:
-            try:
-                e = estimate(table, m, col)
-            except MmempError:
-                continue
-            est[m][col] = {"mean": e["mean"], "ci": e["ci"], "n_drives": e["n_drives"]}
-    results["estimates"] = est
-    results["verdicts"] = {r["claim"]: r["verdict"] for r in results["claims"]}
-    results["stats"] = {"unit": "drive", "seeds": "training seeds of the methods that have them (mmemp.stats)",
-                        "code_version": code_version()}
-    return results
+    return record_estimates(results, table, FRAME_FIGURES + DRIVE_FIGURES)
 
 
 def _f(x, spec: str = ".2f") -> str:

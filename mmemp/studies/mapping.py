@@ -206,29 +206,12 @@ def _claims(table, results: dict) -> list:
 def rejudge(results: dict, table) -> dict:
     """The claims (mmEMP vs OS-CFAR and vs the LiDAR-supervised generator, on each trajectory's Chamfer, the
     chain's ATE and drift) judged at the drive level, Holm over them; estimates per method."""
-    from mmemp.errors import MmempError
-    from mmemp.stats import estimate
-    from mmemp.studies.common import code_version, judge_claims
+    from mmemp.studies.common import judge_claims, record_estimates
 
     claims = _claims(table, results)
     judged = judge_claims(table, [c for _, c in claims])
     results["claims"] = [{**r, "column": col} for (col, _), r in zip(claims, judged)]
-    est: dict = {}
-    for m in dict.fromkeys(table["method"].to_pylist()):
-        est[m] = {}
-        for col in table.column_names[4:]:
-            vals = [v for v, mm in zip(table[col].to_pylist(), table["method"].to_pylist()) if mm == m]
-            if any(v == v for v in vals):
-                try:
-                    e = estimate(table, m, col)
-                except MmempError:  # no drive where every seed has the figure
-                    continue
-                est[m][col] = {"mean": e["mean"], "ci": e["ci"], "n_drives": e["n_drives"]}
-    results["estimates"] = est
-    results["verdicts"] = {r["claim"]: r["verdict"] for r in results["claims"]}
-    results["stats"] = {"unit": "drive", "seeds": "training seeds of the methods that have them (mmemp.stats)",
-                        "code_version": code_version()}
-    return results
+    return record_estimates(results, table, table.column_names[4:])
 
 
 # --- the page ------------------------------------------------------------------------------------------------
