@@ -216,7 +216,8 @@ def add_commands(subparsers) -> None:
 # -- the study: recipe -> results -> report ---------------------------------------------------------------
 
 #: recipe keys the study reads (docs/studies.md)
-RECIPE_KEYS = ("data.train", "data.validation", "data.test", "data.frames", "labels.sources", "labels.variant",
+RECIPE_KEYS = ("data.train", "data.validation", "data.test", "data.frames", "data.campaign", "data.unseen",
+               "data.test_per_base", "data.bases", "data.per_base", "labels.sources", "labels.variant",
                "labels.window", "labels.pose_seed", "labels.noise_seed", "train.*", "refine.rule",
                "refine.transforms", "refine.threshold", "cfar.methods", "evaluate.delta_m")
 TRUTHS = ("camera", "radar")
@@ -352,6 +353,63 @@ def _aggregate(recipe, tested: dict[str, dict], sources: list[str], cfar: list[s
 RESULTS_FILE = "ablation.json"
 
 
+def open_sequence_preset(store: Path) -> str:
+    """The radar preset name a store was simulated with."""
+    from simtest.store import open_sequence
+
+    return str(open_sequence(store).preset.name)
+
+
+def campaign_drives(recipe) -> tuple[Any, dict[str, list[str]], dict[str, Path], dict[str, str]]:
+    """The drives of a simulated campaign (recipe ``data.campaign``, ``data.unseen``): its split as a
+    :class:`mmemp.split.Split`, the drive names per split, their stores, and each test drive's computed
+    geometry category (``seen`` / ``unseen``). The campaign must have been simulated into
+    ``DATA/campaigns/<name>/`` (its data step, e.g. ``mmemp study reports/paper/study.toml --data DATA``)."""
+    from mmemp.studies.paper_data import _campaign, campaign_split
+    from simtest.campaign.index import read_index
+    from simtest.errors import SimtestError, StoreError
+
+    try:
+        camp = _campaign(recipe)  # data.bases / data.per_base / data.frames select a subset, as in the data step
+    except (OSError, SimtestError) as exc:
+        raise recipe.fail("data.campaign", f"cannot read the campaign: {exc}") from None
+    index = recipe.data_dir / "campaigns" / camp.name / "index.json"
+    try:
+        doc = read_index(index)
+    except StoreError:
+        raise recipe.fail("data.campaign", f"no simulated campaign at {recipe.display(index)}; run its data step "
+                                           "first with the same --data (mmemp study reports/paper/study.toml "
+                                           "--data DATA)") from None
+    rows = [r for r in doc["sequences"] if r.get("status") == "done"]
+    wanted = {q.name for q in camp.sequences}
+    missing = sorted(wanted - {r["name"] for r in rows})
+    if missing:
+        raise recipe.fail("data.campaign", f"{recipe.display(index)}: {len(missing)} drives are not simulated "
+                                           f"({missing[0]}, ...); resume the data step with the same --data")
+    rows = [r for r in rows if r["name"] in wanted]
+    split = campaign_split(rows, set(recipe.get("data.unseen", [], list)), camp.name)
+    leaks = split.leaks()
+    if leaks:
+        raise recipe.fail("data.campaign", f"the campaign's split leaks: {leaks[0]}")
+    names = {part: [r["name"] for r in rows if r["split"] == part] for part in ("train", "validation", "test")}
+    per_base = recipe.get("data.test_per_base", None, int)
+    if per_base is not None:
+        kept, count = [], {}
+        for r in rows:
+            if r["split"] == "test":
+                b = r["spec"]["base"]
+                count[b] = count.get(b, 0) + 1
+                if count[b] <= per_base:
+                    kept.append(r["name"])
+        names["test"] = kept
+    for part, seqs in names.items():
+        if not seqs:
+            raise recipe.fail("data.campaign", f"the campaign {camp.name} has no {part} drive")
+    stores = {r["name"]: index.parent / r["store"] for r in rows}
+    categories = {n: split.geometry_status(n)["category"] for n in names["test"]}
+    return split, names, stores, categories
+
+
 def _method(name: str, refined: bool) -> str:
     return f"{name} refined" if refined else name
 
@@ -382,6 +440,34 @@ def metric_table(results: dict[str, Any]):
     return long_table(**cols)
 
 
+def pa_strings(values: list[str]):
+    import pyarrow as pa
+
+    return pa.array(values, pa.string())
+
+
+def overview(results: dict[str, Any], table) -> list[dict[str, Any]]:
+    """Every method (label source or CFAR, raw and refined) over all test drives: per truth and tested figure the
+    drive-level estimate (:func:`mmemp.stats.estimate`: mean over drives of the seed means, two-level bootstrap CI)."""
+    from mmemp.stats import estimate
+
+    rows = []
+    methods = list(results["labels"]["sources"]) + list(results.get("cfar", []))
+    for name in methods:
+        for refined in (False, True):
+            row = {"method": name, "refinement": refined, "learned": name in results["labels"]["sources"]}
+            for t in TRUTHS:
+                for key, *_ in TESTED:
+                    try:
+                        e = estimate(table, _method(name, refined), f"{t}:{key}", n_boot=1000)
+                    except MmempError:
+                        e = None
+                    row[f"{t}:{key}"] = None if e is None else {k: e[k] for k in ("mean", "ci", "n_drives",
+                                                                                  "n_seeds", "seed_sd")}
+            rows.append(row)
+    return rows
+
+
 def _claims(sources: list[str]) -> list[tuple[str, tuple[str, bool], tuple[str, bool]]]:
     claims = []
     if "dvir" in sources and "conventional" in sources:
@@ -406,11 +492,25 @@ def rejudge(results: dict[str, Any], table) -> dict[str, Any]:
             for key, _, spec, higher in TESTED:
                 plan.append((claim, truth, key, ma, ra, mb, rb))
                 claims.append(Claim(_method(ma, ra), _method(mb, rb), f"{truth}:{key}", higher, name=claim, spec=spec))
-    tests = []
-    for (claim, truth, key, ma, ra, mb, rb), r in zip(plan, judge_claims(table, claims)):
-        tests.append({**r, "claim": claim, "truth": truth, "metric": key, "a": {"method": ma, "refinement": ra},
-                      "b": {"method": mb, "refinement": rb}, "frame_level_p": old.get((claim, truth, key))})
+    def judged(sub):
+        out = []
+        for (claim, truth, key, ma, ra, mb, rb), r in zip(plan, judge_claims(sub, claims)):
+            out.append({**r, "claim": claim, "truth": truth, "metric": key, "a": {"method": ma, "refinement": ra},
+                        "b": {"method": mb, "refinement": rb}})
+        return out
+
+    tests = judged(table)
+    for t in tests:
+        t["frame_level_p"] = old.get((t["claim"], t["truth"], t["metric"]))
     results["tests"] = tests
+    cats = results.get("categories") or {}
+    if len(set(cats.values())) > 1:  # seen and unseen test drives: each category judged as a table of its own
+        import pyarrow.compute as pc
+
+        results["tests_by_category"] = {
+            c: judged(table.filter(pc.is_in(table["drive"], value_set=pa_strings([d for d, k in cats.items() if k == c]))))
+            for c in sorted(set(cats.values()))}
+    results["overview"] = overview(results, table)
     results["stats"] = {"unit": "drive", "seeds": "replicates (mmemp.stats)", "code_version": code_version()}
     return results
 
@@ -428,14 +528,20 @@ def run(recipe) -> dict[str, Any]:
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     build_file = recipe.data_dir / "build_times.json"  # the from-nothing run's times, kept for the page
-    fresh = not (recipe.data_dir / "stores").exists()
-    split = load_split(recipe.split)
-    names = {part: _names(recipe, f"data.{part}", []) for part in ("train", "validation", "test")}
-    for part, seqs in names.items():
-        for n in seqs:
-            if split.get(n).split != part:
-                raise recipe.fail(f"data.{part}", f"'{n}' is a {split.get(n).split} sequence of the split "
-                                                  f"'{split.name}'; list it under data.{split.get(n).split}")
+    campaign = recipe.has("data.campaign")
+    if campaign:
+        split, names, campaign_stores, categories = campaign_drives(recipe)
+        fresh = not (recipe.data_dir / "models").exists()
+    else:
+        fresh = not (recipe.data_dir / "stores").exists()
+        split = load_split(recipe.split)
+        names = {part: _names(recipe, f"data.{part}", []) for part in ("train", "validation", "test")}
+        for part, seqs in names.items():
+            for n in seqs:
+                if split.get(n).split != part:
+                    raise recipe.fail(f"data.{part}", f"'{n}' is a {split.get(n).split} sequence of the split "
+                                                      f"'{split.name}'; list it under data.{split.get(n).split}")
+        categories = {n: split.geometry_status(n)["category"] for n in names["test"]}
     frames = recipe.get("data.frames", None, int)
     sources = recipe.get("labels.sources", ["conventional", "dvir", "truth"], list)
     for s in sources:
@@ -451,8 +557,11 @@ def run(recipe) -> dict[str, Any]:
                                             f"{', '.join(v.value for v in Variant)}") from None
     cfar = recipe.get("cfar.methods", ["ca-cfar", "os-cfar"], list)
 
-    stores = timed(timings, "simulate", split_stores, recipe, [n for part in names.values() for n in part],
-                   frames=frames)
+    if campaign:
+        stores = campaign_stores
+    else:
+        stores = timed(timings, "simulate", split_stores, recipe, [n for part in names.values() for n in part],
+                       frames=frames)
     train = [stores[n] for n in names["train"]]
     val = [stores[n] for n in names["validation"]]
     if any(s in ("dvir", "conventional") for s in sources):
@@ -481,7 +590,9 @@ def run(recipe) -> dict[str, Any]:
     first = next(iter(tested.values()))
     any_rule = next(iter(first.values()))["rule"]
     results = {"study": "ablation", "small": recipe.small, "split": split.name, "seeds": list(recipe.seeds),
-               "sequences": names, "frames": frames, "labels": {"sources": sources, "dvir_variant": variant},
+               "sequences": names, "frames": frames, "categories": categories,
+               "preset": open_sequence_preset(stores[names["test"][0]]),
+               "n_test_drives": len(names["test"]), "labels": {"sources": sources, "dvir_variant": variant},
                "models": {k: {**m, "checkpoint": recipe.display(m["checkpoint"])} for k, m in models.items()},
                "refine": any_rule, "cfar": cfar, "delta_m": recipe.get("evaluate.delta_m", 1.0, float),
                "runs": {s: {m: {k: v for k, v in e.items()} for m, e in r.items()} for s, r in tested.items()},
@@ -531,8 +642,32 @@ def write(results: dict[str, Any], recipe) -> None:
           f"medians over frames, delta {results['delta_m']:g} m.", ""]
     cols = [("rpcdl_pct", "RPCDL %", ".1f"), ("chamfer_m", "Chamfer m", ".3f"),
             ("modified_hausdorff_m", "MHD m", ".3f")]
+    many = len(results["runs"]) > 2
+    if results.get("overview"):
+        cats = results.get("categories") or {}
+        counts = ", ".join(f"{sum(1 for v in cats.values() if v == c)} {c}" for c in sorted(set(cats.values())))
+        L += [f"## All {len(results['runs'])} test drives", "",
+              f"Drive-level estimates: the mean over drives of each drive's mean over its frames and the seeds, "
+              f"[95 % two-level (drive, seed) bootstrap CI]; test drives by geometry: {counts or 'one category'}.",
+              "", "| labels | refinement | " + " | ".join(f"{c[1]} camera | {c[1]} radar" for c in cols) + " |",
+              "|---|---|" + "---:|" * (2 * len(cols))]
+        for r in results["overview"]:
+            cells = []
+            for k, _, spec in cols:
+                for t in TRUTHS:
+                    e = r.get(f"{t}:{k}")
+                    cells.append("n/a" if e is None else f"{format(e['mean'], spec)} {fmt_ci(e['ci'], spec)}")
+            name = r["method"] if r["learned"] else f"{r['method']} (reference)"
+            L.append(f"| {name} | {'yes' if r['refinement'] else 'no'} | " + " | ".join(cells) + " |")
+        L.append("")
+        if many:
+            L += ["Every drive's own table (mean ± std over seeds, points, ghosts, moving-object coverage): "
+                  "[`drives.md`](drives.md).", ""]
+    D = []
     for store in results["runs"]:
-        L += [f"## {store}", "", "| labels | refinement | " + " | ".join(
+        D += [f"## {store}" + (f" ({results['categories'][store]} geometry)" if store in (results.get("categories")
+                                                                                          or {}) else ""),
+              "", "| labels | refinement | " + " | ".join(
             f"{c[1]} camera | {c[1]} radar" for c in cols) + " | points/frame | ghosts % | RPCDL moving % (radar) |",
             "|---|---|" + "---:|" * (2 * len(cols) + 3)]
         methods = results["labels"]["sources"] + results["cfar"]
@@ -544,11 +679,16 @@ def write(results: dict[str, Any], recipe) -> None:
                 for k, _, spec in cols:
                     cells += [fmt_mean_std(rc["stats"][k], spec), fmt_mean_std(rr["stats"][k], spec)]
                 name = method if method in results["labels"]["sources"] else f"{method} (reference)"
-                L.append(f"| {name} | {'yes' if refined else 'no'} | " + " | ".join(cells) + " | "
+                D.append(f"| {name} | {'yes' if refined else 'no'} | " + " | ".join(cells) + " | "
                          f"{fmt_mean_std(rr['stats']['points_per_frame'], '.0f')} | "
                          f"{fmt_mean_std(rr['stats']['ghost_pct'], '.1f')} | "
                          f"{fmt_mean_std(rr['stats']['moving_rpcdl_pct'], '.1f')} |")
-        L.append("")
+        D.append("")
+    if many:
+        (out / "drives.md").write_text("\n".join(["# Table I per test drive", "", "Mean ± sample std over the "
+                                                  "seeds; see README.md for the protocol.", ""] + D))
+    else:
+        L += D
     L += ["The paper's Table I (real data, stereo-camera features as truth, its own RPCDL):", "",
           "| labels | refinement | RPCDL % | Chamfer m | MHD m |", "|---|---|---:|---:|---:|"]
     for r in results["paper_table_i"]:
@@ -570,6 +710,16 @@ def write(results: dict[str, Any], recipe) -> None:
         L.append(f"| {t['claim']} | {t['truth']} | {t['metric']} | {format(t['delta'], '+' + sp)} "
                  f"{fmt_ci(t['ci'], sp)} | {t['n_drives']} | {seeds} | {t['n_frames']} | {fmt_p(t['p_holm'])} | "
                  f"{fmt(t['mde'], sp)} | {t['verdict']} | {fmt_p(t.get('frame_level_p'))} |")
+    for cat, tests in (results.get("tests_by_category") or {}).items():
+        n = sum(1 for v in results["categories"].values() if v == cat)
+        L += ["", f"### The same claims on the {n} test drives of {cat} geometry (Holm within this table)", "",
+              "| claim | truth | figure | a - b [95 % CI] | drives | p (Holm) | MDE | verdict |",
+              "|---|---|---|---:|---:|---:|---:|---|"]
+        for t in tests:
+            sp = spec[t["metric"]]
+            L.append(f"| {t['claim']} | {t['truth']} | {t['metric']} | {format(t['delta'], '+' + sp)} "
+                     f"{fmt_ci(t['ci'], sp)} | {t['n_drives']} | {fmt_p(t['p_holm'])} | {fmt(t['mde'], sp)} | "
+                     f"{t['verdict']} |")
     L += ["", "## Reading", ""] + _reading(results) + ["", "![Table I under both truths](ablation.png)", "",
           "## Models", "", "| model | labels | seed | threshold | validation F1 | validation AP |",
           "|---|---|---:|---:|---:|---:|"]
@@ -582,22 +732,32 @@ def write(results: dict[str, Any], recipe) -> None:
 
     store = next(iter(results["runs"]))
     sources = results["labels"]["sources"]
+    ov = {(r["method"], r["refinement"]): r for r in results.get("overview") or []} if many else {}
+
+    def bar(method, refined, truth, key):
+        """(value, error bar below, above): drive-level estimate and CI, or one drive's mean ± std over seeds."""
+        if ov:
+            e = ov[(method, refined)][f"{truth}:{key}"]
+            return (0.0, 0.0, 0.0) if e is None else (e["mean"], e["mean"] - e["ci"][0], e["ci"][1] - e["mean"])
+        st = _table_row(results, store, method, refined, truth)["stats"][key]
+        return (st["mean"] or 0, st["std"] or 0, st["std"] or 0)
+
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.4), squeeze=False)
     for i, truth in enumerate(TRUTHS):
         for j, (key, label, _) in enumerate(cols):
             ax = axes[i, j]
             for k, refined in enumerate((False, True)):
-                st = [_table_row(results, store, s, refined, truth)["stats"][key] for s in sources]
+                st = [bar(s, refined, truth, key) for s in sources]
                 xs = [n + (k - 0.5) * 0.38 for n in range(len(sources))]
-                ax.bar(xs, [s["mean"] or 0 for s in st], width=0.36, yerr=[s["std"] or 0 for s in st], capsize=3,
-                       label="refined" if refined else "no refinement")
+                ax.bar(xs, [v for v, *_ in st], width=0.36, yerr=[[lo for _, lo, _ in st], [hi for *_, hi in st]],
+                       capsize=3, label="refined" if refined else "no refinement")
             for c, ls in zip(results["cfar"], (":", "--")):
-                ax.axhline(_table_row(results, store, c, False, truth)["stats"][key]["mean"] or 0, color="grey", ls=ls,
-                           lw=1, label=c)
+                ax.axhline(bar(c, False, truth, key)[0], color="grey", ls=ls, lw=1, label=c)
             ax.set_xticks(range(len(sources)), sources)
             ax.set_title(f"{label}, truth = {truth}", fontsize=9)
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f"{store}: mean ± std over seeds", fontsize=10)
+    fig.suptitle(f"all {len(results['runs'])} test drives: drive-level mean, 95 % two-level CI" if ov else
+                 f"{store}: mean ± std over seeds", fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "ablation.png", dpi=110)
     plt.close(fig)
@@ -617,7 +777,7 @@ def _reading(results: dict[str, Any]) -> list[str]:
     from mmemp.studies.common import mean_std
 
     out = []
-    drives = ", ".join(results["runs"])
+    drives = ", ".join(results["runs"]) if len(results["runs"]) <= 2 else f"all {len(results['runs'])} test drives"
     for claim in dict.fromkeys(t["claim"] for t in results["tests"]):
         parts, holds = [], {}
         for truth in TRUTHS:

@@ -415,14 +415,20 @@ def protocol_header(recipe: Recipe, title: str, *, sequences: dict[str, Sequence
     """
     from mmemp.split import load_split
 
-    split = load_split(recipe.split)
     cmd = f"mmemp study {recipe.display(recipe.path)}" + (" --small" if recipe.small else "")
     L = [f"# {title}", "", "## Protocol", ""]
     summary = recipe.get("protocol.summary", None, str)
     if summary:
         L += [summary.strip(), ""]
-    L.append(f"- **Split**: `{recipe.display(recipe.split)}` (`{split.name}`): weights fitted on train, every "
-             "choice made on validation, test scored once.")
+    campaign = recipe.get("data.campaign", None, Path)
+    if campaign is not None:  # the drives of a simulated campaign, split by its bases
+        L.append(f"- **Split**: the campaign `{recipe.display(campaign)}`'s own train / validation / test drives "
+                 "(geometry categories computed by `mmemp.split`): weights fitted on train, every choice made on "
+                 "validation, test scored once.")
+    else:
+        split = load_split(recipe.split)
+        L.append(f"- **Split**: `{recipe.display(recipe.split)}` (`{split.name}`): weights fitted on train, every "
+                 "choice made on validation, test scored once.")
     for role, names in (sequences or {}).items():
         names = list(names)
         L.append(f"- **{role}** ({len(names)}): " + ", ".join(f"`{n}`" for n in names))
