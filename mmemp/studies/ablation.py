@@ -591,6 +591,7 @@ def run(recipe) -> dict[str, Any]:
     any_rule = next(iter(first.values()))["rule"]
     results = {"study": "ablation", "small": recipe.small, "split": split.name, "seeds": list(recipe.seeds),
                "sequences": names, "frames": frames, "categories": categories,
+               "families": {n: split.get(n).family for n in names["test"]},
                "preset": open_sequence_preset(stores[names["test"][0]]),
                "n_test_drives": len(names["test"]), "labels": {"sources": sources, "dvir_variant": variant},
                "models": {k: {**m, "checkpoint": recipe.display(m["checkpoint"])} for k, m in models.items()},
