@@ -468,8 +468,10 @@ def overview(results: dict[str, Any], table) -> list[dict[str, Any]]:
     return rows
 
 
-def _claims(sources: list[str]) -> list[tuple[str, tuple[str, bool], tuple[str, bool]]]:
+def _claims(sources: list[str], cfar: list[str] = ()) -> list[tuple[str, tuple[str, bool], tuple[str, bool]]]:
     claims = []
+    if "dvir" in sources:  # the paper's method against the paper's baselines (its Fig. of RPCDL against clutter)
+        claims += [(f"mmEMP (DVIR labels, refined) beats {c.upper()}", ("dvir", True), (c, False)) for c in cfar]
     if "dvir" in sources and "conventional" in sources:
         claims += [("DVIR labels beat conventional labels", ("dvir", False), ("conventional", False)),
                    ("DVIR labels beat conventional labels, both refined", ("dvir", True), ("conventional", True))]
@@ -487,7 +489,7 @@ def rejudge(results: dict[str, Any], table) -> dict[str, Any]:
     old = {(t["claim"], t["truth"], t["metric"]): t.get("frame_level_p", t.get("p"))
            for t in results.get("tests", [])}
     plan, claims = [], []
-    for claim, (ma, ra), (mb, rb) in _claims(results["labels"]["sources"]):
+    for claim, (ma, ra), (mb, rb) in _claims(results["labels"]["sources"], results.get("cfar", [])):
         for truth in TRUTHS:
             for key, _, spec, higher in TESTED:
                 plan.append((claim, truth, key, ma, ra, mb, rb))
@@ -659,6 +661,8 @@ def write(results: dict[str, Any], recipe) -> None:
                     e = r.get(f"{t}:{k}")
                     cells.append("n/a" if e is None else f"{format(e['mean'], spec)} {fmt_ci(e['ci'], spec)}")
             name = r["method"] if r["learned"] else f"{r['method']} (reference)"
+            if r["method"] == "dvir" and r["refinement"]:
+                name = "**mmEMP** (dvir labels, refined)"
             L.append(f"| {name} | {'yes' if r['refinement'] else 'no'} | " + " | ".join(cells) + " |")
         L.append("")
         if many:

@@ -141,6 +141,22 @@ def ablation_rows(load: Load) -> list[Row]:
     return out
 
 
+def paper_table1_rows(load: Load) -> list[Row]:
+    """Table I on the paper's radar (reports/paper/table1/): DVIR against conventional labels and mmEMP against
+    OS-CFAR, RPCDL under both truths, over the campaign's test drives."""
+    a = load("reports/paper/table1/ablation.json")
+    if a is None or a.get("study") != "ablation" or a.get("small"):
+        return []
+    cats = a.get("categories") or {}
+    counts = ", ".join(f"{sum(1 for v in cats.values() if v == c)} {c}" for c in sorted(set(cats.values())))
+    pick = [t for t in a["tests"] if t["metric"] == "rpcdl_pct" and (
+        (t["claim"] == "DVIR labels beat conventional labels") or t["claim"].endswith("beats OS-CFAR"))]
+    return [("Table I on the paper's radar (AWR2243 cascade): do DVIR labels help, and does mmEMP beat OS-CFAR?",
+             f"{a.get('preset')} campaign, test split {a.get('n_test_drives')} drives ({counts} geometry), "
+             f"{len(a['seeds'])} seeds per label source, thresholds fixed on validation, RPCDL: "
+             + "; ".join(f"{t['truth']} truth, {judged(t, spec='.1f')}" for t in pick), _link("paper/table1"))]
+
+
 def dvir_rows(load: Load) -> list[Row]:
     d = load("reports/dvir/dvir.json")
     if d is None:
@@ -218,7 +234,8 @@ def calibration_rows(load: Load) -> list[Row]:
 
 #: the row makers in the table's order
 REPORTS: tuple[Callable[[Load], list[Row]], ...] = (
-    simulator_rows, refine_rows, localisation_rows, generator_rows, label_density_rows, ablation_rows, dvir_rows,
+    simulator_rows, refine_rows, localisation_rows, generator_rows, label_density_rows, ablation_rows, paper_table1_rows,
+    dvir_rows,
     colmap_rows, real_rows, calibration_rows)
 
 
