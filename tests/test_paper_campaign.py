@@ -213,3 +213,44 @@ def test_data_step_requirements_are_computed_from_the_drives():
     slow = summarise({"drives": test[:-1] + [_drive("t11", "test", "w3", "u3", "unseen", frames=12, closing=6.0)]
                       + val + train})["requirements"]
     assert not slow["test_frames_min"]["met"] and not slow["within_doppler"]["met"] and slow["test_drives"]["met"]
+
+
+def _boxes_overlap(ca, ra, ha, cb, rb, hb) -> bool:
+    """Two rectangles (centre [2], unit axes [2, 2] as rows, half sizes [2]) overlap: no separating axis."""
+    import numpy as np
+
+    d = cb - ca
+    for axis in (*ra, *rb):
+        reach = sum(h * abs(float(np.dot(u, axis))) for h, u in zip(ha, ra)) + \
+            sum(h * abs(float(np.dot(u, axis))) for h, u in zip(hb, rb))
+        if abs(float(np.dot(d, axis))) > reach:
+            return False
+    return True
+
+
+def test_no_actor_drives_through_the_ego(rows):
+    """Over every frame of every drive, each actor's footprint keeps clear of the ego's: the ego's box runs from
+    1 m behind its origin to 0.3 m ahead of the radar (the front-most sensor), 2 m wide; an actor's box is its
+    kind's (a car 4.6 x 1.9 m, a truck 8 x 2.5 m, a cyclist 1.8 x 0.8 m, a pedestrian 0.6 m square) about its
+    pose. A slowed lead car that the ego caught up with once put the camera and the radar inside it."""
+    import numpy as np
+
+    from simtest.scenario import load_scene
+    from simtest.world.scenario_world import actors_and_ego
+
+    half = {"car": (2.3, 0.95), "truck": (4.0, 1.25), "cyclist": (0.9, 0.4), "pedestrian": (0.3, 0.3)}
+    for r in rows:
+        sc = load_scene(r["scene_file"])
+        actors, ego, _ = actors_and_ego(sc, 1)
+        ts = sc.frames.start_s + sc.frames.period_s * np.arange(sc.frames.count)
+        front = float(sc.radar.position_m[0]) + 0.3
+        he = np.array([(front + 1.0) / 2, 1.0])
+        for a, cfg in zip(actors, sc.actors, strict=False):
+            ha = np.array(half.get(cfg.kind, (2.3, 0.95)))
+            for t in ts:
+                Te, Ta = ego.pose(t), a.motion.pose(t)
+                ce = Te[:2, 3] + Te[:2, 0] * (front - 1.0) / 2
+                axes_e = np.stack([Te[:2, 0], Te[:2, 1]]) / np.linalg.norm(Te[:2, :2], axis=0)[:, None]
+                axes_a = np.stack([Ta[:2, 0], Ta[:2, 1]]) / np.linalg.norm(Ta[:2, :2], axis=0)[:, None]
+                assert not _boxes_overlap(ce, axes_e, he, Ta[:2, 3], axes_a, ha), (
+                    r["name"], cfg.name, round(float(t), 2))

@@ -162,3 +162,17 @@ def test_static_triangulation_multiview():
     one = uv.copy()
     one[:, 1:] = np.nan
     assert set(triangulate(one, win.T_world_cv, win.K).reason) == {"fewer than two observations"}
+
+
+def test_triangulation_of_no_tracks_is_empty():
+    """A frame window where the tracker kept no background track (the view blocked) triangulates nothing, without
+    failing."""
+    import numpy as np
+
+    from mmemp.recon.triangulate import triangulate
+
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    T = np.repeat(np.eye(4)[None], 3, axis=0)
+    T[:, 0, 3] = [0.0, 0.5, 1.0]
+    tri = triangulate(np.zeros((0, 3, 2)), T, K)
+    assert tri.X_world.shape == (0, 3) and tri.ok.shape == (0,)

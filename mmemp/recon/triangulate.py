@@ -60,7 +60,7 @@ def triangulate(uv: np.ndarray, T_world_cv: np.ndarray, K: np.ndarray, *, min_pa
 
     # parallax: the largest angle between the track's rays
     dd = np.where(obs[..., None], d, np.nan)
-    cosmin = np.nanmin(np.einsum("tfi,tgi->tfg", dd, dd).reshape(T, -1), axis=1, initial=1.0)
+    cosmin = np.nanmin(np.einsum("tfi,tgi->tfg", dd, dd).reshape(T, F * F), axis=1, initial=1.0)
     parallax = np.degrees(np.arccos(np.clip(cosmin, -1.0, 1.0)))
 
     R = T_world_cv[:, :3, :3]

@@ -149,8 +149,9 @@ def paper_table1_rows(load: Load) -> list[Row]:
         return []
     cats = a.get("categories") or {}
     counts = ", ".join(f"{sum(1 for v in cats.values() if v == c)} {c}" for c in sorted(set(cats.values())))
+    wanted = {(("dvir", False), ("conventional", False)), (("dvir", True), ("os-cfar", False))}
     pick = [t for t in a["tests"] if t["metric"] == "rpcdl_pct" and (
-        (t["claim"] == "DVIR labels beat conventional labels") or t["claim"].endswith("beats OS-CFAR"))]
+        (t["a"]["method"], t["a"]["refinement"]), (t["b"]["method"], t["b"]["refinement"])) in wanted]
     return [("Table I on the paper's radar (AWR2243 cascade): do DVIR labels help, and does mmEMP beat OS-CFAR?",
              f"{a.get('preset')} campaign, test split {a.get('n_test_drives')} drives ({counts} geometry), "
              f"{len(a['seeds'])} seeds per label source, thresholds fixed on validation, RPCDL: "
