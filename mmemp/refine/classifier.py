@@ -56,6 +56,7 @@ import argparse
 import json
 import sys
 import time
+import weakref
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -65,9 +66,9 @@ import numpy as np
 from mmemp.errors import MmempError
 from mmemp.refine.features import FEATURES, POSITION_FEATURES, FeatureSet, point_features
 
-__all__ = ["DEFAULT_WEIGHTS", "FEATURES", "FORMAT", "POSITION_FEATURES", "FeatureConfig", "FeatureSet",
-           "GhostClassifier", "TRUSTED_TYPES", "collect_training_set", "point_features", "threshold_at_real_loss",
-           "train_classifier"]
+__all__ = ["DEFAULT_WEIGHTS", "FEATURES", "FORMAT", "POSITION_FEATURES", "BinnedForest", "FeatureConfig", "FeatureSet",
+           "GhostClassifier", "TRUSTED_TYPES", "bin_features", "collect_training_set", "point_features",
+           "threshold_at_real_loss", "train_classifier"]
 
 DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "ghost_classifier.skops"
 FORMAT = "mmemp-ghost-classifier"
@@ -184,32 +185,163 @@ class FeatureConfig:
 def ghost_probability(model, X: np.ndarray) -> np.ndarray:
     """[N] ``model.predict_proba(X)[:, 1]``, the same numbers, faster on a frame's points.
 
-    Two things make it faster: one thread (:func:`~mmemp.refine.stability.one_thread`: a frame's
-    2 000 points through 300 trees cost less than the trees' parallel regions), and the trees walked
-    on the binned features, the path scikit-learn itself takes on its training data (its
-    ``_in_fit`` branch): a tree's raw threshold is the upper edge of its bin, so ``x <= threshold``
-    exactly when ``bin(x) <= bin threshold``, and the uint8 walk took 35 % less CPU time.
-    :mod:`tests.test_refine` checks the equality against ``predict_proba``; the private
-    scikit-learn names it uses are those of the pinned release, which :meth:`GhostClassifier.load`
-    requires.
+    The trees are walked on the binned features, the path scikit-learn itself takes on its training
+    data (its ``_in_fit`` branch): a tree's raw threshold is the upper edge of its bin, so
+    ``x <= threshold`` exactly when ``bin(x) <= bin threshold``. The binning is scikit-learn's
+    binary search as one ``searchsorted`` per feature, and the walk is :class:`BinnedForest`'s
+    table look-up over all trees at once (scikit-learn's own walk, one call per tree, cost 11 ms
+    of CPU time on 2 000 points through 100 trees); the raw score adds the trees' leaf values in
+    scikit-learn's order, so the probabilities are the same bits. :mod:`tests.test_speed_paths`
+    and :mod:`tests.test_refine` check the equality against ``predict_proba``; the private
+    scikit-learn names used are those of the pinned release, which :meth:`GhostClassifier.load`
+    requires. Categorical features, or trees of more than 64 leaves, take scikit-learn's path.
     """
-    import copy
+    if getattr(model, "_preprocessor", None) is not None or getattr(model, "is_categorical_", None) is not None:
+        from mmemp.refine.stability import one_thread
 
-    from mmemp.refine.stability import one_thread
-
-    with one_thread():
-        if getattr(model, "_preprocessor", None) is not None or getattr(model, "is_categorical_", None) is not None:
+        with one_thread():
             return model.predict_proba(X)[:, 1]  # categorical features: scikit-learn's own path
-        Xp = model._preprocess_X(X, reset=False)
-        raw = np.zeros((Xp.shape[0], model.n_trees_per_iteration_), dtype=model._baseline_prediction.dtype,
-                       order="F")
-        raw += model._baseline_prediction
-        binner = model._bin_mapper
-        if binner.n_threads != 1:  # it keeps the thread count of the fit, whatever the limit says
-            binner = copy.copy(binner)
-            binner.n_threads = 1
-        model._predict_iterations(binner.transform(Xp), model._predictors, raw, True, 1)
-        return model._loss.predict_proba(raw)[:, 1]
+    forest = BinnedForest.of(model)
+    Xp = model._preprocess_X(X, reset=False)
+    if forest is None:
+        from mmemp.refine.stability import one_thread
+
+        with one_thread():
+            return model.predict_proba(X)[:, 1]
+    return model._loss.predict_proba(forest.raw(bin_features(model._bin_mapper, Xp)))[:, 1]
+
+
+def bin_features(binner, X: np.ndarray) -> np.ndarray:
+    """[N, F] uint8 bins of [N, F] float64 ``X``: ``binner.transform(X)`` of a numeric-only
+    ``_BinMapper``, as numpy.
+
+    scikit-learn's bin of ``x`` is the smallest ``i`` with ``x <= thresholds[i]`` (its binary
+    search, ``len(thresholds)`` above them all), i.e. ``searchsorted(thresholds, x, 'left')``;
+    NaN goes to the missing-values bin.
+    """
+    out = np.empty(X.shape, dtype=np.uint8, order="F")
+    for f, thr in enumerate(binner.bin_thresholds_):
+        col = X[:, f]
+        b = np.searchsorted(thr, col, side="left")
+        b[np.isnan(col)] = binner.missing_values_bin_idx_
+        out[:, f] = b
+    return out
+
+
+def _number_leaves(nodes) -> tuple[list[float], dict[int, int]]:
+    """Leaves of one tree's node array numbered from the left: (their values in that order,
+    {split node: bit mask of the leaves of its left subtree})."""
+    values: list[float] = []
+    left_of: dict[int, int] = {}
+
+    def under(i: int) -> int:  # mask of the leaves under node i, numbering them as they are met
+        if nodes["is_leaf"][i]:
+            values.append(float(nodes["value"][i]))
+            return 1 << (len(values) - 1)
+        left_of[i] = under(int(nodes["left"][i]))
+        return left_of[i] | under(int(nodes["right"][i]))
+
+    under(0)
+    return values, left_of
+
+
+class BinnedForest:
+    """All trees of a fitted ``HistGradientBoostingClassifier`` as look-up tables on binned features.
+
+    The evaluation is QuickScorer's (Lucchese et al., SIGIR 2015): number each tree's leaves from
+    left to right and give every split node the bit mask of the leaves in its left subtree. A point
+    that fails a node's test (goes right) cannot reach those leaves, and its exit leaf is the
+    leftmost leaf that no failed node of the tree rules out (every leaf left of it is in the left
+    subtree of a node on its path that went right; no failed node has it on its left). Since a
+    feature takes at most 256 bin values, the AND over the nodes of feature ``f`` that a bin ``b``
+    fails is a table ``masks[f, b, tree]`` made once; a point's exit leaves are the AND over its
+    features of one row each, for all trees at once. The tests are scikit-learn's on binned data:
+    the missing-values bin goes left where the node says so, any other bin ``b`` goes left when
+    ``b <= bin_threshold``.
+
+    Attributes:
+        masks: [n_features, 256, n_trees] uint32 or uint64 leaf masks (features no tree splits on left out).
+        features: [n_used] the feature of each table row of ``masks``.
+        values: [n_trees, max_leaves] float64 leaf values in left-to-right order.
+        n_classes: trees per iteration K; tree ``t`` adds to raw score ``t % K``.
+        baseline: [K] the model's baseline raw score.
+    """
+
+    #: model -> (its predictors when the tables were made, the tables or None)
+    _cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    def __init__(self, model) -> None:
+        predictors = [p for iteration in model._predictors for p in iteration]
+        self.n_classes = int(model.n_trees_per_iteration_)
+        self.baseline = np.asarray(model._baseline_prediction, dtype=np.float64).reshape(-1)
+        missing = int(model._bin_mapper.missing_values_bin_idx_)
+        n_leaves = max(int(p.nodes["is_leaf"].sum()) for p in predictors)
+        dtype = np.uint32 if n_leaves <= 32 else np.uint64
+        n_features = int(model.n_features_in_)
+        masks = np.full((n_features, 256, len(predictors)), np.iinfo(dtype).max, dtype=dtype)
+        values = np.zeros((len(predictors), n_leaves))
+        used = np.zeros(n_features, dtype=bool)
+        for t, pred in enumerate(predictors):
+            nodes = pred.nodes
+            leaf_values, left_of = _number_leaves(nodes)
+            values[t, : len(leaf_values)] = leaf_values
+            for i, left in left_of.items():
+                node = nodes[i]
+                f = int(node["feature_idx"])
+                fails = np.arange(256) > int(node["bin_threshold"])
+                fails[missing] = not node["missing_go_to_left"]
+                masks[f, fails, t] &= dtype(~left & int(np.iinfo(dtype).max))
+                used[f] = True
+        self.features = np.flatnonzero(used)
+        self.masks = np.ascontiguousarray(masks[self.features])
+        self.values = values
+
+    @classmethod
+    def of(cls, model) -> BinnedForest | None:
+        """The tables of ``model`` (made once per fitted model), None when its trees do not fit them
+        (more than 64 leaves, categorical splits, more than 256 bins)."""
+        cached = cls._cache.get(model)
+        if cached is not None and cached[0] is model._predictors:
+            return cached[1]
+        nodes = [p for iteration in model._predictors for p in iteration]
+        ok = (max(int(p.nodes["is_leaf"].sum()) for p in nodes) <= 64
+              and not any(p.nodes["is_categorical"].any() for p in nodes)
+              and int(model._bin_mapper.missing_values_bin_idx_) < 256)
+        forest = cls(model) if ok else None
+        cls._cache[model] = (model._predictors, forest)
+        return forest
+
+    def leaves(self, binned: np.ndarray) -> np.ndarray:
+        """[n_trees, N] exit leaf of every point in every tree (left-to-right numbering), from
+        [N, n_features] uint8 bins."""
+        binned = np.asarray(binned)
+        n_trees = self.values.shape[0]
+        if len(self.features) == 0:  # stumps only
+            return np.zeros((n_trees, len(binned)), dtype=np.intp)
+        alive = self.masks[0][binned[:, self.features[0]]]
+        for row, f in enumerate(self.features[1:], start=1):
+            alive &= self.masks[row][binned[:, f]]
+        lowest = alive & (~alive + alive.dtype.type(1))  # the leftmost leaf left: the lowest set bit
+        # a power of two converts exactly; its float exponent is the bit's index
+        if alive.dtype == np.uint32:
+            index = (lowest.T.astype(np.float32).view(np.int32) >> 23) - 127
+        else:
+            index = (lowest.T.astype(np.float64).view(np.int64) >> 52) - 1023
+        return index.astype(np.intp)
+
+    def raw(self, binned: np.ndarray) -> np.ndarray:
+        """[N, K] raw scores: the baseline plus every tree's leaf value, added in scikit-learn's order
+        (iteration by iteration), so the sums are its bits."""
+        n_trees, width = self.values.shape
+        leaf = self.leaves(binned)
+        v = self.values.ravel()[leaf + width * np.arange(n_trees)[:, None]]  # [n_trees, N]
+        out = np.empty((len(binned), self.n_classes))
+        for k in range(self.n_classes):
+            acc = np.full(len(binned), self.baseline[k])
+            for row in v[k :: self.n_classes]:
+                acc += row  # one tree at a time, as scikit-learn's `raw += predict(X)`
+            out[:, k] = acc
+        return out
 
 
 class GhostClassifier:
