@@ -42,7 +42,7 @@ if TYPE_CHECKING:
 MOVING_SPEED_MPS = 0.2  # an object moves in a frame when its truth speed exceeds this [m/s]
 
 __all__ = ["FeatureSet", "FrameRef", "RdmDataset", "coherence_pairs", "expand_stores", "frame_features",
-           "reader_features"]
+           "pair_sums", "reader_features"]
 
 #: clip range of the normalised power channel (in units of 10 dB over noise)
 POWER_CLIP = (-2.0, 8.0)
@@ -108,11 +108,50 @@ def frame_features(rdm_db: np.ndarray, preset: RadarPreset, features: FeatureSet
     if rd_cube is None:
         raise MmempError("the 'cube' feature set needs the frame's RD cube")
     i, j = pairs if pairs is not None else coherence_pairs(preset)
-    cube = np.asarray(rd_cube)
-    cross = np.einsum("prd,prd->rd", cube[i], cube[j].conj())
-    norm = np.einsum("prd,prd->rd", np.abs(cube[i]), np.abs(cube[j]))
+    cross, norm = pair_sums(np.asarray(rd_cube), i, j)
     coherence = np.abs(cross) / np.maximum(norm, np.finfo(np.float32).tiny)
     return np.stack([power, coherence]).astype(np.float32)
+
+
+def pair_sums(cube: np.ndarray, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(sum_p x_i conj(x_j), sum_p |x_i| |x_j|)`` over channel pairs p of an RD cube [C, R, D].
+
+    The numbers of ``einsum("prd,prd->rd", cube[i], cube[j].conj())`` and of the same over
+    ``abs``: einsum adds the pairs one after another into a zeroed output, each complex term as
+    ``re_i re_j + im_i im_j`` and ``im_i re_j - re_i im_j`` in the cube's precision, and so does
+    this, without the two [P, R, D] copies of the pairs' channels and with each channel's magnitude
+    taken once (the cascade's 156 pairs over 192 channels: 27 -> 12 ms of CPU a frame;
+    :mod:`tests.test_speed_paths` checks the equality). Returns ([R, D] complex, [R, D] real) in the
+    cube's precision.
+    """
+    i, j = np.asarray(i), np.asarray(j)
+    if cube.dtype not in (np.complex64, np.complex128):  # other dtypes: einsum itself
+        return (np.einsum("prd,prd->rd", cube[i], cube[j].conj()),
+                np.einsum("prd,prd->rd", np.abs(cube[i]), np.abs(cube[j])))
+    used = np.unique(np.concatenate([i, j]))
+    where = np.zeros(len(cube), dtype=np.intp)
+    where[used] = np.arange(len(used))
+    mag = np.abs(cube[used]) if len(used) < len(cube) else np.abs(cube)
+    re, im = cube.real, cube.imag
+    shape = cube.shape[1:]
+    real = re.dtype
+    norm = np.zeros(shape, dtype=real)
+    cross_re, cross_im = np.zeros(shape, dtype=real), np.zeros(shape, dtype=real)
+    a, b = np.empty(shape, dtype=real), np.empty(shape, dtype=real)
+    for ci, cj in zip(i.tolist(), j.tolist()):
+        np.multiply(mag[where[ci]], mag[where[cj]], out=a)
+        norm += a
+        np.multiply(re[ci], re[cj], out=a)
+        np.multiply(im[ci], im[cj], out=b)
+        a += b
+        cross_re += a
+        np.multiply(im[ci], re[cj], out=a)
+        np.multiply(re[ci], im[cj], out=b)
+        a -= b
+        cross_im += a
+    cross = np.empty(shape, dtype=cube.dtype)
+    cross.real, cross.imag = cross_re, cross_im
+    return cross, norm
 
 
 def reader_features(reader: SequenceReader, index: int, features: FeatureSet | str,

@@ -109,3 +109,64 @@ def test_tree_tables_equal_sklearn_with_missing_values_wide_trees_and_classes(le
     assert np.array_equal(raw, raw_ref)
     if classes == 2:
         assert np.array_equal(ghost_probability(model, Xt), _sklearn_proba(model, Xt))
+
+
+# -- the generator's coherence feature: pair sums against einsum ----------------------------------
+
+
+def _einsum_pair_sums(cube, i, j):
+    return (np.einsum("prd,prd->rd", cube[i], cube[j].conj()),
+            np.einsum("prd,prd->rd", np.abs(cube[i]), np.abs(cube[j])))
+
+
+def _targets_cube(preset, rng: np.random.Generator, shape=(64, 32), n_targets=20, dtype=np.complex64):
+    """[C, R, D] unit complex noise plus point targets in random directions (the preset's steering vectors)."""
+    C = preset.n_virtual
+    cube = (rng.standard_normal((C, *shape)) + 1j * rng.standard_normal((C, *shape))) / np.sqrt(2)
+    for _ in range(n_targets):
+        u = rng.normal(size=3) * [0.2, 1, 0.3] + [1, 0, 0]
+        u /= np.linalg.norm(u)
+        steer = np.exp(-2j * np.pi * preset.virtual_positions_m @ u / preset.wavelength_m)
+        cube[:, rng.integers(shape[0]), rng.integers(shape[1])] += rng.uniform(3, 300) * steer
+    return cube.astype(dtype)
+
+
+@pytest.mark.parametrize("preset_name", ["default", "awr2243_cascade"])
+def test_pair_sums_equal_einsum_bit_for_bit(preset_name):
+    from mmemp.data import FeatureSet, coherence_pairs, frame_features, pair_sums
+    from simtest.radar.presets import load_preset
+
+    preset = load_preset(preset_name)
+    i, j = coherence_pairs(preset)
+    rng = np.random.default_rng(7)
+    for dtype in (np.complex64, np.complex128):
+        cube = _targets_cube(preset, rng, dtype=dtype)
+        cube[:, 3] = 0  # a silent range bin: zero products, zero norms
+        cross, norm = pair_sums(cube, i, j)
+        ref_cross, ref_norm = _einsum_pair_sums(cube, i, j)
+        assert cross.dtype == ref_cross.dtype and norm.dtype == ref_norm.dtype
+        assert np.array_equal(cross, ref_cross) and np.array_equal(norm, ref_norm)
+    # a subset of the channels in pairs (the others unread), repeated and unordered pairs
+    sub_i, sub_j = np.array([5, 2, 2, 9]), np.array([6, 3, 7, 1])
+    assert all(np.array_equal(a, b) for a, b in zip(pair_sums(cube, sub_i, sub_j),
+                                                    _einsum_pair_sums(cube, sub_i, sub_j)))
+    # the feature itself: a point target stays coherent, noise does not
+    cube = _targets_cube(preset, rng, n_targets=0)
+    u = np.array([0.9, 0.3, 0.1]) / np.linalg.norm([0.9, 0.3, 0.1])
+    cube[:, 10, 5] += 30 * np.exp(-2j * np.pi * preset.virtual_positions_m @ u / preset.wavelength_m)
+    rdm_db = 10 * np.log10(np.einsum("crd,crd->rd", cube, cube.conj()).real)
+    x = frame_features(rdm_db, preset, FeatureSet.CUBE, cube)
+    assert x[1, 10, 5] > 0.99 and np.median(x[1]) < 0.6
+
+
+def test_pair_sums_equal_einsum_on_a_simulated_frame(tiny_radar_store):
+    from mmemp.data import coherence_pairs, pair_sums
+    from simtest.store import open_sequence
+
+    reader = open_sequence(tiny_radar_store)
+    cube = reader.rd_cube(reader.complete_frames()[0])
+    i, j = coherence_pairs(reader.preset)
+    cross, norm = pair_sums(cube, i, j)
+    ref_cross, ref_norm = _einsum_pair_sums(cube, i, j)
+    assert np.array_equal(cross, ref_cross) and np.array_equal(norm, ref_norm)
+    assert np.abs(cross).max() > 0
