@@ -170,3 +170,62 @@ def test_pair_sums_equal_einsum_on_a_simulated_frame(tiny_radar_store):
     ref_cross, ref_norm = _einsum_pair_sums(cube, i, j)
     assert np.array_equal(cross, ref_cross) and np.array_equal(norm, ref_norm)
     assert np.abs(cross).max() > 0
+
+
+# -- OS-CFAR: the mask decided on the cells that can be detections ---------------------------------
+
+
+def _os_reference(power, guard, train, rank, factor):
+    """The full-map order statistic (every cell's partition) and its mask."""
+    from mmemp.baselines.cfar import CfarWindow, _os_noise
+
+    noise = _os_noise(power, CfarWindow(guard, train), rank).astype(np.float64)
+    return noise, power > factor * noise
+
+
+def _os_maps(rng: np.random.Generator):
+    """Maps that stress the lower bound: Gamma(12) noise with targets, a 40 dB range slope, ties,
+    zeros, NaN and infinities, a float64 map."""
+    n_r, n_d = 96, 32
+    noise = rng.gamma(12.0, size=(n_r, n_d)).astype(np.float32)
+    targets = noise.copy()
+    targets[rng.integers(0, n_r, 30), rng.integers(0, n_d, 30)] *= rng.uniform(2, 1000, 30).astype(np.float32)
+    slope = (noise * np.logspace(4, 0, n_r)[:, None]).astype(np.float32)
+    ties = rng.integers(0, 4, (n_r, n_d)).astype(np.float32)
+    hostile = targets.copy()
+    hostile[rng.random(hostile.shape) < 0.01] = np.nan
+    hostile[rng.random(hostile.shape) < 0.01] = np.inf
+    hostile[:, 5] = 0.0
+    return {"targets": targets, "slope": slope, "ties": ties, "hostile": hostile,
+            "float64": rng.exponential(size=(n_r, n_d)) * (1 + 50 * (rng.random((n_r, n_d)) < 0.02))}
+
+
+@pytest.mark.parametrize("guard, train", [((2, 2), (8, 4)), ((1, 1), (3, 2)), ((0, 1), (2, 0))])
+def test_os_cfar_mask_equals_the_full_order_statistic(guard, train):
+    from mmemp.baselines.cfar import CfarKind, CfarWindow, run_cfar
+
+    rng = np.random.default_rng(sum(guard) * 10 + sum(train))
+    n = CfarWindow(guard, train).n_train
+    for name, power in _os_maps(rng).items():
+        for rank in sorted({1, max(1, n // 2), int(round(0.75 * n)), n}):
+            # (the Gamma(12) factor's integral is solved for the default rank only)
+            pfa = [{"pfa": 1e-3, "n_channels": 12}] if rank == int(round(0.75 * n)) else []
+            for kw in [*pfa, {"threshold_db": 1.5}]:
+                res = run_cfar(power, CfarKind.OS, guard, train, rank=rank, **kw)
+                noise, mask = _os_reference(power, guard, train, rank, res.factor)
+                assert np.array_equal(res.mask, mask), (name, rank, kw)
+                assert np.array_equal(res.noise, noise, equal_nan=True), (name, rank)
+                assert np.array_equal(res.threshold, res.factor * noise, equal_nan=True)
+
+
+def test_os_cfar_mask_equals_the_full_order_statistic_on_a_simulated_frame(tiny_radar_store):
+    from mmemp.baselines.cfar import CfarKind, run_cfar
+    from simtest.store import open_sequence
+
+    reader = open_sequence(tiny_radar_store)
+    for i in reader.complete_frames():
+        power = 10.0 ** (reader.rdm_db(i).astype(np.float64) / 10.0)
+        res = run_cfar(power, CfarKind.OS, pfa=1e-4, n_channels=reader.preset.n_virtual)
+        noise, mask = _os_reference(power, (2, 2), (8, 4), res.rank, res.factor)
+        assert mask.any() and np.array_equal(res.mask, mask)
+        assert np.array_equal(res.noise, noise)

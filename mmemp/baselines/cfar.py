@@ -41,15 +41,20 @@ Measured with the correction: 1.01x (one channel), 0.91x (12 channels). OS-CFAR 
 correction: scaling N and k to effective values over-corrects (0.74x), so none is offered.
 
 Both detectors are vectorised: CA by separable box sums on cumulative sums (float64), OS by an
-exact selection (``partition`` on integer ranks in a contiguous copy of each window box).
+exact selection (``partition`` on integer ranks in a contiguous copy of each window box). OS-CFAR's
+mask needs the selection only on the cells that can exceed their threshold: box counts of the
+training cells below a few rank quantiles bound every cell's order statistic from below, and the
+cells under ``factor`` times that bound are no detections (``_os_detect``); the full noise map
+is computed when ``CfarResult.noise`` or ``threshold`` is first read (256 x 64 map, default
+window, one thread: 13.0 -> 3.5 ms CPU for the mask, the same mask and maps).
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -153,24 +158,38 @@ class CfarResult:
 
     Attributes:
         mask: [n_range, n_doppler] bool, True where the cell exceeds its threshold.
-        threshold: [n_range, n_doppler] float64 threshold, linear power (same units as the map).
-        noise: [n_range, n_doppler] float64 noise estimate (training mean or order statistic).
         factor: threshold / noise, linear.
         pfa: false-alarm probability of ``factor`` for independent cells of the declared
             statistic (the requested one, or the one implied by a dB threshold).
         kind: the detector.
         rank: order-statistic rank k (1-based) for OS-CFAR, None for CA.
         n_train: number of training cells N.
+        noise: [n_range, n_doppler] float64 noise estimate (training mean or order statistic).
+        threshold: [n_range, n_doppler] float64 threshold ``factor * noise``, linear power (same units
+            as the map).
+
+    OS-CFAR decides the mask from the order statistic of the cells that can exceed their threshold
+    only (:func:`_os_detect`); its full ``noise`` and ``threshold`` maps are computed when first
+    read, the same numbers as before.
     """
 
     mask: np.ndarray
-    threshold: np.ndarray
-    noise: np.ndarray
     factor: float
     pfa: float
     kind: CfarKind
     rank: int | None
     n_train: int
+    noise_map: Callable[[], np.ndarray] | np.ndarray = field(repr=False, compare=False)
+
+    @property
+    def noise(self) -> np.ndarray:
+        if callable(self.noise_map):
+            object.__setattr__(self, "noise_map", self.noise_map())
+        return self.noise_map
+
+    @property
+    def threshold(self) -> np.ndarray:
+        return self.factor * self.noise
 
     @property
     def n_detections(self) -> int:
@@ -299,7 +318,26 @@ def _ca_noise(power: np.ndarray, window: CfarWindow) -> np.ndarray:
     return (outer - inner) / window.n_train
 
 
-def _os_noise(power: np.ndarray, window: CfarWindow, rank: int) -> np.ndarray:
+class _Ranks:
+    """The padded map's values replaced by their ranks (ties get distinct ranks), and back.
+
+    Attributes:
+        ranks: [n_r + 2 h_r, n_d + 2 h_d] uint32 (uint64 for huge maps) rank of every padded cell.
+        values: [M] the padded map's values in ascending order (NaN last): ``values[rank]`` is the cell's value.
+    """
+
+    def __init__(self, power: np.ndarray, window: CfarWindow) -> None:
+        padded = _pad(power, window.half)
+        flat = padded.ravel()
+        order = np.argsort(flat)
+        dtype = np.uint32 if flat.size < np.iinfo(np.uint32).max else np.uint64
+        ranks = np.empty(flat.size, dtype=dtype)
+        ranks[order] = np.arange(flat.size, dtype=dtype)
+        self.ranks = ranks.reshape(padded.shape)
+        self.values = flat[order]
+
+
+def _os_noise(power: np.ndarray, window: CfarWindow, rank: int, ranked: _Ranks | None = None) -> np.ndarray:
     """k-th smallest training cell of every cell, exact.
 
     Values are replaced by their rank in the padded map (uint32); the whole window box of every
@@ -315,14 +353,9 @@ def _os_noise(power: np.ndarray, window: CfarWindow, rank: int) -> np.ndarray:
     256 x 64 float32 map, default window, one thread, interleaved (load 6.0): 17.0 -> 12.6 ms CPU
     (the four-rectangle ring in one 16 MB block), same bits.
     """
-    padded = _pad(power, window.half)
-    flat = padded.ravel()
-    order = np.argsort(flat)
-    rank_dtype = np.uint32 if flat.size < np.iinfo(np.uint32).max else np.uint64
-    ranks = np.empty(flat.size, dtype=rank_dtype)
-    ranks[order] = np.arange(flat.size, dtype=rank_dtype)
-    ranks = ranks.reshape(padded.shape)
-    sorted_values = flat[order]
+    ranked = ranked or _Ranks(power, window)
+    ranks, sorted_values = ranked.ranks, ranked.values
+    rank_dtype = ranks.dtype
 
     (hr, hd), (gr, gd) = window.half, window.guard
     height, width = 2 * hr + 1, 2 * hd + 1
@@ -340,6 +373,65 @@ def _os_noise(power: np.ndarray, window: CfarWindow, rank: int) -> np.ndarray:
         cells.partition(rank - 1, axis=-1)  # in place: np.partition would copy the block first
         out[start : start + rows] = sorted_values[cells[..., rank - 1]]
     return out
+
+
+def _os_cells(ranked: _Ranks, window: CfarWindow, rank: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """[P] the k-th smallest training cell of the cells (rows [P], cols [P]) only: the values of
+    :func:`_os_noise` there (the same selection of the same ranks)."""
+    hr, hd = window.half
+    dr, dd = np.meshgrid(np.arange(2 * hr + 1), np.arange(2 * hd + 1), indexing="ij")
+    ring = window.footprint.ravel()
+    box = ranked.ranks[rows[:, None] + dr.ravel()[ring], cols[:, None] + dd.ravel()[ring]]  # [P, N]
+    box.partition(rank - 1, axis=-1)
+    return ranked.values[box[:, rank - 1]]
+
+
+#: rank thresholds of the lower bound of :func:`_os_detect` (quantiles of the padded map)
+_OS_BOUND_LEVELS = 16
+
+
+def _os_detect(power: np.ndarray, window: CfarWindow, rank: int, factor: float
+               ) -> tuple[np.ndarray, Callable[[], np.ndarray]]:
+    """OS-CFAR's mask, with the order statistic selected only where a detection is possible.
+
+    For rank thresholds ``t_1 < ... < t_L`` (quantiles of the padded map), the number of training
+    cells ranked below ``t_j`` is a box count (an integral image of ``rank < t_j``: two box sums
+    per level). When fewer than k lie below ``t_j``, the k-th smallest ranks at least ``t_j``, so
+    its value is at least ``values[t_j]``: a lower bound ``L`` of every cell's noise. Since
+    ``fl(factor x L) <= fl(factor x noise)``, a cell with ``power <= factor x L`` is no detection;
+    the exact order statistic (:func:`_os_cells`) decides the others (about 1 % of a noise map's
+    cells). The mask is therefore :func:`_os_noise`'s ``power > factor x noise``, bit for bit.
+
+    Returns:
+        (mask [n_r, n_d] bool, a function giving the full noise map [n_r, n_d] float64 on demand).
+    """
+    ranked = _Ranks(power, window)
+    (hr, hd), (gr, gd) = window.half, window.guard
+    n_r, n_d = power.shape
+    m = ranked.values.size
+    levels = (np.arange(1, _OS_BOUND_LEVELS) * m) // _OS_BOUND_LEVELS
+    below = ranked.ranks[None] < levels[:, None, None].astype(ranked.ranks.dtype)  # [L, n_r + 2 h_r, n_d + 2 h_d]
+    integral = np.zeros((len(levels), below.shape[1] + 1, below.shape[2] + 1), dtype=np.int32)
+    np.cumsum(below, axis=1, dtype=np.int32, out=integral[:, 1:, 1:])
+    np.cumsum(integral[:, 1:, 1:], axis=2, out=integral[:, 1:, 1:])
+
+    def box(a: int, b: int) -> np.ndarray:  # [L, n_r, n_d] count over the (2a+1) x (2b+1) box of each cell
+        r0, r1, c0, c1 = hr - a, hr + a + 1, hd - b, hd + b + 1
+        return (integral[:, r1 : r1 + n_r, c1 : c1 + n_d] - integral[:, r0 : r0 + n_r, c1 : c1 + n_d]
+                - integral[:, r1 : r1 + n_r, c0 : c0 + n_d] + integral[:, r0 : r0 + n_r, c0 : c0 + n_d])
+
+    ring_below = box(hr, hd) - box(gr, gd)
+    level = (ring_below < rank).sum(axis=0)  # thresholds the k-th smallest is known to reach
+    bound_rank = np.concatenate([[0], levels])[level]  # rank 0: the map's minimum bounds any cell
+    bound = ranked.values[bound_rank].astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        possible = ~(power <= factor * bound)  # NaN: decided exactly below
+    rows, cols = np.nonzero(possible)
+    mask = np.zeros(power.shape, dtype=bool)
+    if len(rows):
+        noise = _os_cells(ranked, window, rank, rows, cols).astype(np.float64)
+        mask[rows, cols] = power[rows, cols] > factor * noise
+    return mask, lambda: _os_noise(power, window, rank, ranked).astype(np.float64)
 
 
 # -- entry point ---------------------------------------------------------------------------------
@@ -409,8 +501,7 @@ def run_cfar(
 
     if kind is CfarKind.CA:
         noise = _ca_noise(power, window)
+        mask, noise_map = power > factor * noise, noise
     else:
-        noise = _os_noise(power, window, k).astype(np.float64)
-    threshold = factor * noise
-    return CfarResult(mask=power > threshold, threshold=threshold, noise=noise, factor=factor,
-                      pfa=pfa_used, kind=kind, rank=k, n_train=n)
+        mask, noise_map = _os_detect(power, window, k, factor)
+    return CfarResult(mask=mask, factor=factor, pfa=pfa_used, kind=kind, rank=k, n_train=n, noise_map=noise_map)
