@@ -472,6 +472,8 @@ def _claims(sources: list[str], cfar: list[str] = ()) -> list[tuple[str, tuple[s
     claims = []
     if "dvir" in sources:  # the paper's method against the paper's baselines (its Fig. of RPCDL against clutter)
         claims += [(f"mmEMP (DVIR labels, refined) beats {c.upper()}", ("dvir", True), (c, False)) for c in cfar]
+    if "truth" in sources:  # the generator study's question: the truth-label generator (the ceiling) against CFAR
+        claims += [(f"the truth-label generator beats {c.upper()}", ("truth", False), (c, False)) for c in cfar]
     if "dvir" in sources and "conventional" in sources:
         claims += [("DVIR labels beat conventional labels", ("dvir", False), ("conventional", False)),
                    ("DVIR labels beat conventional labels, both refined", ("dvir", True), ("conventional", True))]
