@@ -217,8 +217,30 @@ def _capture_aware(store_func, folder_func=None):
     return run
 
 
+def _cmd_compare_real(args) -> int:
+    """``mmemp compare-real DATA REAL_DIR -o OUT``: a store's RDM statistics beside any frame folder's."""
+    from mmemp.datasets.compare_real import compare_capture
+
+    refuse_existing(args.output, args.force)  # its two files are written over with --force; OUT is never emptied
+    js, png, cmp = compare_capture(args.data, args.real_dir, args.output, preset=args.preset)
+    rec = cmp["receiver"]
+
+    def db(x):
+        return "-" if x is None else f"{x:+.2f} dB"
+
+    if not args.quiet:
+        print(f"coupling bins 0-3 sim - real: {', '.join(f'{v:+.1f}' for v in rec['coupling_diff_db'])} dB; IF "
+              f"roll-off {db(rec['if_rolloff_diff_db'])}; image rejection {db(rec['image_rejection_diff_db'])}; "
+              f"floor per sample {db(rec['floor_per_sample_diff_db'])}")
+    print(f"wrote {js}, {png}: range profile max |diff| {cmp['range_profile_max_abs_diff_db']:.2f} dB "
+          f"(bin {cmp['range_profile_worst_bin']}), {cmp['range_profile_bins_within_2db']} bins within 2 dB, "
+          f"floor IQR diff {cmp['floor_iqr_diff_db']:+.2f} dB")
+    return 0
+
+
 def add_commands(subparsers) -> None:
-    """Register ``export`` and route ``evaluate`` on a frame folder to the cell-level score."""
+    """Register ``export`` and ``compare-real``, and route ``baseline``, ``enhance``, ``evaluate`` on a frame
+    folder."""
     p = subparsers.add_parser(
         "export", help="write a store in a public dataset layout (mmEMP, Radar Ghost Dataset, RD-cube folder)",
         description="mmemp: data/*.mat (DopplerFFTOutinte, dBW), label/*.mat (binary_matrix), poses.txt, "
@@ -244,6 +266,23 @@ def add_commands(subparsers) -> None:
                    help="ghost: the main object (default: the road user with the most real detections)")
     add_quiet(p)
     p.set_defaults(func=_cmd_export)
+    p = subparsers.add_parser(
+        "compare-real", help="RDM statistics of a store beside recorded frames: a raw TI capture or a frame folder",
+        description="As `simtest compare-real`, for any frame folder mmemp.datasets reads: a raw TI capture (its "
+                    "frames made into RDMs as the simulator makes them) or an mmEMP, cube or RADIal folder. Writes "
+                    "OUT/compare_real.json (the statistics of simtest.compare_real and the receiver's coupling bins, "
+                    "IF roll-off, IQ image rejection, floor per ADC sample) and OUT/compare_real.png.")
+    p.add_argument("data", metavar="DATA", help="simulated sequence store (made with the real radar's preset)")
+    p.add_argument("real_dir", metavar="REAL_DIR",
+                   help="recorded frames: a capture folder (adc_data.bin, master/slave1-3_NNNN_data.bin or .npy "
+                        "frames beside their chirp configuration) or a frame folder (mmEMP, cube, RADIal)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output directory (required, no default)")
+    add_force(p)
+    p.add_argument("--preset", metavar="NAME",
+                   help="read the capture with this radar preset (name or .toml) as its chirp configuration "
+                        "(default: the configuration file beside the frames)")
+    add_quiet(p)
+    p.set_defaults(func=_cmd_compare_real)
     preset_help = ("capture folder: read it with this radar preset (name or .toml) as its chirp configuration, "
                    "e.g. xwr1642_openradar (default: the configuration file beside the frames)")
     bl = subparsers.choices.get("baseline")
