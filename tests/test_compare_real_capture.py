@@ -91,6 +91,7 @@ def test_receiver_figures_recover_the_noise_per_sample_the_image_and_the_couplin
     assert fig["image_rejection_db"] == pytest.approx(irr, abs=1.0)
     assert fig["image_floor_limited"] is False and fig["image_tones"] == 10
     assert int(np.argmax(fig["coupling_db"])) == 1 and fig["coupling_db"][1] > 30.0
+    assert fig["noise_iqr_db"] == pytest.approx(fig["noise_iqr_thermal_db"], abs=0.1)   # white noise, 12 channels
     assert max(abs(v) for v in fig["highpass_db"]) < 1.0 and abs(fig["if_rolloff_db"]) < 0.5   # a flat receiver
     # no image at all: the figure is the mover's SNR over the floor and says so
     clean = receiver_figures(open_folder(synthetic_capture(tmp_path / "c2", p, sigma, 200.0)).frame(0).rdm_db[None],
@@ -154,3 +155,4 @@ def test_receiver_figures_of_the_openradar_frame():
     assert max(fig["highpass_db"]) < -1.0                                    # measured -2.0 .. -3.2 dB
     assert min(fig["coupling_db"]) > 40.0                                    # the TX -> RX leakage, 47-54 dB
     assert fig["image_rejection_db"] > 30.0                                  # a lower bound, measured 38.3 dB
+    assert fig["noise_iqr_db"] == pytest.approx(fig["noise_iqr_thermal_db"], abs=0.15)  # 2.09 against 2.11 dB

@@ -229,9 +229,13 @@ def _cmd_compare_real(args) -> int:
         return "-" if x is None else f"{x:+.2f} dB"
 
     if not args.quiet:
-        print(f"coupling bins 0-3 sim - real: {', '.join(f'{v:+.1f}' for v in rec['coupling_diff_db'])} dB; IF "
-              f"roll-off {db(rec['if_rolloff_diff_db'])}; image rejection {db(rec['image_rejection_diff_db'])}; "
-              f"floor per sample {db(rec['floor_per_sample_diff_db'])}")
+        def bins(key):
+            return ", ".join(f"{v:+.1f}" for v in rec[key])
+
+        print(f"simulated - real: range bins 0-3 at zero Doppler (coupling) {bins('coupling_diff_db')} dB, over all "
+              f"Doppler (IF high-pass) {bins('highpass_diff_db')} dB; IF roll-off {db(rec['if_rolloff_diff_db'])}; "
+              f"image rejection {db(rec['image_rejection_diff_db'])}; noise IQR {db(rec['noise_iqr_diff_db'])}; floor per sample "
+              f"{db(rec['floor_per_sample_diff_db'])} (compare_real.json: receiver)")
     print(f"wrote {js}, {png}: range profile max |diff| {cmp['range_profile_max_abs_diff_db']:.2f} dB "
           f"(bin {cmp['range_profile_worst_bin']}), {cmp['range_profile_bins_within_2db']} bins within 2 dB, "
           f"floor IQR diff {cmp['floor_iqr_diff_db']:+.2f} dB")

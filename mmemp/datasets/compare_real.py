@@ -27,6 +27,10 @@ Beside them, the figures of the receiver that do not depend on the scene (both s
   the image cell (noise, a scene return) adds to it, so it is a lower bound of the receiver's rejection:
   ``image_floor_limited`` says whether the image cells sit within 3 dB of the floor (then the figure is the
   tones' SNR, not a rejection).
+- ``noise_iqr_db``: the interquartile range of the floor region's cells after each range bin's median is
+  taken off (the IF filters' shape over range goes) and without the Doppler bins within ``D // 8`` of zero
+  (the skirts of static returns go): the spread of the noise itself. ``noise_iqr_thermal_db`` is its
+  prediction for thermal noise on C independent channels, the IQR of ``10 log10`` of a Gamma(C) variable.
 - ``floor_per_sample_dbfs``: the thermal floor per complex ADC sample and channel, over a complex tone at
   full scale (``A_fs^2``, ``A_fs`` the clip level of a rail): the floor cell level (the median of the floor
   region, before alignment) over the median of a Gamma(C) variable (the sum over C channels of exponential
@@ -79,6 +83,12 @@ def _gamma_median(c: int) -> float:
     return float(gamma.median(c))
 
 
+def _gamma_iqr_db(c: int) -> float:
+    from scipy.stats import gamma
+
+    return float(10 * np.log10(gamma.ppf(0.75, c) / gamma.ppf(0.25, c)))
+
+
 def receiver_figures(rdm_db: np.ndarray, n_channels: int, full_scale: float | None) -> dict:
     """The module notes' scene-independent figures of maps [F, R, D] dB of ``n_channels`` channels.
 
@@ -108,6 +118,10 @@ def receiver_figures(rdm_db: np.ndarray, n_channels: int, full_scale: float | No
         img = m[(R - r) % R, (D - d) % D]
         per_frame.append(float(np.median(m[r, d] - img)))
         image_levels.append(float(np.median(img)))
+    region = x[:, floor_rows(R), :]
+    region = region - np.median(region, axis=(0, 2), keepdims=True)
+    moving = np.r_[0:D // 2 - D // 8, D // 2 + D // 8:D]
+    q25, q75 = np.percentile(region[:, :, moving], [25, 75])
     wr, wd = window(R), window(D)
     sigma2_db = floor - 10 * np.log10(_gamma_median(n_channels) * (wr**2).sum() * (wd**2).sum())
     return {
@@ -118,6 +132,7 @@ def receiver_figures(rdm_db: np.ndarray, n_channels: int, full_scale: float | No
         "image_tones": int(sum(counts)),
         "image_cells_over_floor_db": float(np.median(image_levels)) if image_levels else None,
         "image_floor_limited": bool(np.median(image_levels) < 3.0) if image_levels else None,
+        "noise_iqr_db": float(q75 - q25), "noise_iqr_thermal_db": _gamma_iqr_db(n_channels),
         "floor_per_sample_dbfs": None if full_scale is None else float(sigma2_db - 20 * np.log10(full_scale)),
     }
 
@@ -139,6 +154,7 @@ def _receiver_comparison(sim: dict, real: dict) -> dict:
 
     return {"coupling_diff_db": (np.asarray(sim["coupling_db"]) - np.asarray(real["coupling_db"])).tolist(),
             "highpass_diff_db": (np.asarray(sim["highpass_db"]) - np.asarray(real["highpass_db"])).tolist(),
+            "noise_iqr_diff_db": diff(sim["noise_iqr_db"], real["noise_iqr_db"]),
             "if_rolloff_diff_db": diff(sim["if_rolloff_db"], real["if_rolloff_db"]),
             "image_rejection_diff_db": diff(sim["image_rejection_db"], real["image_rejection_db"]),
             "floor_per_sample_diff_db": diff(sim["floor_per_sample_dbfs"], real["floor_per_sample_dbfs"])}
