@@ -156,3 +156,54 @@ def test_receiver_figures_of_the_openradar_frame():
     assert min(fig["coupling_db"]) > 40.0                                    # the TX -> RX leakage, 47-54 dB
     assert fig["image_rejection_db"] > 30.0                                  # a lower bound, measured 38.3 dB
     assert fig["noise_iqr_db"] == pytest.approx(fig["noise_iqr_thermal_db"], abs=0.15)  # 2.09 against 2.11 dB
+
+
+# -- mmemp enhance on a capture of another grid --------------------------------------------------------
+
+
+def small_1642_capture(folder: Path) -> Path:
+    cfg = config_from_preset(load_preset("xwr1642_openradar"))
+    rng = np.random.default_rng(2)
+    return write_capture(folder, rng.integers(-99, 99, (1, 8, 128, 128, 2)).astype(np.int16), cfg, "dca1000")
+
+
+def test_enhance_refuses_another_grid_in_one_line_with_the_fix(tmp_path, capsys):
+    cap = small_1642_capture(tmp_path / "cap")
+    out = tmp_path / "cells"
+    assert mmemp_main(["enhance", str(cap), "-o", str(out), "--threads", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {cap}: frames of 128 x 128 (preset xwr1642_openradar)") and "\n" not in err
+    assert "generator_small.pt was trained on 256 x 64" in err and "does not resample" in err
+    assert 'preset = "xwr1642_openradar"' in err and "--model RUN/best.pt" in err
+    assert not out.exists()                                       # refused before anything is written
+
+
+def test_the_shipped_models_named_here_are_the_ones_enhance_picks():
+    from mmemp.datasets.cli import model_grid, shipped_model
+    from mmemp.models.infer import DEFAULT_MODEL, RDM_MODEL
+
+    assert shipped_model(True) == DEFAULT_MODEL.resolve() and shipped_model(False) == RDM_MODEL.resolve()
+    assert model_grid(DEFAULT_MODEL) == (256, 64) and model_grid(RDM_MODEL) == (256, 64)
+
+
+def test_enhance_runs_on_a_capture_with_a_model_of_its_grid(tmp_path, capsys):
+    from mmemp.data import FeatureSet
+    from mmemp.models.checkpoint import save_generator
+    from mmemp.models.networks import UNetGenerator
+
+    cap = small_1642_capture(tmp_path / "cap")
+    net = UNetGenerator(FeatureSet.parse("rdm").n_channels, base_channels=4, depth=2, n_range=128)
+    model = save_generator(tmp_path / "m.pt", net, {"features": "rdm", "grid": [128, 128], "threshold": 0.5})
+    out = tmp_path / "cells"
+    assert mmemp_main(["enhance", str(cap), "--model", str(model), "-o", str(out), "--threads", "1", "-q"]) == 0
+    doc = json.loads((out / "cells.json").read_text())
+    assert len(doc["frames"]) == 1
+    with np.load(out / "000000.npz", allow_pickle=False) as z:
+        assert z["mask"].shape == (128, 128) and z["probability"].shape == (128, 128)
+
+
+@needs_openradar
+def test_enhance_on_the_openradar_frames_says_what_it_does(tmp_path, capsys):
+    assert mmemp_main(["enhance", str(OPENRADAR), "-o", str(tmp_path / "cells"), "--threads", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "128 x 128 (preset xwr1642_openradar)" in err and "256 x 64" in err and "\n" not in err

@@ -193,7 +193,56 @@ def _baseline_folder(args) -> int:
     return 0
 
 
-def _capture_aware(store_func, folder_func=None):
+#: the shipped generators ``mmemp enhance`` picks for frames with (True) or without the per-channel RD cube: the
+#: files of mmemp.models.infer's DEFAULT_MODEL and RDM_MODEL (tests/test_compare_real_capture.py checks they agree)
+SHIPPED_MODELS = {True: "generator_small.pt", False: "generator_rdm.pt"}
+
+
+def shipped_model(has_cube: bool) -> Path:
+    """The shipped generator ``mmemp enhance`` uses by default on frames with or without the RD cube."""
+    import mmemp
+
+    return Path(mmemp.__file__).resolve().parent / "models" / "weights" / SHIPPED_MODELS[has_cube]
+
+
+def model_grid(path: Path) -> tuple[int, int] | None:
+    """The [range, Doppler] grid a generator checkpoint was trained on (its ``meta_json.grid``), or None where the
+    file does not say (the checkpoint loader of ``mmemp enhance`` then says what is wrong with it)."""
+    import json
+
+    from mmemp.safeload import torch_load
+
+    try:
+        r, d = json.loads(torch_load(Path(path))["meta_json"])["grid"]
+        return int(r), int(d)
+    except Exception:  # unreadable or not a checkpoint: reported by the loader that runs next
+        return None
+
+
+def _check_enhance_grid(args) -> None:
+    """``mmemp enhance`` on a frame folder whose grid is not its model's: refuse in one line with the fix.
+
+    A generator runs only on the grid it was trained on: its cells, range coordinate and receptive field are
+    those of that radar's bins, so resampling another radar's map onto them (4.9 cm range bins shown as 20 cm
+    ones) would hand it cells it never saw; enhance therefore never resamples."""
+    from mmemp.datasets import open_folder
+
+    reader = open_folder(args.data)
+    if reader.preset is None or not reader.frames():
+        return  # enhance says why
+    first = reader.frame(reader.frames()[0])
+    model = Path(args.model) if args.model else shipped_model(first.rd_cube is not None)
+    grid, frames = model_grid(model), tuple(first.rdm_db.shape)
+    if grid is None or grid == frames:
+        return
+    name = reader.preset.name
+    raise MmempError(f"{args.data}: frames of {frames[0]} x {frames[1]} (preset {name}), but {model.name} was "
+                     f"trained on {grid[0]} x {grid[1]} maps and enhance does not resample; train a generator on "
+                     f"stores of this preset ([radar] preset = \"{name}\" in the scene, `simtest radar SCENE -o "
+                     f"STORE`, `mmemp train generator STORE --val STORE2 -o RUN`) and give --model RUN/best.pt")
+
+
+def _capture_aware(store_func, folder_func=None, check=None):
     """Run ``store_func`` on a store, ``folder_func`` (default ``store_func``) on a frame folder, within --preset."""
     def run(args) -> int:
         from mmemp.datasets import Layout, detect_layout
@@ -210,6 +259,8 @@ def _capture_aware(store_func, folder_func=None):
                 is_folder = False  # no known layout: the store reader says what a store lacks
             if preset is not None and not is_folder:
                 raise MmempError(f"--preset goes with a capture folder; {args.data} is a store (its preset is its own)")
+            if is_folder and check is not None:
+                check(args)
             if is_folder and folder_func is not None:
                 return folder_func(args)
             return store_func(args)
@@ -234,8 +285,8 @@ def _cmd_compare_real(args) -> int:
 
         print(f"simulated - real: range bins 0-3 at zero Doppler (coupling) {bins('coupling_diff_db')} dB, over all "
               f"Doppler (IF high-pass) {bins('highpass_diff_db')} dB; IF roll-off {db(rec['if_rolloff_diff_db'])}; "
-              f"image rejection {db(rec['image_rejection_diff_db'])}; noise IQR {db(rec['noise_iqr_diff_db'])}; floor per sample "
-              f"{db(rec['floor_per_sample_diff_db'])} (compare_real.json: receiver)")
+              f"image rejection {db(rec['image_rejection_diff_db'])}; noise IQR {db(rec['noise_iqr_diff_db'])}; "
+              f"floor per sample {db(rec['floor_per_sample_diff_db'])} (compare_real.json: receiver)")
     print(f"wrote {js}, {png}: range profile max |diff| {cmp['range_profile_max_abs_diff_db']:.2f} dB "
           f"(bin {cmp['range_profile_worst_bin']}), {cmp['range_profile_bins_within_2db']} bins within 2 dB, "
           f"floor IQR diff {cmp['floor_iqr_diff_db']:+.2f} dB")
@@ -299,7 +350,7 @@ def add_commands(subparsers) -> None:
     en = subparsers.choices.get("enhance")
     if en is not None:
         en.add_argument("--preset", metavar="NAME", help=preset_help)
-        en.set_defaults(func=_capture_aware(en.get_default("func")))
+        en.set_defaults(func=_capture_aware(en.get_default("func"), check=_check_enhance_grid))
     ev = subparsers.choices.get("evaluate")
     if ev is not None:
         ev.set_defaults(func=_folder_aware(ev.get_default("func")))
