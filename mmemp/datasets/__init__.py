@@ -12,6 +12,8 @@ One module per layout:
   CMTO label code (HDF5).
 - :mod:`~mmemp.datasets.parquet`: a points directory as one Arrow / Parquet table.
 - :mod:`~mmemp.datasets.cells`: marked cells of a frame folder and their cell-level score.
+- :mod:`~mmemp.datasets.compare_real`: a frame folder's RDM statistics beside a simulated store's
+  (``mmemp compare-real``), with the receiver's scene-independent figures.
 
 :func:`detect_layout` names the layout of a path; :func:`open_folder` opens a frame folder of any
 reader layout (a :class:`~mmemp.datasets.base.FrameFolder`). Names load lazily, so importing the

@@ -1,4 +1,9 @@
-"""CLI of the dataset layouts: ``export``, and the frame-folder branches of ``baseline``, ``enhance``, ``evaluate``.
+"""CLI of the dataset layouts: ``export``, ``compare-real``, and the frame-folder branches of ``baseline``,
+``enhance``, ``evaluate``.
+
+``mmemp compare-real DATA REAL_DIR -o OUT`` puts a simulated store beside recorded frames of any reader
+layout, a raw TI capture above all (:mod:`mmemp.datasets.compare_real`). ``mmemp enhance`` on a frame
+folder whose grid is not its model's refuses in one line with the fix (it never resamples).
 
 ``mmemp export DATA --layout mmemp|ghost|cube -o OUT`` writes a store in a public layout.
 ``mmemp baseline FOLDER --method ca-cfar -o OUT`` (FOLDER a frame folder: a raw TI capture, a cube
