@@ -207,3 +207,17 @@ def test_enhance_on_the_openradar_frames_says_what_it_does(tmp_path, capsys):
     assert mmemp_main(["enhance", str(OPENRADAR), "-o", str(tmp_path / "cells"), "--threads", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "128 x 128 (preset xwr1642_openradar)" in err and "256 x 64" in err and "\n" not in err
+
+
+def test_on_processed_maps_it_gives_simtest_compare_reals_figures(tiny_radar_store, tmp_path, capsys):
+    """On an mmEMP-layout folder (what `simtest compare-real` reads) both commands give the same statistics."""
+    from mmemp.datasets.mmemp_layout import export_mmemp
+    from simtest.cli import main as simtest_main
+
+    folder = export_mmemp(tiny_radar_store, tmp_path / "mm", "truth", db_offset=37.0, progress=False)
+    assert mmemp_main(["compare-real", str(tiny_radar_store), str(folder), "-o", str(tmp_path / "a"), "-q"]) == 0
+    assert simtest_main(["compare-real", str(tiny_radar_store), str(folder), "-o", str(tmp_path / "b"), "-q"]) == 0
+    a, b = (json.loads((tmp_path / d / "compare_real.json").read_text()) for d in ("a", "b"))
+    assert a["real"] == b["real"] and a["simulated"] == b["simulated"]
+    assert {k: v for k, v in a["comparison"].items() if k != "receiver"} == b["comparison"]
+    assert a["comparison"]["range_profile_max_abs_diff_db"] < 1e-4   # the same maps, 37 dB apart
