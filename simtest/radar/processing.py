@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal.windows import hann
 
+from simtest.radar.threads import in_blocks
+
 
 def window(n: int) -> np.ndarray:
     """[n] periodic Hann window normalised to unit sum."""
@@ -18,16 +20,36 @@ def window(n: int) -> np.ndarray:
     return w / w.sum()
 
 
-def range_doppler(adc: np.ndarray) -> np.ndarray:
-    """ADC cube [C, chirp, sample] -> complex RD cube [C, range, doppler]."""
+RD_BLOCK_BYTES = 1 << 20  # channels per block of range_doppler: one block's buffer stays in cache
+
+
+def range_doppler(adc: np.ndarray, threads: int | None = None) -> np.ndarray:
+    """ADC cube [C, chirp, sample] -> complex RD cube [C, range, doppler] complex64.
+
+    Channels are processed in blocks of about :data:`RD_BLOCK_BYTES` on ``threads`` threads (default
+    :func:`~simtest.radar.threads.synthesis_threads`), each in place in its own buffer: every channel's
+    transforms and products are the same whatever the blocking, so the cube does not depend on it.
+    """
     C, K, S = adc.shape
-    x = adc * window(S).astype(np.float32)[None, None, :]
-    x = np.fft.fft(x, axis=2)
-    x = x * window(K).astype(np.float32)[None, :, None]
-    # ifft (times K) over slow time: a falling slow-time phase (approach) lands on a positive bin.
-    x = np.fft.ifft(x, axis=1) * K
-    x = np.fft.fftshift(x, axes=1)
-    return np.ascontiguousarray(x.transpose(0, 2, 1)).astype(np.complex64)
+    ws = window(S).astype(np.float32)[None, None, :]
+    wk = window(K).astype(np.float32)[None, :, None]
+    dtype = np.result_type(adc.dtype, np.float32)
+    out = np.empty((C, S, K), np.complex64)
+    h = K // 2  # fftshift over Doppler: slow-time bin i goes to (i + K // 2) mod K
+
+    def channels(c0: int, c1: int) -> None:
+        x = np.multiply(adc[c0:c1], ws, dtype=dtype)
+        x = np.fft.fft(x, axis=2, out=x)
+        x *= wk
+        # ifft (times K) over slow time: a falling slow-time phase (approach) lands on a positive bin.
+        x = np.fft.ifft(x, axis=1, out=x)
+        x *= K
+        xt = x.transpose(0, 2, 1)
+        out[c0:c1, :, h:] = xt[:, :, :K - h]
+        out[c0:c1, :, :h] = xt[:, :, K - h:]
+
+    in_blocks(channels, C, max(1, RD_BLOCK_BYTES // (K * S * 8)), threads)
+    return out
 
 
 def integrate(rd_cube: np.ndarray) -> np.ndarray:
@@ -79,32 +101,48 @@ def hann_power_response(delta: np.ndarray, n: int) -> np.ndarray:
     return (np.sin(np.pi * d) / n) ** 2 * (re**2 + im**2)
 
 
-KERNEL_ROWS = 2048  # tones per block of hann_power_kernel: its temporaries stay small and are reused
+KERNEL_ROWS = 512  # tones per block of hann_power_kernel: its temporaries stay in cache and are reused
 
 
-def hann_power_kernel(beta: np.ndarray, n: int) -> np.ndarray:
+def hann_power_kernel(beta: np.ndarray, n: int, threads: int | None = None) -> np.ndarray:
     """[P, n] |W(r - beta_p)|^2 for every bin r = 0..n-1 of a tone at fractional bin beta_p.
 
     Same values as ``hann_power_response(arange(n) - beta[:, None], n)``, but the sines of
     the offsets come from angle-addition outer products, so no transcendental function is
     evaluated per cell. Tones within 1e-7 of a bin centre are moved by 1e-7 bins, where the
-    response is continuous. Computed :data:`KERNEL_ROWS` tones at a time into one output: the
-    values do not depend on the blocking, and the dozen full-size temporaries of one pass
-    would each be fresh memory (page faults cost more than the arithmetic at 10^5 paths).
+    response is continuous. Computed :data:`KERNEL_ROWS` tones at a time into one output, each
+    block in two reused buffers (every product and sum written in place, in the order of the
+    formula: ``1 / (s_r c_b - c_r s_b)``, then ``i0 - (c / 2) (ip + im)`` and ``(s / 2) (ip - im)``),
+    the blocks shared out over ``threads`` threads (default
+    :func:`~simtest.radar.threads.synthesis_threads`): the values depend on neither.
     """
     beta = np.asarray(beta, dtype=np.float64).reshape(-1)
     out = np.empty((len(beta), n))
     r = np.arange(-1, n + 1)
     cr, sr = np.cos(np.pi * r / n)[None, :], np.sin(np.pi * r / n)[None, :]
     c, s = np.cos(np.pi / n), np.sin(np.pi / n)
-    for i in range(0, len(beta), KERNEL_ROWS):
-        b = beta[i:i + KERNEL_ROWS]
+    hc, hs = 0.5 * c, 0.5 * s
+
+    def rows(i: int, j: int) -> None:
+        b = beta[i:j]
         frac = np.abs(b - np.round(b))
         b = np.where(frac < 1e-7, b + 1e-7, b)
         cb, sb = np.cos(np.pi * b / n)[:, None], np.sin(np.pi * b / n)[:, None]
-        inv = 1.0 / (sr * cb - cr * sb)            # 1 / sin(pi (r - beta) / n), r = -1 .. n
+        inv = np.multiply(sr, cb)
+        tmp = np.multiply(cr, sb)
+        np.subtract(inv, tmp, out=inv)
+        np.divide(1.0, inv, out=inv)             # 1 / sin(pi (r - beta) / n), r = -1 .. n
         i0, ip, im = inv[:, 1:-1], inv[:, 2:], inv[:, :-2]
-        re = i0 - 0.5 * c * (ip + im)
-        imag = 0.5 * s * (ip - im)
-        out[i:i + KERNEL_ROWS] = (np.sin(np.pi * b)[:, None] / n) ** 2 * (re * re + imag * imag)
+        re, imag = tmp[:, :n], out[i:j]          # the imaginary part is built in the output rows
+        np.add(ip, im, out=re)
+        np.multiply(hc, re, out=re)
+        np.subtract(i0, re, out=re)
+        np.subtract(ip, im, out=imag)
+        np.multiply(hs, imag, out=imag)
+        np.multiply(re, re, out=re)
+        np.multiply(imag, imag, out=imag)
+        np.add(re, imag, out=imag)
+        np.multiply((np.sin(np.pi * b)[:, None] / n) ** 2, imag, out=imag)
+
+    in_blocks(rows, len(beta), KERNEL_ROWS, threads)
     return out

@@ -12,6 +12,7 @@ from simtest.radar.paths import RadarPaths
 from simtest.radar.presets import RadarPreset
 from simtest.radar.processing import integrate, range_doppler, to_db
 from simtest.radar.synthesis import synthesize_adc, thermal_noise
+from simtest.radar.threads import beside
 from simtest.truth.radar import CellTruth, PathTruth, cell_truth, path_truth
 
 
@@ -39,7 +40,18 @@ class RadarSimulator:
 
     def from_paths(self, paths: RadarPaths, t_s: float, T_world_radar: np.ndarray,
                    rng: np.random.Generator, n_objects: int, timings: dict | None = None) -> RadarFrame:
+        """The frame of traced ``paths``. The truth needs the paths only, so with more than one thread
+        (:func:`~simtest.radar.threads.synthesis_threads`) it is computed on a thread of its own while
+        this one synthesises and processes the cube; ``timings_s["truth"]`` is then its own run time,
+        which overlaps ``synthesis`` and ``fft``. The arrays are the same either way."""
         timings = dict(timings or {})
+
+        def truth():
+            t = time.perf_counter()
+            out = cell_truth(paths, self.preset, n_objects), path_truth(paths, self.preset, T_world_radar)
+            return out, time.perf_counter() - t
+
+        truth_result = beside(truth)
         t0 = time.perf_counter()
         adc = synthesize_adc(paths, self.preset)
         if self.noise:
@@ -50,10 +62,8 @@ class RadarSimulator:
         rd = range_doppler(adc)
         rdm = to_db(integrate(rd))
         t2 = time.perf_counter()
-        cells = cell_truth(paths, self.preset, n_objects)
-        ptruth = path_truth(paths, self.preset, T_world_radar)
-        t3 = time.perf_counter()
-        timings.update(synthesis=t1 - t0, fft=t2 - t1, truth=t3 - t2)
+        (cells, ptruth), t_truth = truth_result()
+        timings.update(synthesis=t1 - t0, fft=t2 - t1, truth=t_truth)
         return RadarFrame(time_s=t_s, T_world_radar=T_world_radar, rd_cube=rd, rdm_db=rdm, cells=cells,
                           paths=ptruth, adc=adc if self.keep_adc else None, timings_s=timings)
 

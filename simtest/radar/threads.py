@@ -1,4 +1,5 @@
-"""Threads of the radar's batched transforms (the synthesis NUFFTs, the hardware chain's FFTs).
+"""Threads of the radar's batched transforms (the synthesis NUFFTs, the hardware chain's FFTs, the
+range-Doppler FFTs and the truth's window kernels).
 
 Below every other radar module, so each may ask for it without an import circle.
 """
@@ -6,8 +7,14 @@ Below every other radar module, so each may ask for it without an import circle.
 from __future__ import annotations
 
 import os
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
 
-__all__ = ["THREADS_ENV", "synthesis_threads"]
+__all__ = ["THREADS_ENV", "beside", "in_blocks", "synthesis_threads"]
+
+T = TypeVar("T")
 
 THREADS_ENV = "SIMTEST_THREADS"  # threads of the synthesis NUFFTs (:func:`synthesis_threads`)
 
@@ -28,3 +35,90 @@ def synthesis_threads() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+_POOL: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, workers, pool): one pool per process
+_LOCAL = threading.local()  # .worker: True on the pool's own threads
+
+
+def _mark_worker() -> None:
+    _LOCAL.worker = True
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """A thread pool of ``workers`` threads, made again in a forked child (its parent's threads are not there)."""
+    global _POOL
+    if _POOL is None or _POOL[0] != os.getpid() or _POOL[1] != workers:
+        if _POOL is not None and _POOL[0] == os.getpid():
+            _POOL[2].shutdown(wait=False)
+        _POOL = (os.getpid(), workers, ThreadPoolExecutor(max_workers=workers, thread_name_prefix="simtest-radar",
+                                                          initializer=_mark_worker))
+    return _POOL[2]
+
+
+def _threads(threads: int | None) -> int:
+    """``threads``, or :func:`synthesis_threads`; 1 on the pool's own threads (no nested parallelism)."""
+    if getattr(_LOCAL, "worker", False):
+        return 1
+    return synthesis_threads() if threads is None else max(1, int(threads))
+
+
+def in_blocks(fn: Callable[[int, int], object], n: int, block: int, threads: int | None = None) -> None:
+    """Call ``fn(start, stop)`` for the blocks [0, block), [block, 2 block), ... of ``range(n)``.
+
+    On up to ``threads`` threads (default :func:`synthesis_threads`), this one included, which take the
+    blocks in turn; in this thread alone with one thread, one block, or when called on a pool thread
+    (:func:`beside`). For work that numpy does without the GIL, block by block into disjoint parts of
+    one output: each block's arithmetic is the same whoever runs it, so the result does not depend on
+    the thread count. The first exception of a block is raised here, after every started block ended.
+    """
+    if n <= 0:
+        return
+    block = max(1, int(block))
+    starts = range(0, n, block)
+    threads = _threads(threads)
+    if threads == 1 or len(starts) == 1:
+        for s in starts:
+            fn(s, min(s + block, n))
+        return
+    queue = iter(starts)
+    lock = threading.Lock()
+
+    def drain() -> None:
+        while True:
+            with lock:
+                s = next(queue, None)
+            if s is None:
+                return
+            fn(s, min(s + block, n))
+
+    helpers = [_pool(threads).submit(drain) for _ in range(min(threads, len(starts)) - 1)]
+    error = None
+    try:
+        drain()
+    except BaseException as e:  # noqa: BLE001 - re-raised below, once the helpers are done
+        error = e
+        with lock:  # the helpers take no new block
+            for _ in queue:
+                pass
+    for f in helpers:
+        if f.cancel():  # a helper that had not started (its thread busy with other work) has nothing left
+            continue
+        e = f.exception()
+        error = error or e
+    if error is not None:
+        raise error
+
+
+def beside(fn: Callable[[], T], threads: int | None = None) -> Callable[[], T]:
+    """Start ``fn()`` on a pool thread when ``threads`` (default :func:`synthesis_threads`) is above 1, else
+    run it now; returns a function that waits for ``fn``'s result and returns it (or raises its exception).
+
+    For a computation that shares nothing with what this thread does meanwhile: its result is the
+    same either way. Blocks it hands to :func:`in_blocks` run on its own thread.
+    """
+    if _threads(threads) == 1:
+        value = fn()
+        return lambda: value
+    future = _pool(_threads(threads)).submit(fn)
+    return future.result
