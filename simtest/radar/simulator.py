@@ -13,7 +13,7 @@ from simtest.radar.presets import RadarPreset
 from simtest.radar.processing import integrate, range_doppler, to_db
 from simtest.radar.synthesis import synthesize_adc, thermal_noise
 from simtest.radar.threads import beside
-from simtest.truth.radar import CellTruth, PathTruth, cell_truth, path_truth
+from simtest.truth.radar import CellTruth, PathTruth, frame_truth
 
 
 @dataclass(frozen=True)
@@ -40,22 +40,25 @@ class RadarSimulator:
 
     def from_paths(self, paths: RadarPaths, t_s: float, T_world_radar: np.ndarray,
                    rng: np.random.Generator, n_objects: int, timings: dict | None = None) -> RadarFrame:
-        """The frame of traced ``paths``. The truth needs the paths only, so with more than one thread
-        (:func:`~simtest.radar.threads.synthesis_threads`) it is computed on a thread of its own while
-        this one synthesises and processes the cube; ``timings_s["truth"]`` is then its own run time,
-        which overlaps ``synthesis`` and ``fft``. The arrays are the same either way."""
+        """The frame of traced ``paths``. The truth needs the paths only and the thermal noise only the
+        generator, so with more than one thread (:func:`~simtest.radar.threads.synthesis_threads`) each is
+        computed on a pool thread while this one synthesises and processes the cube (the noise is drawn
+        before the hardware chain draws from ``rng``, as without threads); ``timings_s["truth"]`` is then
+        the truth's own run time, which overlaps ``synthesis`` and ``fft``. The arrays are the same either way."""
         timings = dict(timings or {})
 
         def truth():
             t = time.perf_counter()
-            out = cell_truth(paths, self.preset, n_objects), path_truth(paths, self.preset, T_world_radar)
+            out = frame_truth(paths, self.preset, n_objects, T_world_radar)
             return out, time.perf_counter() - t
 
         truth_result = beside(truth)
         t0 = time.perf_counter()
+        # the thermal noise is the stream's first draw and needs no path: drawn beside the NUFFT
+        noise = beside(lambda: thermal_noise(self.preset, rng)) if self.noise else None
         adc = synthesize_adc(paths, self.preset)
-        if self.noise:
-            adc += thermal_noise(self.preset, rng)
+        if noise is not None:
+            adc += noise()
         # coupling, LO phase noise, IF filters (which shape the front-end noise too), IQ, ADC
         adc = apply_hardware(adc, self.preset, rng)
         t1 = time.perf_counter()

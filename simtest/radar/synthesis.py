@@ -33,7 +33,7 @@ import numpy as np
 
 from simtest.radar.paths import RadarPaths
 from simtest.radar.presets import RadarPreset
-from simtest.radar.threads import THREADS_ENV, synthesis_threads  # noqa: F401 - re-exported
+from simtest.radar.threads import THREADS_ENV, in_blocks, synthesis_threads  # noqa: F401 - re-exported
 
 
 def element_gain(u_radar: np.ndarray, preset: RadarPreset, peak_gain_dbi: float) -> np.ndarray:
@@ -96,10 +96,25 @@ def _channel_factors(paths: RadarPaths, preset: RadarPreset):
     f_fast = preset.slope_hz_per_s * paths.tau_s[live] - f_d
     # TX slot m of each repetition starts m T_chirp late: a per-path, per-TX phase
     slot = -2 * np.pi * np.mod(np.outer(np.arange(preset.n_tx) * preset.chirp_period_s, f_d), 1.0)
-    e_tx = np.exp(1j * (slot - k * (preset.tx_positions_m @ paths.u_tx_radar[live].T)))   # [n_tx, P]
-    e_rx = np.exp(-1j * k * (preset.rx_positions_m @ paths.u_rx_radar[live].T))           # [n_rx, P]
+    e_tx = _exp_blocks(1j, slot - k * (preset.tx_positions_m @ paths.u_tx_radar[live].T))   # [n_tx, P]
+    e_rx = _exp_blocks(-1j * k, preset.rx_positions_m @ paths.u_rx_radar[live].T)           # [n_rx, P]
     g = migration_rate(paths, preset)[live]
     return amp[live], e_tx, e_rx, f_d, f_fast, g
+
+
+EXP_BLOCK = 1 << 14  # elements per block of _exp_blocks and _outer_channels
+
+
+def _exp_blocks(c: complex, x: np.ndarray) -> np.ndarray:
+    """``np.exp(c * x)`` for real ``x`` [n, P], in blocks over the threads (the same per element, so the same bits)."""
+    out = np.empty(x.shape, complex)
+    flat_x, flat = x.reshape(-1), out.reshape(-1)
+
+    def block(i: int, j: int) -> None:
+        np.exp(c * flat_x[i:j], out=flat[i:j])
+
+    in_blocks(block, flat_x.size, EXP_BLOCK)
+    return out
 
 
 def _channel_weights(paths: RadarPaths, preset: RadarPreset):
@@ -120,7 +135,11 @@ def _outer_channels(left: np.ndarray, e_rx: np.ndarray, dtype=np.complex128) -> 
     """[C, P] channel-major weights left[tx, p] e_rx[rx, p], channel c = tx n_rx + rx."""
     n_tx, P = left.shape
     out = np.empty((n_tx, len(e_rx), P), dtype)
-    np.multiply(left[:, None, :], e_rx[None, :, :], out=out)
+
+    def tx(i: int, j: int) -> None:
+        np.multiply(left[i:j, None, :], e_rx[None, :, :], out=out[i:j])
+
+    in_blocks(tx, n_tx, max(1, EXP_BLOCK // max(1, len(e_rx) * P)))
     return out.reshape(n_tx * len(e_rx), P)
 
 

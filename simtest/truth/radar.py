@@ -226,10 +226,26 @@ def cell_energy(paths: RadarPaths, preset: RadarPreset) -> np.ndarray:
     return out
 
 
-def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTruth:
+def _live(paths: RadarPaths, preset: RadarPreset) -> tuple[RadarPaths, np.ndarray]:
+    """The paths inside the IF band and their amplitudes A_p exp(j2pi fc tau_p) [P_live]."""
     amp = path_amplitudes(paths, preset)
     live = amp != 0
-    paths, amp = paths.select(live), amp[live]
+    return paths.select(live), amp[live]
+
+
+def frame_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int,
+                T_world_radar: np.ndarray) -> tuple[CellTruth, PathTruth]:
+    """:func:`cell_truth` and :func:`path_truth` of one frame, the in-band paths selected once for both."""
+    live = _live(paths, preset)
+    return _cell_truth(*live, preset), _path_truth(*live, preset, T_world_radar)
+
+
+def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTruth:
+    return _cell_truth(*_live(paths, preset), preset)
+
+
+def _cell_truth(paths: RadarPaths, amp: np.ndarray, preset: RadarPreset) -> CellTruth:
+    """:func:`cell_truth` of in-band ``paths`` with their amplitudes ``amp`` (:func:`_live`)."""
     e_p = preset.n_virtual * np.abs(amp) ** 2
     kr, kd = cell_kernels(paths, preset)
     weighted = e_p[:, None] * kd        # [P, D]
@@ -275,9 +291,11 @@ def cell_truth(paths: RadarPaths, preset: RadarPreset, n_objects: int) -> CellTr
 
 
 def path_truth(paths: RadarPaths, preset: RadarPreset, T_world_radar: np.ndarray) -> PathTruth:
-    amp = path_amplitudes(paths, preset)
-    live = amp != 0
-    paths, amp = paths.select(live), amp[live]
+    return _path_truth(*_live(paths, preset), preset, T_world_radar)
+
+
+def _path_truth(paths: RadarPaths, amp: np.ndarray, preset: RadarPreset, T_world_radar: np.ndarray) -> PathTruth:
+    """:func:`path_truth` of in-band ``paths`` with their amplitudes ``amp`` (:func:`_live`)."""
     rng_m = paths.range_m
     app_radar = paths.apparent_direction_radar() * rng_m[:, None]
     app_world = app_radar @ T_world_radar[:3, :3].T + T_world_radar[:3, 3]

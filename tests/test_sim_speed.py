@@ -1,0 +1,158 @@
+"""The simulator's fast paths against their obvious twins, bit for bit, at any thread count.
+
+Threads and blocks change when the work is done, never the arithmetic of one element: the range-Doppler
+cube, the truth's window kernels, a frame with its truth computed beside the synthesis, and the camera's
+mean over samples must equal the straightforward formulation exactly (the store digests rest on it).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from test_synthesis import random_paths
+
+from simtest.radar import processing, threads
+from simtest.radar.presets import load_preset
+from simtest.radar.processing import hann_power_kernel, hann_power_response, range_doppler, window
+from simtest.radar.simulator import RadarSimulator, frame_rng
+from simtest.truth.radar import cell_truth, path_truth
+
+
+def range_doppler_twin(adc: np.ndarray) -> np.ndarray:
+    """Window, FFT over fast time, window, K x IFFT over slow time, fftshift, transpose: one array at a time."""
+    C, K, S = adc.shape
+    x = adc * window(S).astype(np.float32)[None, None, :]
+    x = np.fft.fft(x, axis=2)
+    x = x * window(K).astype(np.float32)[None, :, None]
+    x = np.fft.ifft(x, axis=1) * K
+    x = np.fft.fftshift(x, axes=1)
+    return np.ascontiguousarray(x.transpose(0, 2, 1)).astype(np.complex64)
+
+
+def hann_power_kernel_twin(beta: np.ndarray, n: int) -> np.ndarray:
+    """The kernel's formula as whole-array expressions (no blocks, no buffers)."""
+    beta = np.asarray(beta, dtype=np.float64).reshape(-1)
+    r = np.arange(-1, n + 1)
+    cr, sr = np.cos(np.pi * r / n)[None, :], np.sin(np.pi * r / n)[None, :]
+    c, s = np.cos(np.pi / n), np.sin(np.pi / n)
+    frac = np.abs(beta - np.round(beta))
+    b = np.where(frac < 1e-7, beta + 1e-7, beta)
+    cb, sb = np.cos(np.pi * b / n)[:, None], np.sin(np.pi * b / n)[:, None]
+    inv = 1.0 / (sr * cb - cr * sb)
+    i0, ip, im = inv[:, 1:-1], inv[:, 2:], inv[:, :-2]
+    re = i0 - 0.5 * c * (ip + im)
+    imag = 0.5 * s * (ip - im)
+    return (np.sin(np.pi * b)[:, None] / n) ** 2 * (re * re + imag * imag)
+
+
+def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("shape", [(12, 64, 256), (5, 15, 32), (1, 8, 16)])
+@pytest.mark.parametrize("dtype", [np.complex64, np.complex128])
+def test_range_doppler_equals_its_twin_at_any_thread_count(shape, dtype, monkeypatch):
+    rng = np.random.default_rng(7)
+    adc = (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)).astype(dtype) * 1e-3
+    ref = range_doppler_twin(adc)
+    for n_threads in (1, 2, 3):
+        assert same_bits(range_doppler(adc, threads=n_threads), ref)
+    monkeypatch.setattr(processing, "RD_BLOCK_BYTES", 1)  # one channel a block
+    assert same_bits(range_doppler(adc, threads=2), ref)
+
+
+def test_range_doppler_puts_a_tone_in_its_cell():
+    K, S = 16, 64
+    k, s = np.arange(K)[:, None], np.arange(S)[None, :]
+    adc = np.exp(2j * np.pi * (-3 * k / K + 10 * s / S))[None].astype(np.complex64)   # range bin 10, velocity +3
+    p = np.abs(range_doppler(adc, threads=2)[0]) ** 2
+    assert np.unravel_index(p.argmax(), p.shape) == (10, K // 2 + 3)
+    assert p.max() == pytest.approx(1.0, rel=1e-5)   # unit-sum windows: a unit tone has unit peak power
+
+
+@pytest.mark.parametrize("n", [256, 64, 7])
+def test_hann_power_kernel_equals_its_twin_and_the_response(n, monkeypatch):
+    rng = np.random.default_rng(n)
+    beta = np.concatenate([rng.uniform(-3, n + 3, 3000), np.arange(-2, n + 2, dtype=float),
+                           np.arange(n) + 1e-9, np.arange(n) - 1e-8, np.arange(n) + 0.5])
+    ref = hann_power_kernel_twin(beta, n)
+    for n_threads in (1, 2, 3):
+        assert same_bits(hann_power_kernel(beta, n, threads=n_threads), ref)
+    monkeypatch.setattr(processing, "KERNEL_ROWS", 37)  # blocks that do not divide the tones
+    assert same_bits(hann_power_kernel(beta, n, threads=2), ref)
+    # and it is the window's power response (the physics, not only the old arithmetic)
+    exact = hann_power_response(np.arange(n)[None, :] - beta[:3000, None], n)
+    np.testing.assert_allclose(ref[:3000], exact, rtol=1e-9, atol=1e-15)
+
+
+def test_in_blocks_covers_each_index_once_and_raises_a_blocks_error():
+    seen = np.zeros(1000, int)
+    lock = threading.Lock()
+
+    def fn(i, j):
+        with lock:
+            seen[i:j] += 1
+
+    threads.in_blocks(fn, 1000, 33, threads=3)
+    assert (seen == 1).all()
+
+    def bad(i, j):
+        if i == 99:
+            raise ValueError("block 99")
+
+    with pytest.raises(ValueError, match="block 99"):
+        threads.in_blocks(bad, 200, 33, threads=2)
+
+
+def test_blocks_from_a_task_beside_finish_while_this_thread_uses_the_pool():
+    out = np.zeros(4000)
+
+    def task():
+        threads.in_blocks(lambda i, j: out.__setitem__(slice(i, j), np.arange(i, j)), 4000, 100, threads=2)
+        return out.sum()
+
+    wait = threads.beside(task, threads=2)
+    mine = np.zeros(4000)
+    threads.in_blocks(lambda i, j: mine.__setitem__(slice(i, j), 1.0), 4000, 100, threads=2)
+    assert wait() == np.arange(4000).sum() and mine.sum() == 4000
+
+    def fails():
+        raise RuntimeError("truth failed")
+
+    with pytest.raises(RuntimeError, match="truth failed"):
+        threads.beside(fails, threads=2)()
+
+
+@pytest.mark.parametrize("name", ["awr2243_cascade", "default"])
+def test_frame_is_the_same_with_its_truth_beside_or_inline(name, monkeypatch):
+    preset = load_preset(name)
+    paths = random_paths(np.random.default_rng(3), 400, preset)
+    T = np.eye(4)
+    T[:3, 3] = (1.0, -2.0, 0.5)
+    frames = []
+    for n_threads in ("1", "2"):
+        monkeypatch.setenv("SIMTEST_THREADS", n_threads)
+        frames.append(RadarSimulator(preset).from_paths(paths, 0.0, T, frame_rng(5, 1), n_objects=4))
+    a, b = frames
+    assert same_bits(a.rd_cube, b.rd_cube) and same_bits(a.rdm_db, b.rdm_db)
+    ref_cells, ref_paths = cell_truth(paths, preset, 4), path_truth(paths, preset, T)
+    for f in frames:
+        for k, v in vars(ref_cells).items():
+            assert same_bits(getattr(f.cells, k), v), k
+        for k, v in vars(ref_paths).items():
+            assert same_bits(getattr(f.paths, k), v), k
+    assert set(a.timings_s) == {"synthesis", "fft", "truth"}
+    # the truth is not empty: the frame's energy sits where its paths are
+    assert np.isfinite(a.cells.multipath_fraction).sum() > 0 and a.cells.energy_w.sum() > 0
+
+
+@pytest.mark.parametrize("spp", range(1, 10))
+def test_sample_mean_is_numpys_mean(spp):
+    from simtest.camera.renderer import sample_mean
+
+    rng = np.random.default_rng(spp)
+    # magnitudes spread over 24 decades, so that any other order of the sum would change bits
+    x = (rng.standard_normal((3, 20, 30, spp)) * 10.0 ** rng.integers(-12, 12, (3, 20, 30, spp))).astype(np.float32)
+    assert same_bits(sample_mean(x), x.mean(axis=-1, dtype=np.float64))
