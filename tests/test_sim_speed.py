@@ -156,3 +156,55 @@ def test_sample_mean_is_numpys_mean(spp):
     # magnitudes spread over 24 decades, so that any other order of the sum would change bits
     x = (rng.standard_normal((3, 20, 30, spp)) * 10.0 ** rng.integers(-12, 12, (3, 20, 30, spp))).astype(np.float32)
     assert same_bits(sample_mean(x), x.mean(axis=-1, dtype=np.float64))
+
+
+def hardware_twin(adc: np.ndarray, preset, rng: np.random.Generator) -> np.ndarray:
+    """The hardware chain stage after stage over the whole cube, each stage a new array."""
+    import scipy.fft
+
+    from simtest.radar import hardware as H
+
+    hw = preset.hardware
+    out = np.array(adc, copy=True)
+    cdt = out.dtype
+    C, K, S = adc.shape
+    if hw.mismatch is not None:
+        out = H.apply_mismatch(out, preset.n_tx, H.channel_gains(hw.mismatch, preset.n_tx, preset.n_rx),
+                               H.rx_coupling_matrix(hw.mismatch, preset.n_tx, preset.rx_positions_m))
+    if hw.coupling is not None:
+        out = out + H.coupling_signal(adc.shape, preset.n_tx, preset.sample_rate_hz, preset.slope_hz_per_s,
+                                      preset.fc_hz, hw.coupling, rng)
+    if hw.interference is not None:
+        out = out + H.common_mode_noise(adc.shape, preset.n_tx, preset.noise_power_w, hw.interference, rng)
+    if hw.phase_noise is not None or hw.if_filter is not None:
+        factor = np.ones((1, S))
+        if hw.phase_noise is not None:
+            factor = H.phase_noise_rotation(K, S, preset.sample_rate_hz, preset.slope_hz_per_s, hw.phase_noise, rng)
+        if hw.if_filter is not None:
+            factor = factor * H.if_response(H.beat_frequencies_hz(S, preset.sample_rate_hz), hw.if_filter)[None]
+        out = scipy.fft.ifft(scipy.fft.fft(out, axis=2) * factor.astype(cdt)[None], axis=2).astype(cdt)
+    if hw.iq is not None:
+        gain, rot = H.iq_image(hw.iq, S, preset.sample_rate_hz)
+        im = np.conj(out) if rot is None else np.conj(out) * rot.astype(cdt)[None, None, :]
+        out = out + im * cdt.type(gain)
+    if hw.adc is not None:
+        out = H.quantise(out, hw.adc)
+    return out
+
+
+@pytest.mark.parametrize("name", ["awr2243_cascade", "awr2243_cascade_uncal"])
+@pytest.mark.parametrize("dtype", [np.complex64, np.complex128])
+def test_hardware_chain_in_blocks_equals_stage_after_stage(name, dtype, monkeypatch):
+    from simtest.radar import hardware
+
+    preset = load_preset(name)
+    shape = (preset.n_virtual, 16, preset.samples_per_chirp)   # fewer chirps: the same chain, a smaller cube
+    rng = np.random.default_rng(11)
+    adc = ((rng.standard_normal(shape) + 1j * rng.standard_normal(shape)) * 3e-5).astype(dtype)
+    ref = hardware_twin(adc, preset, np.random.default_rng(2))
+    assert not np.array_equal(ref, adc)
+    for n_threads in ("1", "2", "3"):
+        monkeypatch.setenv("SIMTEST_THREADS", n_threads)
+        assert same_bits(hardware.apply_hardware(adc, preset, np.random.default_rng(2)), ref)
+    monkeypatch.setattr(hardware, "HARDWARE_BLOCK_BYTES", 1)   # a channel a block
+    assert same_bits(hardware.apply_hardware(adc, preset, np.random.default_rng(2)), ref)

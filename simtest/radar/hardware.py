@@ -288,6 +288,15 @@ def coupling_signal(shape: tuple[int, int, int], n_tx: int, sample_rate_hz: floa
     phase phi[tx, k] is Gaussian (rms jitter_rad), one draw per block of
     ``jitter_hold_chirps`` chirps of each TX, shared by that TX's RX channels.
     """
+    slow, fast = _coupling_factors(shape, n_tx, sample_rate_hz, slope_hz_per_s, fc_hz, c, rng)
+    out = np.empty(shape, np.complex64)
+    np.multiply(slow[:, :, None], fast[:, None, :], out=out)
+    return out
+
+
+def _coupling_factors(shape: tuple[int, int, int], n_tx: int, sample_rate_hz: float, slope_hz_per_s: float,
+                      fc_hz: float, c: Coupling, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`coupling_signal` as slow [C, K] x fast [C, S] complex64 factors (the same draw from ``rng``)."""
     C, K, S = shape
     t = np.arange(S) / sample_rate_hz
     # each TX-RX pair couples over its own path: a fixed phase per pair and tap, the same in
@@ -306,9 +315,7 @@ def coupling_signal(shape: tuple[int, int, int], n_tx: int, sample_rate_hz: floa
     else:
         phi = np.zeros((n_tx, K))
     slow = np.repeat(np.exp(1j * phi), n_rx, axis=0)          # [C, K]
-    out = np.empty(shape, np.complex64)
-    np.multiply(slow.astype(np.complex64)[:, :, None], fast.astype(np.complex64)[:, None, :], out=out)
-    return out
+    return slow.astype(np.complex64), fast.astype(np.complex64)
 
 
 def common_mode_noise(shape: tuple[int, int, int], n_tx: int, noise_power_w: float, i: Interference,
@@ -406,6 +413,11 @@ def apply_iq_imbalance(adc: np.ndarray, q: IQImbalance, sample_rate_hz: float | 
 
 def quantise(adc: np.ndarray, a: ADC) -> np.ndarray:
     """Clip I and Q to +-A_fs and round to the mid-rise grid of step Delta. [C, K, S] -> same."""
+    return _quantise_into(adc, np.empty_like(adc), a)
+
+
+def _quantise_into(adc: np.ndarray, out: np.ndarray, a: ADC) -> np.ndarray:
+    """:func:`quantise` of ``adc`` written into ``out`` (which may be ``adc``); returns ``out``."""
     fs, step = a.full_scale, a.step
     top = fs - step / 2                      # highest mid-rise level
 
@@ -416,7 +428,6 @@ def quantise(adc: np.ndarray, a: ADC) -> np.ndarray:
         out *= step
         np.clip(out, -top, top, out=out)
 
-    out = np.empty_like(adc)
     rail(adc.real, out.real)
     rail(adc.imag, out.imag)
     return out
@@ -464,58 +475,81 @@ class LinearStages:
         return g
 
 
+HARDWARE_BLOCK_BYTES = 1 << 20  # channels per block of the hardware chain's pass: one block stays in cache
+
+
 def hardware_stages(adc: np.ndarray, preset, rng: np.random.Generator) -> tuple[np.ndarray, LinearStages]:
-    """:func:`apply_hardware` and the :class:`LinearStages` it applied (same draws, same order)."""
+    """:func:`apply_hardware` and the :class:`LinearStages` it applied (same draws, same order).
+
+    Every random draw is made first, in the order of the stages (coupling jitter, interference, LO
+    phase noise); then the mismatch acts on the whole cube, and the stages after it run channel block by
+    channel block, in place, each block through all of them while it is in cache, the blocks shared
+    over :func:`~simtest.radar.threads.synthesis_threads` threads. Every element sees the same
+    operations in the same order as stage after stage over the whole cube (``tests/test_sim_speed.py``).
+    """
     hw: Hardware | None = getattr(preset, "hardware", None)
     if hw is None or hw.empty:
         return adc, LinearStages()
     import scipy.fft
 
-    from simtest.radar.threads import synthesis_threads
+    from simtest.radar.threads import in_blocks
 
     # one new cube, then every stage in place in its precision (complex64 for a frame): no complex128
-    # temporaries; the FFTs over fast time share out the C K chirps (the same bits for any thread count)
+    # temporaries; the FFTs over fast time are per chirp (the same bits for any blocking)
     out = np.array(adc, copy=True)
     cdt = out.dtype
+    C, K, S = adc.shape
+    n_rx = C // preset.n_tx
     gains = coupling = None
     if hw.mismatch is not None:
         gains = channel_gains(hw.mismatch, preset.n_tx, preset.n_rx)
         coupling = rx_coupling_matrix(hw.mismatch, preset.n_tx, preset.rx_positions_m)
         out = apply_mismatch(out, preset.n_tx, gains, coupling)
+    leak = None
     if hw.coupling is not None:
-        out += coupling_signal(adc.shape, preset.n_tx, preset.sample_rate_hz, preset.slope_hz_per_s,
-                               preset.fc_hz, hw.coupling, rng)
+        leak = _coupling_factors(adc.shape, preset.n_tx, preset.sample_rate_hz, preset.slope_hz_per_s,
+                                 preset.fc_hz, hw.coupling, rng)
+    common = None
     if hw.interference is not None:
-        C, K, S = adc.shape
-        n = _common_mode_draw(adc.shape, preset.n_tx, preset.noise_power_w, hw.interference, rng)
-        out.reshape(preset.n_tx, C // preset.n_tx, K, S)[...] += n[:, None]
-    factor = None
+        common = _common_mode_draw(adc.shape, preset.n_tx, preset.noise_power_w, hw.interference, rng)
+    factor = fast_factor = None
     if hw.phase_noise is not None or hw.if_filter is not None:
         # both are per-bin factors over fast time: one FFT pair for the two (the same as
         # apply_phase_noise then apply_if_filter, tests/test_hardware.py)
-        S = adc.shape[2]
         factor = np.ones((1, S))
         if hw.phase_noise is not None:
-            factor = phase_noise_rotation(adc.shape[1], S, preset.sample_rate_hz, preset.slope_hz_per_s,
-                                          hw.phase_noise, rng)
+            factor = phase_noise_rotation(K, S, preset.sample_rate_hz, preset.slope_hz_per_s, hw.phase_noise, rng)
         if hw.if_filter is not None:
             factor = factor * if_response(beat_frequencies_hz(S, preset.sample_rate_hz), hw.if_filter)[None]
-        workers = synthesis_threads()
-        spec = scipy.fft.fft(out, axis=2, overwrite_x=True, workers=workers)
-        spec *= factor.astype(cdt)[None]
-        out = scipy.fft.ifft(spec, axis=2, overwrite_x=True, workers=workers).astype(cdt, copy=False)
-        factor = np.broadcast_to(factor, (adc.shape[1], S))
-    gain = rot = None
+        fast_factor = np.broadcast_to(factor, (K, S))
+        factor = factor.astype(cdt)[None]
+    gain = rot = image = None
     if hw.iq is not None:
-        gain, rot = iq_image(hw.iq, adc.shape[2], preset.sample_rate_hz)
-        im = np.conj(out)
-        if rot is not None:
-            im *= rot.astype(cdt)[None, None, :]
-        im *= cdt.type(gain)
-        out += im
-    if hw.adc is not None:
-        out = quantise(out, hw.adc)
-    return out, LinearStages(fast_factor=factor, image_gain=gain, image_rot=rot, channel_gains=gains,
+        gain, rot = iq_image(hw.iq, S, preset.sample_rate_hz)
+        image = (None if rot is None else rot.astype(cdt)[None, None, :], cdt.type(gain))
+    tx_of = np.arange(C) // n_rx
+
+    def channels(c0: int, c1: int) -> None:
+        x = out[c0:c1]
+        if leak is not None:
+            x += np.multiply(leak[0][c0:c1, :, None], leak[1][c0:c1, None, :])
+        if common is not None:
+            x += common[tx_of[c0:c1]]
+        if factor is not None:
+            spec = scipy.fft.fft(x, axis=2, workers=1)
+            spec *= factor
+            x[...] = scipy.fft.ifft(spec, axis=2, overwrite_x=True, workers=1)
+        if image is not None:
+            im = np.conj(x)
+            if image[0] is not None:
+                im *= image[0]
+            im *= image[1]
+            x += im
+        if hw.adc is not None:
+            _quantise_into(x, x, hw.adc)
+
+    in_blocks(channels, C, max(1, HARDWARE_BLOCK_BYTES // (K * S * cdt.itemsize)))
+    return out, LinearStages(fast_factor=fast_factor, image_gain=gain, image_rot=rot, channel_gains=gains,
                              rx_coupling=coupling, n_tx=preset.n_tx)
 
 
