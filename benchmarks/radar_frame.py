@@ -12,6 +12,9 @@ threads; default: the cores this process may use, :func:`simtest.radar.synthesis
 
 ``synthesis`` is the ADC cube up to the hardware's output: the paths' NUFFT (``nufft``), the
 thermal noise (``noise``) and the hardware chain (``hardware``), each timed around its call.
+With more than one thread the truth and the thermal noise run beside the NUFFT on threads of their
+own (:meth:`simtest.radar.simulator.RadarSimulator.from_paths`): ``truth`` and ``noise`` are then their
+own run times, which overlap ``synthesis`` and ``fft``, and ``total`` is less than the stages' sum.
 The first frame (Dr.Jit kernel compilation) is reported apart and left out of the medians.
 Last line: ``nufft_s=N synthesis_s=S synthesis_over_paths=R total_s=T`` (goals on this 2-core CPU,
 ``street_canyon``: with ``--preset awr2243_cascade`` N <= 0.3, S <= 0.45, T <= 1.2; ``default`` T <= 0.75).

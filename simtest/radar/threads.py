@@ -57,9 +57,7 @@ def _pool(workers: int) -> ThreadPoolExecutor:
 
 
 def _threads(threads: int | None) -> int:
-    """``threads``, or :func:`synthesis_threads`; 1 on the pool's own threads (no nested parallelism)."""
-    if getattr(_LOCAL, "worker", False):
-        return 1
+    """``threads``, or :func:`synthesis_threads`."""
     return synthesis_threads() if threads is None else max(1, int(threads))
 
 
@@ -67,10 +65,12 @@ def in_blocks(fn: Callable[[int, int], object], n: int, block: int, threads: int
     """Call ``fn(start, stop)`` for the blocks [0, block), [block, 2 block), ... of ``range(n)``.
 
     On up to ``threads`` threads (default :func:`synthesis_threads`), this one included, which take the
-    blocks in turn; in this thread alone with one thread, one block, or when called on a pool thread
-    (:func:`beside`). For work that numpy does without the GIL, block by block into disjoint parts of
-    one output: each block's arithmetic is the same whoever runs it, so the result does not depend on
-    the thread count. The first exception of a block is raised here, after every started block ended.
+    blocks in turn; in this thread alone with one thread or one block. For work that numpy does without
+    the GIL, block by block into disjoint parts of one output: each block's arithmetic is the same
+    whoever runs it, so the result does not depend on the thread count. Pool threads busy with other
+    work (a :func:`beside` task, or another caller's blocks) are not waited for: this thread takes the
+    blocks they do not start, so a call from a pool thread cannot deadlock. The first exception of a
+    block is raised here, after every started block ended.
     """
     if n <= 0:
         return
@@ -115,9 +115,10 @@ def beside(fn: Callable[[], T], threads: int | None = None) -> Callable[[], T]:
     run it now; returns a function that waits for ``fn``'s result and returns it (or raises its exception).
 
     For a computation that shares nothing with what this thread does meanwhile: its result is the
-    same either way. Blocks it hands to :func:`in_blocks` run on its own thread.
+    same either way. Called on a pool thread it runs ``fn`` there and then (a pool thread that waited
+    for another could wait for ever).
     """
-    if _threads(threads) == 1:
+    if _threads(threads) == 1 or getattr(_LOCAL, "worker", False):
         value = fn()
         return lambda: value
     future = _pool(_threads(threads)).submit(fn)
