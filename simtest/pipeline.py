@@ -20,6 +20,49 @@ from simtest.scenario import Scenario
 _IMU_STREAM = 1_000_003  # seed tag of the IMU noise generator
 
 
+class WriteBehind:
+    """A stream's frame writes on a thread of their own, one at a time, while the next frame is made.
+
+    ``put(fn, *args)`` waits for the write before it (raising its error), then starts ``fn(*args)``;
+    leaving the block waits for the last one. With one thread (:func:`~simtest.radar.threads.synthesis_threads`;
+    1 in a campaign's Ray task) every write runs at once, in this thread. A frame's record is the last
+    step of its write, so an interrupted run loses at most the frame being made and the one being
+    written, and ``resume`` makes both again. The writes are the same calls in the same order.
+    """
+
+    def __init__(self) -> None:
+        self._pool = None
+        self._pending = None
+
+    def __enter__(self) -> WriteBehind:
+        from concurrent.futures import ThreadPoolExecutor
+
+        from simtest.radar.threads import synthesis_threads
+
+        if synthesis_threads() > 1:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="simtest-store")
+        return self
+
+    def put(self, fn, *args) -> None:
+        self._wait()
+        if self._pool is None:
+            fn(*args)
+        else:
+            self._pending = self._pool.submit(fn, *args)
+
+    def _wait(self) -> None:
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            pending.result()
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self._wait()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+
+
 def check_finite_frame(frame, index: int, where: str) -> None:
     """Raise :class:`SimtestError` if the RD cube or RDM of radar ``frame`` holds a NaN or inf.
 
@@ -168,10 +211,11 @@ def generate(scenario: Scenario, out: str | Path, n_frames: int | None = None, r
 
         radio = RadioScene(scenario, world)
         sim = RadarSimulator(scenario.radar.preset)
-        for i in tqdm(todo, desc=f"radar  {scenario.name}", unit="frame", disable=not progress):
-            frame = sim(radio, float(t_radar[i]), frame_rng(scenario.seed, i))
-            check_finite_frame(frame, i, str(scenario.source))
-            writer.write_radar_frame(i, frame)
+        with WriteBehind() as behind:
+            for i in tqdm(todo, desc=f"radar  {scenario.name}", unit="frame", disable=not progress):
+                frame = sim(radio, float(t_radar[i]), frame_rng(scenario.seed, i))
+                check_finite_frame(frame, i, str(scenario.source))
+                behind.put(writer.write_radar_frame, i, frame)
     if len(t_lidar):
         _lidar_pass(scenario, world, writer, t_lidar, progress)
     writer.close()
@@ -244,13 +288,14 @@ def _camera_pass(scenario: Scenario, world, out: str | Path, progress: bool) -> 
     if not todo:
         return
     cam = WorldCamera(world, c, seed=scenario.seed)
-    for i in tqdm(todo, desc=f"camera {scenario.name}", unit="frame", disable=not progress):
-        t = float(t_cam[i])
-        T = world.T_world_camera(t)
-        frame = cam.render(t, frame_index=i)
-        writer.write_frame("camera", i, {"camera/time_s": np.float64(t), "camera/T_world_camera": T,
-                                         "camera/rgb": frame.rgb, "camera/depth_m": frame.depth_m,
-                                         "camera/instance_id": frame.instance_id}, extra={"time_s": t})
+    with WriteBehind() as behind:
+        for i in tqdm(todo, desc=f"camera {scenario.name}", unit="frame", disable=not progress):
+            t = float(t_cam[i])
+            T = world.T_world_camera(t)
+            frame = cam.render(t, frame_index=i)
+            behind.put(writer.write_frame, "camera", i, {
+                "camera/time_s": np.float64(t), "camera/T_world_camera": T, "camera/rgb": frame.rgb,
+                "camera/depth_m": frame.depth_m, "camera/instance_id": frame.instance_id}, None, {"time_s": t})
 
 
 def simulate_radar(scenario: Scenario, out: str | Path, n_frames: int | None = None, resume: bool = False,

@@ -208,3 +208,53 @@ def test_hardware_chain_in_blocks_equals_stage_after_stage(name, dtype, monkeypa
         assert same_bits(hardware.apply_hardware(adc, preset, np.random.default_rng(2)), ref)
     monkeypatch.setattr(hardware, "HARDWARE_BLOCK_BYTES", 1)   # a channel a block
     assert same_bits(hardware.apply_hardware(adc, preset, np.random.default_rng(2)), ref)
+
+
+def test_write_behind_keeps_order_and_raises_a_writes_error(monkeypatch):
+    from simtest.pipeline import WriteBehind
+
+    for n_threads in ("1", "2"):
+        monkeypatch.setenv("SIMTEST_THREADS", n_threads)
+        done = []
+        with WriteBehind() as behind:
+            for i in range(5):
+                behind.put(done.append, i)
+        assert done == list(range(5))
+
+        def fails(i):
+            raise OSError(f"disk full at {i}")
+
+        with pytest.raises(OSError, match="disk full at 0"), WriteBehind() as behind:
+            behind.put(fails, 0)
+            behind.put(done.append, 99)   # the error of the write before is raised here, or on leaving
+        assert 99 not in done
+
+
+def test_store_records_are_the_same_at_any_thread_count(tmp_path, monkeypatch):
+    import hashlib
+    import json
+
+    import zarr
+
+    from simtest.store import SequenceWriter
+
+    preset = load_preset("default")
+    frame = RadarSimulator(preset).from_paths(random_paths(np.random.default_rng(1), 50, preset), 0.0, np.eye(4),
+                                              frame_rng(0, 0), n_objects=4)
+    records = []
+    for n_threads in ("1", "2"):
+        monkeypatch.setenv("SIMTEST_THREADS", n_threads)
+        root = tmp_path / f"s{n_threads}"
+        w = SequenceWriter(root, {"scene_sha256": "0" * 64, "seed": 0, "n_frames": 2}, preset)
+        w.declare_radar(2)
+        for i in range(2):
+            w.write_radar_frame(i, frame)
+        w.close()
+        rec = [json.loads((root / "frames" / "radar" / f"{i:06d}.json").read_text()) for i in range(2)]
+        for r in rec:
+            r.pop("timings_s")
+        records.append(rec)
+        assert same_bits(zarr.open_group(root / "data.zarr", mode="r")["radar/rd_cube"][1], frame.rd_cube)
+        # the record's digest is the SHA-256 of the array's bytes
+        assert rec[1]["digests"]["radar/rd_cube"] == hashlib.sha256(frame.rd_cube.tobytes()).hexdigest()
+    assert records[0] == records[1]

@@ -171,6 +171,7 @@ class SequenceWriter:
         except Exception as exc:  # any failure to parse the group metadata is damage
             raise StoreError(f"{self.root / 'data.zarr'}: cannot open ({_one_line(exc)}); use a new output "
                              "directory") from None
+        self._frame_arrays: dict[str, object] = {}  # per-frame arrays opened by write_frame
         self._write_manifest()
 
     # -- declarations ------------------------------------------------------------------
@@ -224,6 +225,12 @@ class SequenceWriter:
     def stream_done(self, stream: str) -> bool:
         return (self.root / "frames" / f"{stream}.json").exists()
 
+    def _frame_array(self, path: str):
+        """The per-frame array ``path``, opened once per writer (its metadata is read from the store once)."""
+        if path not in self._frame_arrays:
+            self._frame_arrays[path] = self.group[path]
+        return self._frame_arrays[path]
+
     def _write_whole(self, path: str, value) -> None:
         group_path, name = path.rsplit("/", 1)
         sub = self.group.require_group(group_path)
@@ -237,13 +244,21 @@ class SequenceWriter:
 
     def write_frame(self, stream: str, index: int, arrays: dict[str, np.ndarray],
                     ragged: dict[str, np.ndarray] | None = None, extra: dict | None = None) -> None:
-        """Write element ``index`` of each array path in ``arrays``, ragged arrays whole, record last."""
+        """Write element ``index`` of each array path in ``arrays``, ragged arrays whole, record last.
+
+        The digests are hashed on a thread of their own while the arrays are encoded and written
+        (:func:`~simtest.radar.threads.beside`; in this thread with one thread): the same bytes, the same record.
+        """
+        from simtest.radar.threads import beside
+
+        paths, rpaths = sorted(arrays), sorted(ragged or {})
+        values = {**arrays, **(ragged or {})}
+        digests = beside(lambda: _digests(paths + rpaths, values))
         for path, value in arrays.items():
-            self.group[path][index] = value
+            self._frame_array(path)[index] = value
         for path, value in (ragged or {}).items():
             self._write_whole(path, value)
-        paths, rpaths = sorted(arrays), sorted(ragged or {})
-        digest, each = _digests(paths + rpaths, {**arrays, **(ragged or {})})
+        digest, each = digests()
         record = {"stream": stream, "index": index, "arrays": paths, "ragged": rpaths, "digest": digest,
                   "digests": each, **(extra or {})}
         (self.root / "frames" / stream).mkdir(exist_ok=True)
