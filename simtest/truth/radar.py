@@ -258,9 +258,9 @@ def _cell_truth(paths: RadarPaths, amp: np.ndarray, preset: RadarPreset) -> Cell
     n_obj = len(present)
     mp = paths.is_multipath
     two = np.stack([~mp, mp], axis=1).astype(np.float64)
-    touch = np.zeros((len(paths), n_obj), bool)
-    for k, oid in enumerate(present):
-        touch[:, k] = (paths.objects == oid).any(axis=1)
+    touch = np.zeros((len(paths), n_obj), bool)   # touch[p, k]: path p touches object present[k]
+    rows, cols = np.nonzero(paths.objects >= 0)
+    touch[rows, np.searchsorted(present, paths.objects[rows, cols])] = True
     R, D = preset.samples_per_chirp, preset.chirps_per_tx
     # explicit shapes: a frame with no path (noise only) is a valid frame with zero energy
     e = np.empty((R, 2 + n_obj, D))
