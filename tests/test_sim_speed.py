@@ -258,3 +258,19 @@ def test_store_records_are_the_same_at_any_thread_count(tmp_path, monkeypatch):
         # the record's digest is the SHA-256 of the array's bytes
         assert rec[1]["digests"]["radar/rd_cube"] == hashlib.sha256(frame.rd_cube.tobytes()).hexdigest()
     assert records[0] == records[1]
+
+
+def test_srgb_encoding_in_blocks_is_the_whole_image_encoding(monkeypatch):
+    from simtest.camera import renderer
+
+    rng = np.random.default_rng(4)
+    img = rng.uniform(-0.2, 1.3, (61, 47, 3))
+    img[0, :4, 0] = (0.0031308, 0.0031309, 1.0, 0.0)
+    ref = renderer._srgb_u8(img)
+    assert ref[0, 3, 0] == 0 and ref[0, 2, 0] == 255 and ref.max() == 255 and ref.min() == 0
+    for n_threads in ("1", "2", "3"):
+        monkeypatch.setenv("SIMTEST_THREADS", n_threads)
+        assert same_bits(renderer._linear_to_srgb_u8(img), ref)
+        assert same_bits(renderer._linear_to_srgb_u8(img.transpose(1, 0, 2)), renderer._srgb_u8(img.transpose(1, 0, 2)))
+    monkeypatch.setattr(renderer, "SRGB_BLOCK", 1)
+    assert same_bits(renderer._linear_to_srgb_u8(img), ref)

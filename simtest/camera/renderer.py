@@ -180,10 +180,29 @@ def _srgb_to_linear(img_u8: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
-def _linear_to_srgb_u8(img: np.ndarray) -> np.ndarray:
+SRGB_BLOCK = 1 << 16  # values per block of the sRGB encoding (rows of the image, shared over the threads)
+
+
+def _srgb_u8(img: np.ndarray) -> np.ndarray:
     c = np.clip(np.asarray(img, dtype=np.float64), 0.0, 1.0)
     c = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
     return np.round(c * 255.0).astype(np.uint8)
+
+
+def _linear_to_srgb_u8(img: np.ndarray) -> np.ndarray:
+    """Linear radiance [H, W, 3] -> sRGB uint8, clipped to [0, 1]; in blocks of rows over
+    :func:`~simtest.radar.threads.synthesis_threads` threads (elementwise: the same bytes at any count)."""
+    from simtest.radar.threads import in_blocks
+
+    img = np.asarray(img)
+    out = np.empty(img.shape, np.uint8)
+    row = max(1, img[:1].size)
+
+    def rows(i: int, j: int) -> None:
+        out[i:j] = _srgb_u8(img[i:j])
+
+    in_blocks(rows, len(img), max(1, SRGB_BLOCK // row))
+    return out
 
 
 class VisualScene:
