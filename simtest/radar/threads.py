@@ -1,7 +1,11 @@
-"""Threads of the radar's batched transforms (the synthesis NUFFTs, the hardware chain's FFTs, the
-range-Doppler FFTs and the truth's window kernels).
+"""Threads of the simulator's array work: the synthesis NUFFTs and exponentials, the hardware chain,
+the range-Doppler FFTs, the truth's window kernels, the truth and thermal noise computed beside the
+synthesis, a store's digests and the camera's sRGB encoding.
 
-Below every other radar module, so each may ask for it without an import circle.
+One setting, :func:`synthesis_threads`, and one pool per process. Every use splits work whose
+elements do not depend on each other (disjoint blocks of one output, or whole computations that share
+nothing), so no array depends on the thread count; with one thread (a campaign's Ray task) nothing
+runs on another thread. Below every other radar module, so each may ask for it without an import circle.
 """
 
 from __future__ import annotations
