@@ -158,15 +158,51 @@ def mesh_uv(mesh: trimesh.Trimesh, tile_m: float) -> tuple[np.ndarray, np.ndarra
     return p.reshape(-1, 3), np.arange(3 * len(faces)).reshape(-1, 3), uv
 
 
+def sample_mean(x: np.ndarray) -> np.ndarray:
+    """Mean over the last axis (the samples of a pixel) in float64: ``x.mean(axis=-1, dtype=np.float64)``, bit for bit.
+
+    numpy sums fewer than 8 values one after the other (its pairwise sum starts at 8), so for
+    those the sum is built the same way from strided slices, without its casting reduction
+    (2-4x faster for 4 spp at 640x480); 8 or more go to numpy.
+    """
+    n = x.shape[-1]
+    if n >= 8:
+        return x.mean(axis=-1, dtype=np.float64)
+    out = x[..., 0].astype(np.float64)
+    for i in range(1, n):
+        out += x[..., i]
+    out /= n
+    return out
+
+
 def _srgb_to_linear(img_u8: np.ndarray) -> np.ndarray:
     c = img_u8.astype(np.float32) / 255.0
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
-def _linear_to_srgb_u8(img: np.ndarray) -> np.ndarray:
+SRGB_BLOCK = 1 << 16  # values per block of the sRGB encoding (rows of the image, shared over the threads)
+
+
+def _srgb_u8(img: np.ndarray) -> np.ndarray:
     c = np.clip(np.asarray(img, dtype=np.float64), 0.0, 1.0)
     c = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
     return np.round(c * 255.0).astype(np.uint8)
+
+
+def _linear_to_srgb_u8(img: np.ndarray) -> np.ndarray:
+    """Linear radiance [H, W, 3] -> sRGB uint8, clipped to [0, 1]; in blocks of rows over
+    :func:`~simtest.radar.threads.synthesis_threads` threads (elementwise: the same bytes at any count)."""
+    from simtest.radar.threads import in_blocks
+
+    img = np.asarray(img)
+    out = np.empty(img.shape, np.uint8)
+    row = max(1, img[:1].size)
+
+    def rows(i: int, j: int) -> None:
+        out[i:j] = _srgb_u8(img[i:j])
+
+    in_blocks(rows, len(img), max(1, SRGB_BLOCK // row))
+    return out
 
 
 class VisualScene:
@@ -394,7 +430,7 @@ class CameraRenderer:
         rad = dr.select(valid, albedo * shade, mi.Color3f(*(float(c) for c in lt.sky_rgb)))
         # Dr.Jit gives [3, H * W * spp]; the mean over samples runs in numpy, in a fixed order.
         rad = np.asarray(rad, dtype=np.float32).reshape(3, k.height, k.width, spp)
-        return _linear_to_srgb_u8(rad.mean(axis=3, dtype=np.float64).transpose(1, 2, 0))
+        return _linear_to_srgb_u8(sample_mean(rad).transpose(1, 2, 0))
 
     def _frame_seed(self, frame_index: int) -> int:
         return int(np.random.SeedSequence([self.seed, int(frame_index)]).generate_state(1, dtype=np.uint64)[0])
