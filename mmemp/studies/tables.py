@@ -196,6 +196,16 @@ def real_rows(load: Load) -> list[Row]:
                     f"({cb['range_profile_bins_within_2db']} without), floor interquartile range "
                     f"{ca['floor_iqr_diff_db']:+.2f} dB off ({cb['floor_iqr_diff_db']:+.2f} dB without)",
                     _link("real")))
+    o = load("reports/real/openradar/compare/compare_real.json")
+    if o:
+        rs, rr, c = o["receiver"]["simulated"], o["receiver"]["real"], o["comparison"]
+        out.append(("Does the single-chip preset look like a real TI capture (OpenRadar xWR1642)?",
+                    f"{o['real']['frames']} raw frame against a room of our own, plain {o['simulated_preset']} "
+                    f"preset: noise spread {rr['noise_iqr_db']:.2f} dB real, {rs['noise_iqr_db']:.2f} dB simulated "
+                    f"({rs['noise_iqr_thermal_db']:.2f} dB thermal); range profile within ±2 dB in "
+                    f"{c['range_profile_bins_within_2db']} of {o['real']['range_bins']} bins; the real receiver's "
+                    f"IF roll-off {rr['if_rolloff_db']:+.1f} dB and TX-RX leakage {max(rr['coupling_db']):.0f} dB "
+                    "over the floor are not in the preset", _link("real/openradar")))
     if e:
         fr = e["frames"]
         halves = e.get("threshold_baseline", {}).get("halves", [])
