@@ -41,10 +41,14 @@ commit (`PYTHONPATH=OLD_TREE python benchmarks/NAME.py ... --label before`), int
 after it on the same machine, so that the load hits both alike; the ratio is after / before.
 The machine is shared: the load average says how busy it was, and figures move with it.
 
-Threads: the synthesis NUFFT and the hardware chain's fast-time FFTs use `SIMTEST_THREADS` threads
-(default `OMP_NUM_THREADS`, else the cores the process may use; `simtest.radar.synthesis.synthesis_threads`).
-Their results do not depend on it (FINUFFT spreads each transform of a batch on one thread; pocketfft
-splits the independent transforms), so a single frame's latency can use both cores while a campaign's
+Threads: one setting, `SIMTEST_THREADS` (default `OMP_NUM_THREADS`, else the cores the process may use;
+`simtest.radar.threads`), sizes every pool of a frame: the synthesis NUFFT and its per-path exponentials,
+the thermal noise drawn beside the NUFFT, the truth computed beside the synthesis, the hardware chain's
+stages and fast-time FFTs (in channel blocks), the range-Doppler FFTs and the Hann power kernel, the
+store's digests hashed beside its writes and the frame written while the next is made, and the camera's
+sRGB encoding. No result depends on it (every block is computed as at one thread; FINUFFT spreads each
+transform of a batch on one thread; pocketfft splits the independent transforms; tests/test_sim_speed.py
+compares each at 1-3 threads), so a single frame's latency can use both cores while a campaign's
 Ray workers, which already fill the cores with one task each, run one thread each: Ray sets
 `OMP_NUM_THREADS` to a task's CPUs (1). The method benchmarks run at one thread (torch, BLAS, OpenMP).
 """
