@@ -314,7 +314,9 @@ def test_shipped_model_runs(store):
 
     ckpt = load_generator(DEFAULT_MODEL)
     assert DEFAULT_MODEL.stat().st_size < 4e6
-    assert ckpt.meta["command"].startswith("mmemp train generator")
+    # made by the generator study's recipe (mmemp/models/weights/README.md), its validation choice: moving weight 1
+    assert ckpt.meta["command"] == "mmemp study reports/generator/study.toml"
+    assert ckpt.meta["config"]["moving_weight"] == 1.0 and ckpt.meta["validation"]["f1"] > 0.85
     assert 0 < ckpt.threshold < 1 and ckpt.meta["labels"] == "truth"
     r = open_sequence(store)
     enh = Enhancer(None, r.preset)
