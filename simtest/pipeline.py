@@ -139,6 +139,8 @@ def _manifest(scenario: Scenario, world, streams: dict) -> dict:
          "solver": scenario.solver.__dict__, "streams": streams,
          "T_ego_radar": world.T_ego_radar.tolist(), "T_ego_camera": world.T_ego_camera.tolist(),
          "T_ego_imu": world.T_ego_imu.tolist()}
+    if not scenario.store.default:  # only an opt-in [store] table adds the entry: a default store is as before
+        m["store"] = {"rd_cube": str(scenario.store.rd_cube), "cube_keep_db": scenario.store.cube_keep_db}
     if scenario.camera is not None:
         from simtest.camera.intrinsics import CameraIntrinsics
 

@@ -1,6 +1,7 @@
 """Scenario files (TOML) -> frozen, validated configuration objects."""
 
 from simtest.scenario.loader import (
+    CubeMode,
     FramesConfig,
     ObjectConfig,
     RadarMount,
@@ -8,10 +9,11 @@ from simtest.scenario.loader import (
     ScenarioWarning,
     Shape,
     SolverConfig,
+    StoreConfig,
     load_scene,
 )
 from simtest.scenario.rig import ActorConfig, CameraConfig, ImuConfig, MotionConfig, MotionKind, TrafficConfig
 
-__all__ = ["ActorConfig", "CameraConfig", "ImuConfig", "MotionConfig", "MotionKind", "TrafficConfig",
+__all__ = ["ActorConfig", "CameraConfig", "CubeMode", "ImuConfig", "MotionConfig", "MotionKind", "TrafficConfig",
            "FramesConfig", "ObjectConfig", "RadarMount", "Scenario", "ScenarioWarning", "Shape",
-           "SolverConfig", "load_scene"]
+           "SolverConfig", "StoreConfig", "load_scene"]

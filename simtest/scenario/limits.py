@@ -36,6 +36,7 @@ MAX_IMU_RATE_HZ = 10_000.0
 MAX_IMU_SAMPLES = 10_000_000    # IMU samples of one scene (rate x duration)
 MAX_TRAFFIC_VEHICLES = 200
 MAX_LANES = 20
+MAX_CUBE_KEEP_DB = 60.0        # [store] cube_keep_db: above, a frame keeps (almost) no cell of its cube
 
 RESERVED_NAME_RE = re.compile(r"radar_(tx|rx)|obj\d+|vehicle_\d+")
 """Names the simulator gives its own devices and meshes (``simtest/world/radio_scene.py``:

@@ -158,6 +158,26 @@ class SolverConfig:
     micro_doppler: bool = True        # Doppler from the interaction points' motion: rotation, wheels, limbs
 
 
+class CubeMode(enum.StrEnum):
+    """How a store keeps the RD cube: ``full`` the dense ``radar/rd_cube``, ``cells`` only the cells whose RDM
+    is above the frame's median by ``cube_keep_db`` (``radar/cube_cells``, docs/store.md)."""
+
+    FULL = "full"
+    CELLS = "cells"
+
+
+@dataclass(frozen=True)
+class StoreConfig:
+    """The scene's ``[store]`` table: what a store keeps beyond the default arrays (every key opt-in)."""
+
+    rd_cube: CubeMode = CubeMode.FULL
+    cube_keep_db: float = 3.0       # cells kept: RDM > the frame's median + this [dB] (rd_cube = "cells")
+
+    @property
+    def default(self) -> bool:
+        return self == StoreConfig()
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -175,6 +195,7 @@ class Scenario:
     lidar: LidarConfig | None = None
     actors: tuple[ActorConfig, ...] = ()
     traffic: TrafficConfig | None = None
+    store: StoreConfig = StoreConfig()
 
     def object_names(self) -> list[str]:
         return [o.name for o in self.objects]
@@ -383,6 +404,12 @@ def _read_scene(path: Path, raw: dict, data: bytes, problems: Problems) -> Scena
                                                             choices=tuple(m.value for m in DiffuseModel))),
                           intra_frame_motion=so.bool("intra_frame_motion", False),
                           micro_doppler=so.bool("micro_doppler", True))
+    if top.has("store"):
+        st = top.table("store")
+        rig_kw["store"] = StoreConfig(
+            rd_cube=CubeMode(st.str("rd_cube", "full", choices=tuple(m.value for m in CubeMode))),
+            cube_keep_db=st.float("cube_keep_db", 3.0, min=0.0, max=L.MAX_CUBE_KEEP_DB, unit="dB"))
+        tables_done.append(st)
     if not objects and not rig_kw["actors"] and "traffic" not in rig_kw and not problems.items:
         top.fail("the scene has no [[objects]], [[actors]] or [traffic]")
     meshes = ([o.name for o in objects if o.shape is not Shape.POINT]

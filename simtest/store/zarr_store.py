@@ -6,6 +6,8 @@
     frames/<stream>.json            record of a stream written in one piece (imu, truth)
     data.zarr/                      Zarr v3 group, one chunk per frame along the first axis
       radar/time_s [F], T_world_radar [F,4,4], rd_cube [F,C,R,D] complex64, rdm_db [F,R,D] (dBW)
+      radar/cube_cells/f000012/index [N] int32, values [N,C] complex64   instead of rd_cube where the scene's
+                  [store] rd_cube = "cells": the cells of frame 12 whose RDM is above its median + cube_keep_db
       truth/cells/energy_real_w, energy_multipath_w, multipath_fraction [F,R,D] float32,
                   dominant_object [F,R,D] int16
       truth/paths/f000012/<field>   per-frame ragged path truth (P varies)
@@ -69,9 +71,34 @@ __all__ = ["FORMAT", "FORMAT_VERSION", "SequenceReader", "SequenceWriter", "open
 
 _CELL_FIELDS = ("energy_real_w", "energy_multipath_w", "multipath_fraction", "dominant_object")
 _RECORD_NAME = re.compile(r"^(\d{6})\.json$")
-_RAGGED = re.compile(r"^(truth/paths|lidar/points|truth/lidar_points)/f(\d{6})/[^/]+$")
+_RAGGED = re.compile(r"^(truth/paths|lidar/points|truth/lidar_points|radar/cube_cells)/f(\d{6})/[^/]+$")
 #: groups of ragged per-frame arrays (one subgroup fNNNNNN per frame) and the stream whose records cover them
-_RAGGED_GROUPS = {"truth/paths": "radar", "lidar/points": "lidar", "truth/lidar_points": "lidar"}
+_RAGGED_GROUPS = {"truth/paths": "radar", "lidar/points": "lidar", "truth/lidar_points": "lidar",
+                  "radar/cube_cells": "radar"}
+#: the ways a store keeps the RD cube (the scene's ``[store] rd_cube``; the manifest's ``store`` entry)
+CUBE_MODES = ("full", "cells")
+
+
+def cube_store(manifest: dict) -> tuple[str, float]:
+    """(``rd_cube`` mode, ``cube_keep_db``) of a store's manifest: ("full", 3.0) where it has no ``store`` entry."""
+    st = manifest.get("store") or {}
+    return str(st.get("rd_cube", "full")), float(st.get("cube_keep_db", 3.0))
+
+
+def kept_cells(rdm_db: np.ndarray, keep_db: float) -> np.ndarray:
+    """[N] int32 flat range x Doppler indices (``r * D + d``, ascending) of the cells of ``rdm_db`` [R, D] whose
+    value is above the map's median + ``keep_db`` [dB]; the comparison is made in float64."""
+    rdm = np.asarray(rdm_db, dtype=np.float64)
+    threshold = float(np.median(rdm)) + float(keep_db)
+    return np.flatnonzero(rdm.ravel() > threshold).astype(np.int32)
+
+
+def cube_from_cells(index: np.ndarray, values: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
+    """The dense [C, R, D] complex64 cube of ``values`` [N, C] at flat cells ``index`` [N], zero elsewhere."""
+    C, R, D = shape
+    cube = np.zeros((C, R * D), dtype=np.complex64)
+    cube[:, np.asarray(index, dtype=np.int64)] = np.asarray(values, dtype=np.complex64).T
+    return cube.reshape(C, R, D)
 #: groups of per-frame arrays (first axis = frame) and the stream whose records cover them
 _FRAME_GROUPS = {"radar": "radar", "truth/cells": "radar", "camera": "camera", "lidar": "lidar"}
 #: streams written frame by frame, as the manifest's ``frames_complete`` counts them (lidar only where present)
@@ -172,6 +199,9 @@ class SequenceWriter:
             raise StoreError(f"{self.root / 'data.zarr'}: cannot open ({_one_line(exc)}); use a new output "
                              "directory") from None
         self._frame_arrays: dict[str, object] = {}  # per-frame arrays opened by write_frame
+        self.cube_mode, self.cube_keep_db = cube_store(self.manifest)
+        if self.cube_mode not in CUBE_MODES:
+            raise StoreError(f"{self.root}: [store] rd_cube is {self.cube_mode!r}; expected one of {CUBE_MODES}")
         self._write_manifest()
 
     # -- declarations ------------------------------------------------------------------
@@ -197,7 +227,10 @@ class SequenceWriter:
         F, C, R, D = n_frames, p.n_virtual, p.samples_per_chirp, p.chirps_per_tx
         self.declare("radar/time_s", (F,), "float64", np.nan)
         self.declare("radar/T_world_radar", (F, 4, 4), "float64", np.nan)
-        self.declare("radar/rd_cube", (F, C, R, D), "complex64", 0)
+        if self.cube_mode == "full":
+            self.declare("radar/rd_cube", (F, C, R, D), "complex64", 0)
+        else:
+            self.group.require_group("radar").require_group("cube_cells")
         self.declare("radar/rdm_db", (F, R, D), "float32", np.nan)
         for name in _CELL_FIELDS[:3]:
             self.declare(f"truth/cells/{name}", (F, R, D), "float32", np.nan)
@@ -278,10 +311,18 @@ class SequenceWriter:
         """Write one :class:`~simtest.radar.simulator.RadarFrame`."""
         arrays = {"radar/time_s": np.float64(frame.time_s),
                   "radar/T_world_radar": np.asarray(frame.T_world_radar, dtype=np.float64),
-                  "radar/rd_cube": frame.rd_cube, "radar/rdm_db": frame.rdm_db}
+                  "radar/rdm_db": frame.rdm_db}
         for name in _CELL_FIELDS:
             arrays[f"truth/cells/{name}"] = getattr(frame.cells, name)
         ragged = {f"truth/paths/f{index:06d}/{f.name}": getattr(frame.paths, f.name) for f in fields(PathTruth)}
+        if self.cube_mode == "full":
+            arrays["radar/rd_cube"] = frame.rd_cube
+        else:
+            idx = kept_cells(frame.rdm_db, self.cube_keep_db)
+            C = frame.rd_cube.shape[0]
+            ragged[f"radar/cube_cells/f{index:06d}/index"] = idx
+            ragged[f"radar/cube_cells/f{index:06d}/values"] = np.ascontiguousarray(
+                np.asarray(frame.rd_cube, dtype=np.complex64).reshape(C, -1)[:, idx].T)
         self.write_frame("radar", index, arrays, ragged,
                          {"time_s": frame.time_s, "n_paths": int(len(frame.paths.range_m)),
                           "timings_s": frame.timings_s})
@@ -347,6 +388,8 @@ class SequenceReader:
         self._records: dict[tuple[str, int | None], dict] = {}
         self._checked: set[tuple[str, int | None]] = set()
         self._whole_owner: dict[str, str] | None = None
+        #: how the store keeps the RD cube: "full" (radar/rd_cube) or "cells" (radar/cube_cells, docs/store.md)
+        self.cube_mode, self.cube_keep_db = cube_store(self.manifest)
 
     # -- records -----------------------------------------------------------------------
     def complete_frames(self, stream: str = "radar") -> list[int]:
@@ -486,8 +529,34 @@ class SequenceReader:
         return self.array("radar/T_world_radar", index)
 
     def rd_cube(self, index: int) -> np.ndarray:
-        """[C, R, D] complex64."""
-        return self.array("radar/rd_cube", index)
+        """[C, R, D] complex64; of a ``cells`` store (:attr:`cube_mode`) the kept cells, zero elsewhere."""
+        if self.cube_mode == "full":
+            return self.array("radar/rd_cube", index)
+        index_, values = self.cube_cells(index)
+        p = self.preset
+        return cube_from_cells(index_, values, (p.n_virtual, p.samples_per_chirp, p.chirps_per_tx))
+
+    def cube_cells(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """(flat range x Doppler indices [N] int32, channel vectors [N, C] complex64) of the cells radar frame
+        ``index`` keeps; of a ``full`` store every cell. ``np.unravel_index(idx, (R, D))`` gives (r, d)."""
+        if self.cube_mode == "full":
+            cube = self.array("radar/rd_cube", index)
+            return np.arange(cube.shape[1] * cube.shape[2], dtype=np.int32), cube.reshape(cube.shape[0], -1).T
+        group = f"radar/cube_cells/f{int(index):06d}"
+        return self.array(f"{group}/index"), self.array(f"{group}/values")
+
+    def cube_cell(self, index: int, range_bin: int, doppler_bin: int) -> np.ndarray:
+        """[C] complex64 channel vector of one cell; StoreError when a ``cells`` store did not keep it (never a
+        silent zero vector, which would beamform to nothing)."""
+        idx, values = self.cube_cells(index)
+        D = self.preset.chirps_per_tx
+        flat = int(range_bin) * D + int(doppler_bin)
+        k = int(np.searchsorted(idx, flat))
+        if k == len(idx) or idx[k] != flat:
+            raise StoreError(f"{self.root}: radar frame {index}: cell (range {range_bin}, Doppler {doppler_bin}) "
+                             f"is not kept (rd_cube = \"cells\": RDM <= median + {self.cube_keep_db:g} dB); "
+                             "generate with rd_cube = \"full\" for angles there")
+        return values[k]
 
     def rdm_db(self, index: int) -> np.ndarray:
         """[R, D] float32 integrated power [dBW]; StoreError when it holds values no power map in dB can hold."""
