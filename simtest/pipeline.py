@@ -140,7 +140,8 @@ def _manifest(scenario: Scenario, world, streams: dict) -> dict:
          "T_ego_radar": world.T_ego_radar.tolist(), "T_ego_camera": world.T_ego_camera.tolist(),
          "T_ego_imu": world.T_ego_imu.tolist()}
     if not scenario.store.default:  # only an opt-in [store] table adds the entry: a default store is as before
-        m["store"] = {"rd_cube": str(scenario.store.rd_cube), "cube_keep_db": scenario.store.cube_keep_db}
+        m["store"] = {"rd_cube": str(scenario.store.rd_cube), "cube_keep_db": scenario.store.cube_keep_db,
+                      "adc": scenario.store.adc}
     if scenario.camera is not None:
         from simtest.camera.intrinsics import CameraIntrinsics
 
@@ -212,7 +213,7 @@ def generate(scenario: Scenario, out: str | Path, n_frames: int | None = None, r
         from simtest.world.radio_scene import RadioScene
 
         radio = RadioScene(scenario, world)
-        sim = RadarSimulator(scenario.radar.preset)
+        sim = RadarSimulator(scenario.radar.preset, keep_adc=scenario.store.adc)
         with WriteBehind() as behind:
             for i in tqdm(todo, desc=f"radar  {scenario.name}", unit="frame", disable=not progress):
                 frame = sim(radio, float(t_radar[i]), frame_rng(scenario.seed, i))

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import TINY_OBJECTS, scene_toml
+
 from simtest.cli import main
 from simtest.errors import ScenarioError, StoreError
 from simtest.pipeline import simulate_radar

@@ -24,7 +24,8 @@ from mmemp.errors import MmempError
 
 __all__ = ["add_commands"]
 
-LAYOUTS = ("mmemp", "ghost", "cube", "parquet")
+LAYOUTS = ("mmemp", "ghost", "cube", "parquet", "ti-raw")
+RAW_FORMATS = ("dca1000", "cascade", "npy")
 
 
 def _cmd_export(args) -> int:
@@ -75,6 +76,15 @@ def _cmd_export(args) -> int:
     for flag, value in (("--points", args.points), ("--main-object", args.main_object)):
         if value is not None:
             raise MmempError(f"{flag} goes with --layout ghost or parquet")
+    if (args.layout == "ti-raw") != (args.format is not None):
+        raise MmempError("--layout ti-raw needs --format dca1000|cascade|npy" if args.layout == "ti-raw"
+                         else "--format goes with --layout ti-raw")
+    if args.layout == "ti-raw":
+        from mmemp.datasets.ti_raw import export_ti_raw
+
+        out, n = export_ti_raw(args.data, args.output, args.format)
+        print(f"wrote {out}: {n} frames of int16 ADC codes ({args.format}) and capture.mmwave.json")
+        return 0
     if args.layout == "mmemp":
         from mmemp.datasets.mmemp_layout import export_mmemp
 
@@ -309,7 +319,11 @@ def add_commands(subparsers) -> None:
                     ".npy RD cube per frame and radar.json. parquet: a points directory as one Arrow/Parquet "
                     "table (docs/datasets.md).")
     p.add_argument("data", metavar="DATA", help="sequence store")
-    p.add_argument("--layout", required=True, choices=LAYOUTS, help="output layout: mmemp, ghost, cube or parquet")
+    p.add_argument("--layout", required=True, choices=LAYOUTS,
+                   help="output layout: mmemp, ghost, cube, parquet or ti-raw (the ADC codes of a store made with "
+                        "[store] adc = true)")
+    p.add_argument("--format", choices=RAW_FORMATS, default=None,
+                   help="ti-raw: the capture's files: dca1000 (adc_data.bin), cascade (four chip files), npy")
     p.add_argument("-o", "--output", required=True, metavar="OUT",
                    help="output directory (required, no default; ghost / parquet: a .h5 / .parquet file, or a "
                         "directory to hold POINTS_NAME.h5 / .parquet)")

@@ -49,8 +49,8 @@ if TYPE_CHECKING:
     from simtest.radar.presets import RadarPreset
 
 __all__ = ["CHIPS", "TiCapture", "decode_cascade", "decode_dca1000", "encode_cascade", "encode_dca1000",
-           "is_ti_capture", "npy_codes", "use_preset", "write_capture", "write_cascade", "write_dca1000",
-           "write_npy_frames"]
+           "export_ti_raw", "is_ti_capture", "npy_codes", "use_preset", "write_capture", "write_cascade",
+           "write_dca1000", "write_npy_frames"]
 
 CHIPS = ("master", "slave1", "slave2", "slave3")
 _CHIP_FILE = re.compile(r"^(master|slave1|slave2|slave3)_(\d{4})_data\.bin$")
@@ -427,3 +427,34 @@ def write_capture(folder: str | Path, codes: np.ndarray, cfg: ChirpConfig, fmt: 
     n = len(np.asarray(codes))
     write_mmwave_json(folder / "capture.mmwave.json", dataclasses.replace(cfg, n_frames=n if fmt != "npy" else None))
     return folder
+
+
+def export_ti_raw(store: str | Path, folder: str | Path, fmt: str) -> tuple[Path, int]:
+    """A store's ADC codes as a TI capture folder (:func:`write_capture`): (folder, frames written).
+
+    The store must be made with ``[store] adc = true`` (``radar/adc_codes``); the configuration is the store
+    preset's (:func:`~mmemp.datasets.ti_config.config_from_preset`) with its ADC's bits and the frame period,
+    so :class:`TiCapture` reads the stored codes back bit for bit and its ``adc_cube`` is the store's ADC
+    cube in codes (the store's cube is ``(code + 0.5) * step`` sqrt(W):
+    :func:`simtest.store.zarr_store.adc_from_codes`).
+    """
+    import dataclasses
+
+    from mmemp.datasets.ti_config import config_from_preset
+    from simtest.store import open_sequence
+
+    reader = open_sequence(store)
+    frames = reader.complete_frames()
+    if frames != list(range(reader.n_frames)):
+        raise DatasetError(f"{store}: {reader.n_frames - len(frames)} of {reader.n_frames} radar frames are incomplete "
+                           "(a capture holds consecutive frames); rerun the generating command with --resume")
+    p = reader.preset
+    adc = p.hardware.adc if p.hardware is not None else None
+    if adc is None or not (reader.manifest.get("store") or {}).get("adc"):
+        raise DatasetError(f"{store}: the store holds no ADC codes; generate it with [store] adc = true in the scene "
+                           "(a preset with [hardware.adc])")
+    period = float(reader.time_s(1) - reader.time_s(0)) if len(frames) > 1 else None
+    cfg = dataclasses.replace(config_from_preset(p, f"store {Path(store).name} (preset {p.name})"),
+                              adc_bits=adc.bits, frame_period_s=period)
+    codes = np.stack([reader.adc_codes(i) for i in frames])
+    return write_capture(folder, codes, cfg, fmt), len(frames)

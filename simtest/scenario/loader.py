@@ -172,6 +172,7 @@ class StoreConfig:
 
     rd_cube: CubeMode = CubeMode.FULL
     cube_keep_db: float = 3.0       # cells kept: RDM > the frame's median + this [dB] (rd_cube = "cells")
+    adc: bool = False               # also store each frame's int16 ADC codes (radar/adc_codes; needs [hardware.adc])
 
     @property
     def default(self) -> bool:
@@ -408,7 +409,11 @@ def _read_scene(path: Path, raw: dict, data: bytes, problems: Problems) -> Scena
         st = top.table("store")
         rig_kw["store"] = StoreConfig(
             rd_cube=CubeMode(st.str("rd_cube", "full", choices=tuple(m.value for m in CubeMode))),
-            cube_keep_db=st.float("cube_keep_db", 3.0, min=0.0, max=L.MAX_CUBE_KEEP_DB, unit="dB"))
+            cube_keep_db=st.float("cube_keep_db", 3.0, min=0.0, max=L.MAX_CUBE_KEEP_DB, unit="dB"),
+            adc=st.bool("adc", False))
+        if rig_kw["store"].adc and (preset.hardware is None or preset.hardware.adc is None):
+            st.fail(f"= true needs an ADC to quantise as, and preset '{preset.name}' has no [hardware.adc] (bits, "
+                    "full_scale_dbm); add one to the preset or use a preset with one (awr2243_cascade)", "adc")
         tables_done.append(st)
     if not objects and not rig_kw["actors"] and "traffic" not in rig_kw and not problems.items:
         top.fail("the scene has no [[objects]], [[actors]] or [traffic]")

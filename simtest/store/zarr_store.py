@@ -8,6 +8,7 @@
       radar/time_s [F], T_world_radar [F,4,4], rd_cube [F,C,R,D] complex64, rdm_db [F,R,D] (dBW)
       radar/cube_cells/f000012/index [N] int32, values [N,C] complex64   instead of rd_cube where the scene's
                   [store] rd_cube = "cells": the cells of frame 12 whose RDM is above its median + cube_keep_db
+      radar/adc_codes [F,C,K,S,2] int16   only with [store] adc = true: the ADC's codes, I then Q
       truth/cells/energy_real_w, energy_multipath_w, multipath_fraction [F,R,D] float32,
                   dominant_object [F,R,D] int16
       truth/paths/f000012/<field>   per-frame ragged path truth (P varies)
@@ -83,6 +84,38 @@ def cube_store(manifest: dict) -> tuple[str, float]:
     """(``rd_cube`` mode, ``cube_keep_db``) of a store's manifest: ("full", 3.0) where it has no ``store`` entry."""
     st = manifest.get("store") or {}
     return str(st.get("rd_cube", "full")), float(st.get("cube_keep_db", 3.0))
+
+
+def adc_codes(adc: np.ndarray, adc_config) -> np.ndarray:
+    """int16 codes [C, K, S, 2] (I, Q) of a quantised ADC cube ``adc`` [C, K, S] complex sqrt(W).
+
+    The ADC (:func:`simtest.radar.hardware.quantise`) puts each rail on the mid-rise levels ``(k + 0.5) step``,
+    ``k`` in ``-2^(bits-1) .. 2^(bits-1) - 1``; the code is that ``k`` (two's complement, as a TI ADC's), so
+    :func:`adc_from_codes` gives the cube back bit for bit.
+    """
+    step = adc_config.step
+    a = np.asarray(adc)
+    codes = np.stack([np.rint(a.real.astype(np.float64) / step - 0.5), np.rint(a.imag.astype(np.float64) / step - 0.5)],
+                     axis=-1)
+    lo, hi = -(1 << (adc_config.bits - 1)), (1 << (adc_config.bits - 1)) - 1
+    if codes.size and (codes.min() < lo or codes.max() > hi):
+        raise StoreError(f"ADC codes span {codes.min():.0f} .. {codes.max():.0f}, outside a {adc_config.bits}-bit "
+                         "ADC's: the cube is not the output of this ADC")
+    return codes.astype(np.int16)
+
+
+def adc_from_codes(codes: np.ndarray, adc_config) -> np.ndarray:
+    """The ADC cube [C, K, S] complex64 sqrt(W) of int16 codes [C, K, S, 2]: each rail ``(code + 0.5) step``,
+    computed in float32 and clipped to the top level as the ADC stage computes its levels (the same bits)."""
+    step = adc_config.step
+    top = adc_config.full_scale - step / 2
+    c = np.asarray(codes).astype(np.float32)
+    out = np.empty(c.shape[:-1], dtype=np.complex64)
+    for rail, part in ((0, out.real), (1, out.imag)):
+        np.add(c[..., rail], np.float32(0.5), out=part)
+        part *= step
+        np.clip(part, -top, top, out=part)
+    return out
 
 
 def kept_cells(rdm_db: np.ndarray, keep_db: float) -> np.ndarray:
@@ -200,6 +233,9 @@ class SequenceWriter:
                              "directory") from None
         self._frame_arrays: dict[str, object] = {}  # per-frame arrays opened by write_frame
         self.cube_mode, self.cube_keep_db = cube_store(self.manifest)
+        self.keep_adc = bool((self.manifest.get("store") or {}).get("adc", False))
+        if self.keep_adc and (preset.hardware is None or preset.hardware.adc is None):
+            raise StoreError(f"{self.root}: [store] adc = true needs a preset with [hardware.adc]")
         if self.cube_mode not in CUBE_MODES:
             raise StoreError(f"{self.root}: [store] rd_cube is {self.cube_mode!r}; expected one of {CUBE_MODES}")
         self._write_manifest()
@@ -231,6 +267,8 @@ class SequenceWriter:
             self.declare("radar/rd_cube", (F, C, R, D), "complex64", 0)
         else:
             self.group.require_group("radar").require_group("cube_cells")
+        if self.keep_adc:
+            self.declare("radar/adc_codes", (F, C, D, R, 2), "int16", 0)
         self.declare("radar/rdm_db", (F, R, D), "float32", np.nan)
         for name in _CELL_FIELDS[:3]:
             self.declare(f"truth/cells/{name}", (F, R, D), "float32", np.nan)
@@ -315,6 +353,11 @@ class SequenceWriter:
         for name in _CELL_FIELDS:
             arrays[f"truth/cells/{name}"] = getattr(frame.cells, name)
         ragged = {f"truth/paths/f{index:06d}/{f.name}": getattr(frame.paths, f.name) for f in fields(PathTruth)}
+        if self.keep_adc:
+            if frame.adc is None:
+                raise StoreError(f"{self.root}: radar frame {index} carries no ADC cube ([store] adc = true: "
+                                 "simulate with RadarSimulator(preset, keep_adc=True))")
+            arrays["radar/adc_codes"] = adc_codes(frame.adc, self.preset.hardware.adc)
         if self.cube_mode == "full":
             arrays["radar/rd_cube"] = frame.rd_cube
         else:
@@ -544,6 +587,19 @@ class SequenceReader:
             return np.arange(cube.shape[1] * cube.shape[2], dtype=np.int32), cube.reshape(cube.shape[0], -1).T
         group = f"radar/cube_cells/f{int(index):06d}"
         return self.array(f"{group}/index"), self.array(f"{group}/values")
+
+    def adc_codes(self, index: int) -> np.ndarray:
+        """int16 ADC codes [C, K, S, 2] (I, Q) of radar frame ``index`` (a store made with ``[store] adc = true``);
+        :meth:`adc` is the cube they stand for."""
+        if not (self.manifest.get("store") or {}).get("adc"):
+            raise StoreError(f"{self.root}: the store holds no ADC codes; generate it with [store] adc = true in the "
+                             "scene (a preset with [hardware.adc])")
+        return self.array("radar/adc_codes", index)
+
+    def adc(self, index: int) -> np.ndarray:
+        """[C, K, S] complex64 sqrt(W): the quantised ADC cube of radar frame ``index``, from its codes
+        (``range_doppler`` of it is the stored ``rd_cube``)."""
+        return adc_from_codes(self.adc_codes(index), self.preset.hardware.adc)
 
     def cube_cell(self, index: int, range_bin: int, doppler_bin: int) -> np.ndarray:
         """[C] complex64 channel vector of one cell; StoreError when a ``cells`` store did not keep it (never a
