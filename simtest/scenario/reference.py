@@ -112,6 +112,11 @@ diffuse_model = "rays"
 intra_frame_motion = false
 micro_doppler = true
 
+[store]
+rd_cube = "full"
+cube_keep_db = 3.0
+adc = false
+
 [[objects]]
 name = "wall"
 shape = "box"
