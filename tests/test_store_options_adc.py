@@ -91,3 +91,17 @@ def test_ti_raw_export_refuses_a_store_without_codes(adc_store, tmp_path, capsys
     assert mmemp_main(["export", str(plain), "--layout", "ti-raw", "--format", "npy", "-o", str(tmp_path / "o")]) == 2
     assert "holds no ADC codes" in capsys.readouterr().err
     assert mmemp_main(["export", str(plain), "--layout", "ti-raw", "-o", str(tmp_path / "p")]) == 2
+
+
+def test_ti_raw_cascade_export_round_trip(tmp_path):
+    """The four chip files of the AWR2243 cascade (16 RX, its own [hardware.adc]) read back to the stored codes."""
+    path = tmp_path / "cascade.toml"
+    path.write_text(scene_toml(TINY_OBJECTS, radar={"preset": "awr2243_cascade"}, frames={"count": 1, "period_s": 0.1},
+                               solver={"samples_per_src": 20000, "rcs_samples": 5000}) + "\n[store]\nadc = true\n")
+    store = simulate_radar(load_scene(path), tmp_path / "store", progress=False)
+    out = tmp_path / "capture"
+    assert mmemp_main(["export", str(store), "--layout", "ti-raw", "--format", "cascade", "-o", str(out)]) == 0
+    cap, r = TiCapture(out), open_sequence(store)
+    assert cap.format == "cascade" and cap.frames() == [0] and cap.config.adc_bits == r.preset.hardware.adc.bits
+    assert np.array_equal(cap.codes(0), r.adc_codes(0))
+    assert np.array_equal(range_doppler(r.adc(0)), r.rd_cube(0))
