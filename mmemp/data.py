@@ -156,8 +156,12 @@ def pair_sums(cube: np.ndarray, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarra
 
 def reader_features(reader: SequenceReader, index: int, features: FeatureSet | str,
                     pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """[F, R, D] float32 features of radar frame ``index`` of a store."""
+    """[F, R, D] float32 features of radar frame ``index`` of a store (the ``cube`` set needs a full store)."""
     features = FeatureSet.parse(features)
+    if features.needs_cube and getattr(reader, "cube_mode", "full") != "full":
+        raise MmempError(f"{reader.root}: the '{features.value}' features need the whole RD cube, and this store "
+                         "keeps it only at some cells ([store] rd_cube = \"cells\"); use the 'rdm' features or "
+                         "simulate it with rd_cube = \"full\"")
     cube = reader.rd_cube(index) if features.needs_cube else None
     return frame_features(reader.rdm_db(index), reader.preset, features, cube, pairs)
 

@@ -131,3 +131,29 @@ def test_store_table_is_checked(tmp_path):
         _scene(tmp_path, "bad", '\n[store]\nrd_cube = "sparse"\n')
     with pytest.raises(ScenarioError, match=r"store.*unknown key"):
         _scene(tmp_path, "typo", '\n[store]\nrd_cub = "cells"\n')
+
+
+def test_methods_on_a_cells_store_refuse_what_the_cube_cannot_give(stores, capsys):
+    """On a cells store the methods never beamform the zeros outside the kept cells: CFAR detections outside them,
+    and the generator's cube features, are refused in one line; inside them the points equal the full store's."""
+    from mmemp.cli import main as mmemp_main
+    from mmemp.errors import MmempError
+    from mmemp.pipeline.points import check_cube_cells
+
+    full, cells = stores
+    rf, rc = open_sequence(full), open_sequence(cells)
+    idx, _ = rc.cube_cells(0)
+    R, D = rc.rdm_db(0).shape
+    inside = np.zeros((R, D), bool)
+    inside.flat[idx[:5]] = True
+    check_cube_cells(rc, 0, inside)  # kept cells: nothing to say
+    check_cube_cells(rf, 0, ~inside)  # a full store keeps every cell
+    outside = np.ones((R, D), bool)
+    outside.flat[idx] = False
+    with pytest.raises(MmempError) as e:
+        check_cube_cells(rc, 0, outside)
+    assert "\n" not in str(e.value) and "rd_cube" in str(e.value)
+    # the shipped generator's cube features need the whole cube
+    assert mmemp_main(["enhance", str(cells), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "rdm" in err[0] and "rd_cube" in err[0]

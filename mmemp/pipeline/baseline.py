@@ -11,7 +11,7 @@ import numpy as np
 
 from mmemp.baselines.cfar import CfarKind, CfarResult, CfarWindow
 from mmemp.errors import MmempError
-from mmemp.pipeline.points import DEFAULT_PFA, PointsDirectory, PointsWriter, progress_bar
+from mmemp.pipeline.points import DEFAULT_PFA, PointsDirectory, PointsWriter, check_cube_cells, progress_bar
 from mmemp.pipeline.truth import MULTIPATH_THRESHOLD, label_points, truth_noise_power_w
 from mmemp.pointcloud import PointCloud
 
@@ -181,6 +181,7 @@ def run_baseline(
         result = det.cfar(power, config.threshold_db)
         if writer is None:
             writer = PointsWriter(out, config.kind.value, det.parameters(result, config.threshold_db), reader)
+        check_cube_cells(reader, i, result.mask)
         writer.add(i, det.points(reader.rd_cube(i), result.mask, noise_w, reader.cells(i)), reader.time_s(i))
     assert writer is not None  # frames is not empty
     return writer.close()

@@ -11,13 +11,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mmemp.errors import PointsError
+from mmemp.errors import MmempError, PointsError
 from mmemp.pointcloud import PointCloud
 
 if TYPE_CHECKING:
     from simtest.store import SequenceReader
 
-__all__ = ["DEFAULT_PFA", "FORMAT_VERSION", "POINTS_FORMAT", "PointsDirectory", "PointsWriter"]
+__all__ = ["DEFAULT_PFA", "FORMAT_VERSION", "POINTS_FORMAT", "PointsDirectory", "PointsWriter", "check_cube_cells"]
 
 POINTS_FORMAT = "mmemp-points"
 FORMAT_VERSION = 1
@@ -238,3 +238,20 @@ class PointsDirectory:
         if missing:
             raise PointsError(f"{self.directory}: frames {missing[:5]} are not complete radar frames of "
                               f"{reader.root}")
+
+
+def check_cube_cells(reader: SequenceReader, index: int, mask: np.ndarray) -> None:
+    """Refuse, in one line, angles asked for at cells whose channel vectors a store did not keep.
+
+    A store simulated with ``[store] rd_cube = "cells"`` keeps the cube only at the cells above the frame's
+    median + ``cube_keep_db`` (``docs/store.md``); its dense cube is zero elsewhere, and a beamformer would turn
+    those zeros into points without a word. Nothing to check on a full store."""
+    if getattr(reader, "cube_mode", "full") == "full":
+        return
+    idx, _ = reader.cube_cells(index)
+    missing = np.setdiff1d(np.flatnonzero(np.asarray(mask)), idx)
+    if missing.size:
+        raise MmempError(f"{reader.root}: frame {index}: {missing.size} of the {int(np.count_nonzero(mask))} "
+                         f"detected cells lie outside the cube cells the store kept ([store] rd_cube = \"cells\", "
+                         f"median + {reader.cube_keep_db:g} dB); simulate it with rd_cube = \"full\" or a lower "
+                         "cube_keep_db")
