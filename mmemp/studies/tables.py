@@ -153,9 +153,11 @@ def paper_table1_rows(load: Load) -> list[Row]:
     pick = [t for t in a["tests"] if t["metric"] == "rpcdl_pct" and (
         (t["a"]["method"], t["a"]["refinement"]), (t["b"]["method"], t["b"]["refinement"])) in wanted]
     return [("Table I on the paper's radar (AWR2243 cascade): do DVIR labels help, and does mmEMP beat OS-CFAR?",
-             f"{a.get('preset')} campaign, test split {a.get('n_test_drives')} drives ({counts} geometry), "
-             f"{len(a['seeds'])} seeds per label source, thresholds fixed on validation, RPCDL: "
-             + "; ".join(f"{t['truth']} truth, {judged(t, spec='.1f')}" for t in pick), _link("paper/table1"))]
+             f"{a.get('preset')}, test split {a.get('n_test_drives')} drives ({counts} geometry), "
+             f"{len(a['seeds'])} seeds, thresholds fixed on validation, RPCDL "
+             + "; ".join(f"{t['truth']} truth, {'mmEMP' if t['a']['refinement'] else t['a']['method']} - "
+                         f"{t['b']['method']}: {t['delta']:+.1f} [{t['ci'][0]:+.1f}, {t['ci'][1]:+.1f}], "
+                         f"{t['verdict']}" for t in pick), _link("paper/table1"))]
 
 
 def dvir_rows(load: Load) -> list[Row]:
