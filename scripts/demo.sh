@@ -37,4 +37,22 @@ $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_learned" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar_learned/refined" -q
 $BIN/mmemp evaluate "$OUT" --points "$OUT/points/os-cfar" --truth camera -q
 $BIN/mmemp report "$OUT" -o "$REPORT" --force
-echo "report: $REPORT/README.md"
+
+# The paper's method on the paper's radar: a short drive down the lab hall with the AWR2243 cascade,
+# mmEMP (the shipped DVIR-label generator, then the learned refinement) beside OS-CFAR, and the
+# truth-label generator as the reference a deployment never has (mmemp/models/weights/README.md)
+CSCENE=${CSCENE:-scenes/paper_lab.toml}
+CFRAMES=${CFRAMES:-6}
+COUT=${COUT:-runs/$(basename "$CSCENE" .toml)}
+W=mmemp/models/weights
+$BIN/simtest generate "$CSCENE" -o "$COUT" --frames "$CFRAMES" --resume
+$BIN/mmemp baseline "$COUT" --method os-cfar --force -q
+$BIN/mmemp enhance "$COUT" --model $W/generator_cascade_dvir.pt -o "$COUT/points/dvir-generator" --force -q
+$BIN/mmemp refine "$COUT" --points "$COUT/points/dvir-generator" -o "$COUT/points/mmEMP" --force -q
+$BIN/mmemp enhance "$COUT" --model $W/generator_cascade_truth.pt -o "$COUT/points/truth-generator" --force -q
+for p in os-cfar dvir-generator mmEMP/refined truth-generator; do
+  $BIN/mmemp evaluate "$COUT" --points "$COUT/points/$p" -q
+  $BIN/mmemp evaluate "$COUT" --points "$COUT/points/$p" --truth camera -q
+done
+$BIN/mmemp report "$COUT" -o "$REPORT/cascade" --force
+echo "report: $REPORT/README.md (the cascade drive: $REPORT/cascade/README.md)"
