@@ -19,6 +19,7 @@ import os
 import platform
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -109,3 +110,14 @@ class Run:
         if out != RESULTS:
             print(f"figures written to {path} (BENCH_RECORD=1 writes benchmarks/results/)", file=sys.stderr)
         return path
+
+
+def timed(fn, clock: dict, key: str):
+    """``fn`` that adds its wall time to ``clock[key]`` (the stage clocks of the frame benchmarks)."""
+    def wrapper(*a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return fn(*a, **kw)
+        finally:
+            clock[key] = clock.get(key, 0.0) + time.perf_counter() - t0
+    return wrapper

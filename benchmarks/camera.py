@@ -20,6 +20,7 @@ import time
 import numpy as np
 import trimesh
 from _results import Run, pop_label
+from _results import timed as timed_fn
 
 from simtest.camera import TILE_M, CameraIntrinsics, CameraRenderer, MaterialClass, RenderObject, make_texture
 from simtest.frames import make_pose, rotation_from_rpy
@@ -52,16 +53,7 @@ def street_scene(rng: np.random.Generator) -> tuple[list[RenderObject], dict[int
 
 def timed(owner, name: str, clock: dict, key: str) -> None:
     """Wrap ``owner.name`` so that it adds its wall time to ``clock[key]``."""
-    fn = getattr(owner, name)
-
-    def wrapper(*a, **kw):
-        t0 = time.perf_counter()
-        try:
-            return fn(*a, **kw)
-        finally:
-            clock[key] = clock.get(key, 0.0) + time.perf_counter() - t0
-
-    setattr(owner, name, wrapper)
+    setattr(owner, name, timed_fn(getattr(owner, name), clock, key))
 
 
 def main() -> None:

@@ -29,20 +29,9 @@ import sys
 import time
 from pathlib import Path
 
-from _results import Run, pop_label
+from _results import Run, pop_label, timed
 
 STAGES = ("paths", "nufft", "noise", "hardware", "synthesis", "fft", "truth", "total")
-
-
-def timed(fn, clock: dict, key: str):
-    """``fn`` that adds its wall time to ``clock[key]``."""
-    def wrapper(*a, **kw):
-        t0 = time.perf_counter()
-        try:
-            return fn(*a, **kw)
-        finally:
-            clock[key] = clock.get(key, 0.0) + time.perf_counter() - t0
-    return wrapper
 
 
 def main() -> None:

@@ -8,9 +8,14 @@ test split is read.
 DATA is the data folder of the paper campaign's data step (mmemp study reports/paper/study.toml --data DATA);
 the three runs go to DATA/models/rdm_truth_s<seed> (reused when present). Writes OUT/choice.json and
 OUT/timings.json."""
-import json, sys, time
+import json
+import sys
+import time
 from pathlib import Path
+
+import numpy as np
 import torch
+
 from mmemp.data import RdmDataset
 from mmemp.models.checkpoint import load_generator
 from mmemp.models.infer import RDM_MODEL
@@ -43,7 +48,6 @@ for name, ck in models.items():
     rows[name]["stored_threshold"] = g.threshold
     print(name, rows[name], flush=True)
 cas = [rows[f"cascade rdm s{s}"]["f1"] for s in seeds]
-import numpy as np
 mean, sd = float(np.mean(cas)), float(np.std(cas, ddof=1))
 ship = rows["shipped generator_rdm.pt"]["f1"]
 choice = "cascade rdm" if mean - ship > 2 * sd else ("shipped generator_rdm.pt" if ship - mean > 2 * sd else "tie")

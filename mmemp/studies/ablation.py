@@ -511,9 +511,10 @@ def rejudge(results: dict[str, Any], table) -> dict[str, Any]:
     if len(set(cats.values())) > 1:  # seen and unseen test drives: each category judged as a table of its own
         import pyarrow.compute as pc
 
-        results["tests_by_category"] = {
-            c: judged(table.filter(pc.is_in(table["drive"], value_set=pa_strings([d for d, k in cats.items() if k == c]))))
-            for c in sorted(set(cats.values()))}
+        def drives_of(c):
+            return pc.is_in(table["drive"], value_set=pa_strings([d for d, k in cats.items() if k == c]))
+
+        results["tests_by_category"] = {c: judged(table.filter(drives_of(c))) for c in sorted(set(cats.values()))}
     results["overview"] = overview(results, table)
     results["stats"] = {"unit": "drive", "seeds": "replicates (mmemp.stats)", "code_version": code_version()}
     return results

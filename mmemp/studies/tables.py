@@ -247,8 +247,8 @@ def calibration_rows(load: Load) -> list[Row]:
 
 #: the row makers in the table's order
 REPORTS: tuple[Callable[[Load], list[Row]], ...] = (
-    simulator_rows, refine_rows, localisation_rows, generator_rows, label_density_rows, ablation_rows, paper_table1_rows,
-    dvir_rows,
+    simulator_rows, refine_rows, localisation_rows, generator_rows, label_density_rows, ablation_rows,
+    paper_table1_rows, dvir_rows,
     colmap_rows, real_rows, calibration_rows)
 
 
