@@ -51,6 +51,9 @@ transform of a batch on one thread; pocketfft splits the independent transforms;
 compares each at 1-3 threads), so a single frame's latency can use both cores while a campaign's
 Ray workers, which already fill the cores with one task each, run one thread each: Ray sets
 `OMP_NUM_THREADS` to a task's CPUs (1). The method benchmarks run at one thread (torch, BLAS, OpenMP).
+With more than one thread the thermal noise is drawn beside the NUFFT and the truth computed beside the
+synthesis, so the radar frame's `nufft` and `synthesis` figures hold the time they share with those stages
+(their goals were set when the stages ran one after another); `total_s` is the frame's wall time.
 """
 
 
