@@ -42,7 +42,7 @@ if TYPE_CHECKING:
 MOVING_SPEED_MPS = 0.2  # an object moves in a frame when its truth speed exceeds this [m/s]
 
 __all__ = ["FeatureSet", "FrameRef", "RdmDataset", "coherence_pairs", "expand_stores", "frame_features",
-           "pair_sums", "reader_features"]
+           "pair_sums", "reader_features", "require_full_cube"]
 
 #: clip range of the normalised power channel (in units of 10 dB over noise)
 POWER_CLIP = (-2.0, 8.0)
@@ -154,14 +154,21 @@ def pair_sums(cube: np.ndarray, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarra
     return cross, norm
 
 
-def reader_features(reader: SequenceReader, index: int, features: FeatureSet | str,
-                    pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """[F, R, D] float32 features of radar frame ``index`` of a store (the ``cube`` set needs a full store)."""
+def require_full_cube(reader: SequenceReader, features: FeatureSet | str) -> None:
+    """Refuse, in one line, a feature set that needs the whole RD cube on a store that kept it only at some cells
+    (``[store] rd_cube = "cells"``, ``docs/store.md``)."""
     features = FeatureSet.parse(features)
     if features.needs_cube and getattr(reader, "cube_mode", "full") != "full":
         raise MmempError(f"{reader.root}: the '{features.value}' features need the whole RD cube, and this store "
                          "keeps it only at some cells ([store] rd_cube = \"cells\"); use the 'rdm' features or "
                          "simulate it with rd_cube = \"full\"")
+
+
+def reader_features(reader: SequenceReader, index: int, features: FeatureSet | str,
+                    pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """[F, R, D] float32 features of radar frame ``index`` of a store (the ``cube`` set needs a full store)."""
+    features = FeatureSet.parse(features)
+    require_full_cube(reader, features)
     cube = reader.rd_cube(index) if features.needs_cube else None
     return frame_features(reader.rdm_db(index), reader.preset, features, cube, pairs)
 

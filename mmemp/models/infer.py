@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from mmemp.data import FeatureSet, coherence_pairs, frame_features, reader_features
+from mmemp.data import FeatureSet, coherence_pairs, frame_features, require_full_cube
 from mmemp.errors import MmempError
 from mmemp.models.checkpoint import GeneratorCheckpoint, load_generator
 from mmemp.pipeline.points import check_cube_cells
@@ -150,17 +150,15 @@ def enhance_sequence(data: str | Path, model: str | Path | None = None, out_dir:
     reader, frames, enh = _open(data, model, threshold, device)
     noise_w = truth_noise_power_w(reader.preset)  # the noise class's reference (classes real / ghost / noise)
     out = Path(out_dir) if out_dir is not None else Path(data) / "points" / "generator"
+    require_full_cube(reader, enh.features)
     writer = PointsWriter(out, "generator", enh.parameters(threshold), reader)
+    partial = getattr(reader, "cube_mode", "full") != "full"  # a store that kept the cube at some cells only
     for i in progress_bar(frames, len(frames), "enhance", progress):
         cube, rdm = reader.rd_cube(i), reader.rdm_db(i)
-        if getattr(reader, "cube_mode", "full") != "full":  # a store that kept the cube at some cells only
-            if FeatureSet.parse(enh.features).needs_cube:
-                reader_features(reader, i, enh.features)  # refuses in one line
-            p = enh.probability(enh.features_of(rdm, cube))
+        p = enh.probability(enh.features_of(rdm, cube))
+        if partial:
             check_cube_cells(reader, i, p >= enh.threshold)
-            cloud = enh.cloud(cube, rdm, probability=p)
-        else:
-            cloud = enh.cloud(cube, rdm)
+        cloud = enh.cloud(cube, rdm, probability=p)
         writer.add(i, label_points(cloud, reader.cells(i), noise_w), reader.time_s(i))
     return writer.close()
 

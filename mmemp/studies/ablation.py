@@ -712,22 +712,26 @@ def write(results: dict[str, Any], recipe) -> None:
           "| claim | truth | figure | a - b [95 % CI] | drives | seeds a / b | frames | p (Holm) | MDE | verdict "
           "| frame-level p |", "|---|---|---|---:|---:|---:|---:|---:|---:|---|---:|"]
     spec = {k: s for k, _, s, _ in TESTED}
-    for t in results["tests"]:
+
+    def row(t, full: bool) -> str:
+        """One judged claim as a table row; ``full`` adds the seeds, frames and the superseded frame-level p."""
         sp = spec[t["metric"]]
-        seeds = " / ".join(str(v) for v in t["n_seeds"].values())
-        L.append(f"| {t['claim']} | {t['truth']} | {t['metric']} | {format(t['delta'], '+' + sp)} "
-                 f"{fmt_ci(t['ci'], sp)} | {t['n_drives']} | {seeds} | {t['n_frames']} | {fmt_p(t['p_holm'])} | "
-                 f"{fmt(t['mde'], sp)} | {t['verdict']} | {fmt_p(t.get('frame_level_p'))} |")
+        cells = [t["claim"], t["truth"], t["metric"], f"{format(t['delta'], '+' + sp)} {fmt_ci(t['ci'], sp)}",
+                 str(t["n_drives"])]
+        if full:
+            cells += [" / ".join(str(v) for v in t["n_seeds"].values()), str(t["n_frames"])]
+        cells += [fmt_p(t["p_holm"]), fmt(t["mde"], sp), t["verdict"]]
+        if full:
+            cells.append(fmt_p(t.get("frame_level_p")))
+        return "| " + " | ".join(cells) + " |"
+
+    L += [row(t, True) for t in results["tests"]]
     for cat, tests in (results.get("tests_by_category") or {}).items():
         n = sum(1 for v in results["categories"].values() if v == cat)
         L += ["", f"### The same claims on the {n} test drives of {cat} geometry (Holm within this table)", "",
               "| claim | truth | figure | a - b [95 % CI] | drives | p (Holm) | MDE | verdict |",
               "|---|---|---|---:|---:|---:|---:|---|"]
-        for t in tests:
-            sp = spec[t["metric"]]
-            L.append(f"| {t['claim']} | {t['truth']} | {t['metric']} | {format(t['delta'], '+' + sp)} "
-                     f"{fmt_ci(t['ci'], sp)} | {t['n_drives']} | {fmt_p(t['p_holm'])} | {fmt(t['mde'], sp)} | "
-                     f"{t['verdict']} |")
+        L += [row(t, False) for t in tests]
     L += ["", "## Reading", ""] + _reading(results) + ["", "![Table I under both truths](ablation.png)", "",
           "## Models", "", "| model | labels | seed | threshold | validation F1 | validation AP |",
           "|---|---|---:|---:|---:|---:|"]
